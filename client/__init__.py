@@ -1,0 +1,1 @@
+"""actseg.client: rig publishers, subscribers, replay, file readers, bridges and the command line."""

@@ -1,0 +1,1 @@
+"""One module per `actseg` subcommand; see actseg.client.cli."""

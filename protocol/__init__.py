@@ -1,0 +1,1 @@
+"""actseg.protocol: the wire format (schema, validation, spec, golden vectors)."""
