@@ -1,0 +1,77 @@
+# The daemon's configuration, mounted read-only at /etc/actseg/actseg.toml. It is deploy/docker/actseg.toml
+# (binds 0.0.0.0 inside the pod; deploy/config/actseg.toml explains every key); tests/test_deploy.py checks
+# that the keys stay the same. Changing it here takes effect on the next pod restart
+# (kubectl rollout restart statefulset/actseg).
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: actseg-config
+  labels:
+    app.kubernetes.io/name: actseg
+    app.kubernetes.io/component: daemon
+data:
+  actseg.toml: |
+    # --- Sockets ----------------------------------------------------------------------------------------------
+    # ZeroMQ endpoints, on every interface of the container: who may reach them is decided outside it (published
+    # ports, the pod network and its NetworkPolicies). Not encrypted or authenticated by this file.
+    ingest = "tcp://0.0.0.0:5555"   # ROUTER: rigs open streams, send frames and heartbeats, get acks and errors
+    publish = "tcp://0.0.0.0:5556"  # PUB: per-frame updates and boundary events; the topic is the stream id
+    control = "tcp://0.0.0.0:5557"  # ROUTER: status, list of streams, snapshot for subscribers that join late
+
+    # Prometheus text format on http://METRICS_BIND:METRICS_PORT/metrics (also the health check of the container
+    # images and the Kubernetes probes). 0 turns the endpoint off.
+    metrics_bind = "0.0.0.0"
+    metrics_port = 9108
+
+    # --- Persistence ------------------------------------------------------------------------------------------
+    # Per-stream checkpoints of the complete filter state live here (written atomically: temp file, fsync,
+    # rename). After a crash or restart every stream is restored from its latest checkpoint.
+    state_dir = "/var/lib/actseg"
+
+    # Archive every stream's incoming frames (with the source's counters and timestamps) as session files that
+    # `actseg replay` plays back. Empty: no recording.
+    record_dir = ""
+
+    # A stream is checkpointed when either bound is reached, whichever comes first (600 frames = 5 s at 120 Hz).
+    # Frames after the last checkpoint are the ones a rig keeps and re-sends after a daemon restart.
+    [checkpoint]
+    every_frames = 600
+    every_seconds = 5.0
+
+    # --- Default model ----------------------------------------------------------------------------------------
+    # Used for every setting a rig's open-stream message leaves out (the same names and meanings as the model
+    # options of `actseg segment` and `actseg replay`). The defaults suit joint angles in radians at 120 Hz.
+    [model]
+    order = 3                          # degree of the polynomial mean of each segment
+    noise_sd = 0.05                    # observation noise standard deviation, radians
+    coef_var = 160.0                   # prior variance of the polynomial coefficients
+    # nu = 31                          # Wishart degrees of freedom; left out = the model's default for the dims
+    hazard = 0.008333333333333333      # prior probability that a frame starts a segment: 1/120, one per second
+    lag = 30                           # published boundary probabilities look back 30 frames (0.25 s at 120 Hz)
+    max_hypotheses = 256               # run-length hypotheses kept per stream (pruned by weight)
+
+    # --- Limits -----------------------------------------------------------------------------------------------
+    # Anything beyond these is answered with an error, counted in the metrics, and never reaches the engine.
+    [limits]
+    max_streams = 256                  # concurrently open streams
+    max_dims = 512                     # values per frame (L)
+    max_batch_frames = 256             # frames in one frames message
+    max_message_bytes = 2097152        # whole ZeroMQ message (also set as ZMQ_MAXMSGSIZE on the ingest socket)
+    max_stream_id_length = 128         # characters
+    max_channel_name_length = 64       # characters
+    max_lag = 1200                     # largest lag a rig may ask for (10 s at 120 Hz)
+    max_hypotheses = 4096              # largest max_hypotheses a rig may ask for
+    publish_hwm = 10000                # PUB send high-water mark: a slow subscriber loses messages, not ingest
+    stream_idle_timeout = 60.0         # seconds without frames or heartbeats before a stream is closed
+
+    # --- Shutdown ---------------------------------------------------------------------------------------------
+    # On SIGTERM the daemon stops intake, drains queued frames for at most drain_timeout seconds, writes a final
+    # checkpoint and exits 0. Keep it well below systemd's TimeoutStopSec (30 s) and Kubernetes'
+    # terminationGracePeriodSeconds (30 s).
+    [shutdown]
+    drain_timeout = 10.0
+
+    # --- Logging ----------------------------------------------------------------------------------------------
+    # One JSON object per line on stderr (journald and container runtimes collect it from there).
+    [log]
+    level = "info"                     # debug, info, warning, error
