@@ -52,7 +52,7 @@ class BinningResult:
 
     @property
     def expected_boundaries(self) -> float:
-        return float(np.dot(np.arange(self.max_boundaries + 1), self.posterior_M))
+        return float(np.dot(np.arange(len(self.posterior_M)), self.posterior_M))
 
     def segment_logpost(self) -> np.ndarray:
         """``(T, Lmax)``: log P(frames c..c+j are exactly one segment | D)."""
@@ -65,7 +65,7 @@ class BinningResult:
         """``n`` exact, independent samples of whole segmentations from P({b} | D) (M marginalised): each an
         increasing array of boundary frames."""
         rng = np.random.default_rng() if rng is None else rng
-        counts = rng.choice(self.max_boundaries + 1, size=n, p=self.posterior_M / self.posterior_M.sum())
+        counts = rng.choice(len(self.posterior_M), size=n, p=self.posterior_M / self.posterior_M.sum())
         counts = counts.astype(np.int64)
         uniforms = rng.random((n, max(1, int(counts.max(initial=0)))))
         padded = chain_dp.binning_sample(self.table, self.alpha, counts, uniforms)
@@ -117,7 +117,8 @@ def fit_table(S: np.ndarray, max_boundaries: int, model=None, timings: dict | No
 
     S = np.ascontiguousarray(S, dtype=float)
     T, Lmax = S.shape
-    M_max = min(int(max_boundaries), T - 1)
+    M_req = int(max_boundaries)
+    M_max = min(M_req, T - 1)                 # T frames have T-1 gaps; larger counts have no placement
     timings = dict(timings or {})
     t0 = time.perf_counter()
     alpha, best, back = chain_dp.binning_forward(S, M_max)
@@ -139,7 +140,11 @@ def fit_table(S: np.ndarray, max_boundaries: int, model=None, timings: dict | No
     map_M = int(np.argmax(posterior_M))
     map_boundaries = chain_dp.backtrack_best(back, T, map_M)
     timings["dp_s"] = time.perf_counter() - t0
-    return BinningResult(T=T, max_boundaries=M_max, max_segment_len=Lmax, boundary_prob=boundary_prob,
+    pad = M_req - M_max                       # report every requested count; impossible ones have P = 0
+    if pad:
+        posterior_M = np.concatenate([posterior_M, np.zeros(pad)])
+        log_evidence_M = np.concatenate([log_evidence_M, np.full(pad, -np.inf)])
+    return BinningResult(T=T, max_boundaries=M_req, max_segment_len=Lmax, boundary_prob=boundary_prob,
                          posterior_M=posterior_M, log_evidence_M=log_evidence_M, log_evidence=log_evidence,
                          map_M=map_M, map_boundaries=[int(b) for b in map_boundaries], model=model, table=S,
                          alpha=alpha, backward=R, log_weight=log_weight, timings=timings)
