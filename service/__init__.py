@@ -1,1 +1,12 @@
-"""placeholder"""
+"""actseg.service: the math engine (observation models, hazards, online and offline segmentation) and the daemon.
+
+    from actseg.service import GaussWishartPoly, OnlineSegmenter
+    seg = OnlineSegmenter(GaussWishartPoly(dims=8, order=3), hazard=1/120, lag=30, max_hypotheses=256)
+    u = seg.update(frame)      # u.lag_probs[d] = P(frame u.frame - d starts a segment | frames so far)
+"""
+from .hazards import ConstantHazard, Hazard
+from .models import BernoulliBeta, GaussWishartPoly, ObservationModel, model_from_dict
+from .online import BoundaryUpdate, OnlineSegmenter
+
+__all__ = ["GaussWishartPoly", "BernoulliBeta", "ObservationModel", "model_from_dict", "OnlineSegmenter",
+           "BoundaryUpdate", "Hazard", "ConstantHazard"]

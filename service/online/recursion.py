@@ -1,0 +1,139 @@
+"""Compiled kernels of the run-length filter that do not depend on the observation model.
+
+Hypothesis j (slot j, 0 <= j < n) says "the running segment started runlen[j] frames ago"; logw[j] is its
+normalised log posterior probability. Slot n is the new hypothesis "frame t starts a segment".
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _logsumexp(a, n):
+    m = -math.inf
+    for j in range(n):
+        if a[j] > m:
+            m = a[j]
+    if m == -math.inf:
+        return m
+    acc = 0.0
+    for j in range(n):
+        acc += math.exp(a[j] - m)
+    return m + math.log(acc)
+
+
+@njit(cache=True)
+def reweight(logw, runlen, n, logpred, log_h, log_1mh):
+    """One filtering step over the run length (Fearnhead & Liu 2007; Adams & MacKay 2007), in log space.
+
+    Before: logw[:n] = log P(r_{t-1} = runlen | x_0..x_{t-1}); logpred[:n+1] = log p(x_t | hypothesis), with
+    logpred[n] the predictive under the prior (a segment starting at t). After: logw[:n+1] = log
+    P(r_t | x_0..x_t), runlen advanced, slot n holding run length 0. Returns log p(x_t | x_0..x_{t-1}).
+    """
+    last = log_h.shape[0] - 1
+    m = -math.inf
+    for j in range(n):
+        r = runlen[j] if runlen[j] < last else last
+        term = logw[j] + log_h[r]
+        if term > m:
+            m = term
+    acc = 0.0
+    for j in range(n):
+        r = runlen[j] if runlen[j] < last else last
+        acc += math.exp(logw[j] + log_h[r] - m)
+    log_change = m + math.log(acc) if n > 0 else 0.0  # frame 0 starts a segment with certainty
+    for j in range(n):
+        r = runlen[j] if runlen[j] < last else last
+        logw[j] += log_1mh[r] + logpred[j]
+        runlen[j] += 1
+    logw[n] = log_change + logpred[n]
+    runlen[n] = 0
+    log_z = _logsumexp(logw, n + 1)
+    for j in range(n + 1):
+        logw[j] -= log_z
+    return log_z
+
+
+@njit(cache=True)
+def prune(logw, runlen, n, max_keep, log_threshold, moves):
+    """Bound the hypotheses: drop those below ``log_threshold`` (never the most probable), then the least
+    probable until at most ``max_keep`` remain; keep slots compact by moving the last slot into each hole.
+
+    Writes (src, dst) slot moves for the model's statistics into ``moves`` and returns
+    (new n, number of moves, probability mass dropped). The survivors are renormalised.
+    """
+    n_moves = 0
+    dropped = 0.0
+    best = 0
+    for j in range(n):
+        if logw[j] > logw[best]:
+            best = j
+    j = 0
+    while j < n:
+        drop = False
+        if logw[j] < log_threshold and j != best:
+            drop = True
+        if drop:
+            dropped += math.exp(logw[j])
+            last = n - 1
+            if j != last:
+                logw[j] = logw[last]
+                runlen[j] = runlen[last]
+                moves[n_moves, 0] = last
+                moves[n_moves, 1] = j
+                n_moves += 1
+                if best == last:
+                    best = j
+            n -= 1
+        else:
+            j += 1
+    while n > max_keep:
+        worst = 0
+        for k in range(n):
+            if logw[k] < logw[worst]:
+                worst = k
+        dropped += math.exp(logw[worst])
+        last = n - 1
+        if worst != last:
+            logw[worst] = logw[last]
+            runlen[worst] = runlen[last]
+            moves[n_moves, 0] = last
+            moves[n_moves, 1] = worst
+            n_moves += 1
+        n -= 1
+    if dropped > 0.0:
+        log_z = _logsumexp(logw, n)
+        for k in range(n):
+            logw[k] -= log_z
+    return n, n_moves, dropped
+
+
+@njit(cache=True)
+def lag_step(logw, runlen, n, t, ring, out):
+    """Bounded-lag boundary probabilities q_t(d) = P(frame t-d starts a segment | x_0..x_t), d = 0..D.
+
+    For a constant hazard, given a boundary at c the past before c is independent of the data from c on, so
+      q_t(d) = P(r_t = d) + sum_{r<d} P(r_t = r) q_{t-r-1}(d-r-1),
+    with q_s(d) = 0 for d > s. ``ring`` (D x (D+1)) keeps q of the last D frames (row s mod D). O(D^2) a frame.
+    """
+    D = out.shape[0] - 1
+    pr = np.zeros(D + 1)
+    for j in range(n):
+        r = runlen[j]
+        if r <= D:
+            pr[r] += math.exp(logw[j])
+    top = D if D < t else t
+    for d in range(D + 1):
+        out[d] = 0.0
+    for d in range(top + 1):
+        acc = pr[d]
+        for r in range(d):
+            acc += pr[r] * ring[(t - r - 1) % D, d - r - 1]
+        out[d] = acc
+    if D > 0:
+        row = t % D
+        for d in range(D + 1):
+            ring[row, d] = out[d]
