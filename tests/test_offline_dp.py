@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
+from actseg.service.hazards import Hazard
 from actseg.service.offline import fit_renewal_table, fit_table
 from offline_bruteforce import (binning_prior, boundary_marginals, enumerate_posterior, evidence_by_count,
                                 renewal_prior, segment_marginals, table_seg_loglik)
@@ -145,3 +146,43 @@ def test_large_counts_do_not_underflow():
     assert res.posterior_M.sum() == pytest.approx(1.0, abs=1e-12)
     # the boundary density integrates to the posterior mean count
     assert res.boundary_prob.sum() == pytest.approx(res.expected_boundaries, rel=1e-9)
+
+
+class RisingHazard(Hazard):
+    """A length-dependent hazard H[r] = min(0.9, 0.05 + 0.1 r) (segments get likelier to end as they age)."""
+    name = "rising"
+
+    def hazard(self, run_length):
+        return np.minimum(0.9, 0.05 + 0.1 * np.asarray(run_length, dtype=float))
+
+    @property
+    def table_size(self):
+        return 9
+
+    def _settings(self):
+        return {}
+
+
+@pytest.mark.parametrize("T,Lmax", [(9, 9), (11, 5)])
+def test_renewal_with_a_length_dependent_hazard_matches_enumeration(T, Lmax):
+    hz = RisingHazard()
+
+    def log_prior(b):                       # walk the gaps: H[r] with r + 1 frames in the running segment
+        lp, r, bset = 0.0, 0, set(b)
+        for s in range(1, T):
+            h = float(hz.hazard(r))
+            if s in bset:
+                lp, r = lp + np.log(h), 0
+            else:
+                lp, r = lp + np.log1p(-h), r + 1
+        return lp
+
+    rng = np.random.default_rng(T)
+    S = random_table(rng, T, Lmax)
+    segs, logpost, Z = enumerate_posterior(T, table_seg_loglik(S), log_prior)
+    res = fit_renewal_table(S, hz)
+    assert res.log_evidence == pytest.approx(Z, abs=1e-9)
+    np.testing.assert_allclose(res.boundary_prob, boundary_marginals(T, segs, logpost), atol=1e-9, rtol=0)
+    assert tuple(res.map_boundaries) == segs[int(np.argmax(logpost))]
+    np.testing.assert_allclose(np.exp(res.segment_logpost()), segment_marginals(T, Lmax, segs, logpost),
+                               atol=1e-9, rtol=0)

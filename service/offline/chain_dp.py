@@ -26,6 +26,213 @@ NEG_INF = -np.inf
 # --------------------------------------------------------------------------------------------------------------
 # Bayesian binning (the paper's prior: a fixed number of boundaries, placements equally likely)
 # --------------------------------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def binning_forward(S, max_boundaries):
+    """Forward sum-product and max-product over (end, number of boundaries).
+
+    Returns ``alpha, best, back`` of shape ``(T + 1, max_boundaries + 1)``:
+    ``alpha[t, m]`` = log sum over segmentations of frames ``0 .. t-1`` with exactly ``m`` boundaries of the
+    product of segment likelihoods; ``best[t, m]`` the same with max instead of sum; ``back[t, m]`` the length
+    of the last segment of that best segmentation (0 where none exists).
+    """
+    T, Lmax = S.shape
+    K = max_boundaries + 1
+    alpha = np.full((T + 1, K), NEG_INF)
+    best = np.full((T + 1, K), NEG_INF)
+    back = np.zeros((T + 1, K), np.int32)
+    mx = np.empty(K)
+    acc = np.empty(K)
+    for t in range(1, T + 1):
+        if t <= Lmax:                      # m = 0: one segment 0 .. t-1
+            alpha[t, 0] = S[0, t - 1]
+            best[t, 0] = S[0, t - 1]
+            back[t, 0] = t
+        mtop = min(K - 1, t - 1)           # t frames carry at most t-1 boundaries
+        if mtop < 1:
+            continue
+        jmax = min(Lmax, t - 1)            # last segment t-j .. t-1 leaves a non-empty prefix
+        for m in range(1, mtop + 1):
+            mx[m] = NEG_INF
+        # pass 1: max over the band (for the shift) and the max-product recursion
+        for j in range(1, jmax + 1):
+            s = S[t - j, j - 1]
+            if s == NEG_INF:
+                continue
+            a_row = alpha[t - j]
+            b_row = best[t - j]
+            for m in range(1, mtop + 1):
+                v = a_row[m - 1] + s
+                if v > mx[m]:
+                    mx[m] = v
+                w = b_row[m - 1] + s
+                if w > best[t, m]:
+                    best[t, m] = w
+                    back[t, m] = j
+        # pass 2: accumulate exp shifted by the max
+        for m in range(1, mtop + 1):
+            acc[m] = 0.0
+            if mx[m] == NEG_INF:
+                mx[m] = 0.0                # all terms -inf: acc stays 0 and log(0) = -inf below
+        for j in range(1, jmax + 1):
+            s = S[t - j, j - 1]
+            if s == NEG_INF:
+                continue
+            a_row = alpha[t - j]
+            for m in range(1, mtop + 1):
+                acc[m] += np.exp(a_row[m - 1] + s - mx[m])
+        for m in range(1, mtop + 1):
+            alpha[t, m] = mx[m] + np.log(acc[m]) if acc[m] > 0.0 else NEG_INF
+    return alpha, best, back
+
+
+@njit(cache=True)
+def binning_backward(S, log_weight):
+    """Backward sum-product with the prior weight of the total boundary count folded in.
+
+    ``log_weight[M]`` = log P(M) P({b} | M) for one placement of M boundaries (for the paper's prior
+    ``-log(M_max + 1) - log C(T-1, M)``), M = 0 .. M_max. Returns ``R`` of shape ``(T + 1, M_max + 2)``:
+    for a segment starting at frame ``t`` that is the ``n``-th boundary (n = 0 for t = 0),
+    ``R[t, n]`` = log sum over segmentations of frames ``t .. T-1`` (k further boundaries) of the product of
+    their segment likelihoods times ``weight[n + k]``. ``R[0, 0]`` is log P(D).
+    """
+    T, Lmax = S.shape
+    K = log_weight.shape[0]
+    R = np.full((T + 1, K + 1), NEG_INF)   # column K: more boundaries than allowed
+    mx = np.empty(K)
+    acc = np.empty(K)
+    for t in range(T - 1, -1, -1):
+        nlo = 0 if t == 0 else 1
+        ntop = min(K - 1, t)               # boundaries at frames 1..t number at most t
+        if t == 0:
+            ntop = 0
+        jmax = min(Lmax, T - t)
+        for n in range(nlo, ntop + 1):
+            mx[n] = NEG_INF
+        for j in range(1, jmax + 1):
+            s = S[t, j - 1]
+            if s == NEG_INF:
+                continue
+            if t + j == T:                 # last segment: the count is complete
+                for n in range(nlo, ntop + 1):
+                    v = s + log_weight[n]
+                    if v > mx[n]:
+                        mx[n] = v
+            else:
+                r_row = R[t + j]
+                for n in range(nlo, ntop + 1):
+                    v = s + r_row[n + 1]
+                    if v > mx[n]:
+                        mx[n] = v
+        for n in range(nlo, ntop + 1):
+            acc[n] = 0.0
+            if mx[n] == NEG_INF:
+                mx[n] = 0.0
+        for j in range(1, jmax + 1):
+            s = S[t, j - 1]
+            if s == NEG_INF:
+                continue
+            if t + j == T:
+                for n in range(nlo, ntop + 1):
+                    acc[n] += np.exp(s + log_weight[n] - mx[n])
+            else:
+                r_row = R[t + j]
+                for n in range(nlo, ntop + 1):
+                    acc[n] += np.exp(s + r_row[n + 1] - mx[n])
+        for n in range(nlo, ntop + 1):
+            R[t, n] = mx[n] + np.log(acc[n]) if acc[n] > 0.0 else NEG_INF
+    return R
+
+
+@njit(cache=True)
+def binning_segment_logpost(S, alpha, R, log_weight, log_evidence):
+    """``out[c, j]`` = log P(frames c .. c+j form one segment | D) under Bayesian binning (``-inf`` if never)."""
+    T, Lmax = S.shape
+    K = log_weight.shape[0]
+    out = np.full((T, Lmax), NEG_INF)
+    for c in range(T):
+        jmax = min(Lmax, T - c)
+        for j in range(1, jmax + 1):
+            s = S[c, j - 1]
+            if s == NEG_INF:
+                continue
+            end = c + j
+            if c == 0:                     # first segment: 0 boundaries before it
+                out[c, j - 1] = s + (log_weight[0] if end == T else R[end, 1]) - log_evidence
+                continue
+            # the segment starting at c is the n-th boundary: n-1 boundaries in 0..c-1
+            ntop = min(K - 1, c)
+            mx = NEG_INF
+            for n in range(1, ntop + 1):
+                v = alpha[c, n - 1] + (log_weight[n] if end == T else R[end, n + 1])
+                if v > mx:
+                    mx = v
+            if mx == NEG_INF:
+                continue
+            acc = 0.0
+            for n in range(1, ntop + 1):
+                acc += np.exp(alpha[c, n - 1] + (log_weight[n] if end == T else R[end, n + 1]) - mx)
+            out[c, j - 1] = s + mx + np.log(acc) - log_evidence
+    return out
+
+
+@njit(cache=True)
+def binning_sample(S, alpha, counts, uniforms):
+    """Exact posterior samples given the boundary count of each sample.
+
+    ``counts[i]`` is the number of boundaries of sample ``i`` (drawn from P(M | D) by the caller);
+    ``uniforms[i, k]`` (k < max count) drives the k-th backward step. Backward sampling: the segment ending at
+    ``t`` with ``m`` boundaries before it... starts at ``t - j`` with probability
+    ``exp(alpha[t-j, m-1] + S[t-j, j-1] - alpha[t, m])``. Returns ``(n, max count)`` boundary frames in
+    increasing order, padded with -1.
+    """
+    T, Lmax = S.shape
+    n = counts.shape[0]
+    width = max(1, counts.max()) if n > 0 else 1
+    out = np.full((n, width), -1, np.int64)
+    for i in range(n):
+        t = T
+        m = counts[i]
+        k = 0
+        while m > 0:
+            u = uniforms[i, k]
+            k += 1
+            total = alpha[t, m]
+            jmax = min(Lmax, t - 1)
+            cum = 0.0
+            chosen = 0
+            for j in range(1, jmax + 1):
+                s = S[t - j, j - 1]
+                if s == NEG_INF:
+                    continue
+                v = alpha[t - j, m - 1]
+                if v == NEG_INF:
+                    continue
+                chosen = j                 # the last feasible j absorbs rounding
+                cum += np.exp(v + s - total)
+                if cum > u:
+                    break
+            t -= chosen
+            m -= 1
+            out[i, m] = t
+    return out
+
+
+def backtrack_best(back, T, m):
+    """Boundaries of the max-product segmentation of frames 0..T-1 with ``m`` boundaries (from ``back``)."""
+    bounds = []
+    t = T
+    while m > 0:
+        j = int(back[t, m])
+        if j <= 0:
+            raise ValueError("no feasible segmentation with that many boundaries")
+        t -= j
+        bounds.append(t)
+        m -= 1
+    return bounds[::-1]
+
+
+# --------------------------------------------------------------------------------------------------------------
 # Renewal prior (segments end after each frame with a hazard depending on the segment's length so far)
 # --------------------------------------------------------------------------------------------------------------
 # The prior enters as two tables indexed by segment length j = 1..Lmax (index 0 unused):

@@ -1,8 +1,9 @@
-"""Exact offline smoothing under the renewal prior with a constant hazard (Fearnhead 2006 forward-backward).
+"""Exact offline smoothing under the renewal prior (Fearnhead 2006 forward-backward).
 
 The prior is the online engine's: frame 0 starts a segment and after every frame the next one starts a new
-segment with probability ``hazard`` -- i.e. each of the T-1 gaps is independently a boundary with probability h,
-P({b}) = h^M (1-h)^(T-1-M). Forward ``F[t] = log P(x_0..x_{t-1}, boundary at t)``, backward
+segment with probability H[r] (r + 1 = frames in the running segment; ``actseg.service.hazards``). For a constant
+hazard h each of the T-1 gaps is independently a boundary with probability h, P({b}) = h^M (1-h)^(T-1-M).
+Unlike the online engine's bounded-lag output, the smoother works for any hazard, not just a constant one. Forward ``F[t] = log P(x_0..x_{t-1}, boundary at t)``, backward
 ``Bk[t] = log P(x_t..x_{T-1} | boundary at t)``, so P(boundary at b | D) = exp(F[b] + Bk[b] - log P(D)),
 in O(T * Lmax) segment likelihoods. With ``max_segment_len`` the results are conditioned on "no segment longer
 than max_segment_len" (log_evidence is then log P(D, no long segment)).
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from actseg.service.hazards import Hazard, as_hazard
 from actseg.service.offline import chain_dp
 from actseg.service.offline.table import build_table
 from actseg.service.offline.trajectory import predictive_trajectory_from_segments
@@ -22,7 +24,7 @@ from actseg.service.offline.trajectory import predictive_trajectory_from_segment
 @dataclass
 class RenewalResult:
     T: int
-    hazard: float
+    hazard: Hazard
     max_segment_len: int
     boundary_prob: np.ndarray          # (T,) P(boundary at b | D); [0] == 0
     log_evidence: float                # log P(D)
@@ -31,6 +33,8 @@ class RenewalResult:
     table: np.ndarray = field(repr=False, default=None)
     forward: np.ndarray = field(repr=False, default=None)    # F, (T+1,)
     backward: np.ndarray = field(repr=False, default=None)   # Bk, (T+1,)
+    log_end: np.ndarray = field(repr=False, default=None)    # prior tables by segment length (see chain_dp)
+    log_surv: np.ndarray = field(repr=False, default=None)
     timings: dict = field(default_factory=dict)
 
     @property
@@ -41,20 +45,19 @@ class RenewalResult:
         """``(T, Lmax)``: log P(frames c..c+j are exactly one segment | D)."""
         S = self.table
         T, Lmax = S.shape
-        log_h, log_1mh = _log_hazards(self.hazard)
         j = np.arange(1, Lmax + 1)[None, :]
         end = np.arange(T)[:, None] + j
-        after = np.where(end < T, log_h + self.backward[np.minimum(end, T)], 0.0)
-        out = self.forward[:T, None] + S + (j - 1) * log_1mh + after - self.log_evidence
-        out[end > T] = -np.inf
+        after = np.where(end < T, self.log_end[j] + self.backward[np.minimum(end, T)], self.log_surv[j])
+        with np.errstate(invalid="ignore"):
+            out = self.forward[:T, None] + S + after - self.log_evidence
+        out[(end > T) | np.isnan(out)] = -np.inf
         return out
 
     def sample(self, n: int, rng: np.random.Generator | None = None) -> list[np.ndarray]:
         """``n`` exact, independent posterior samples of whole segmentations (increasing boundary frames)."""
         rng = np.random.default_rng() if rng is None else rng
-        log_h, log_1mh = _log_hazards(self.hazard)
         seed = int(rng.integers(0, 2**31 - 1))
-        flat, offsets = chain_dp.renewal_sample(self.table, self.forward, log_h, log_1mh, seed, int(n))
+        flat, offsets = chain_dp.renewal_sample(self.table, self.forward, self.log_end, self.log_surv, seed, int(n))
         return [flat[offsets[i]:offsets[i + 1]].copy() for i in range(n)]
 
     def predictive_trajectory(self, X: np.ndarray) -> np.ndarray:
@@ -62,22 +65,34 @@ class RenewalResult:
         return predictive_trajectory_from_segments(self.model, X, self.segment_logpost())
 
 
-def _log_hazards(h: float) -> tuple[float, float]:
-    log_h = np.log(h) if h > 0 else -np.inf
-    log_1mh = np.log1p(-h) if h < 1 else -np.inf
-    return float(log_h), float(log_1mh)
+def length_prior_tables(hazard: Hazard, max_len: int) -> tuple[np.ndarray, np.ndarray]:
+    """``log_end, log_surv`` of shape (max_len + 1,), indexed by segment length (see ``chain_dp``)."""
+    H = np.asarray(hazard.hazard(np.arange(max_len)), dtype=float)
+    if np.any((H < 0) | (H > 1)) or not np.all(np.isfinite(H)):
+        raise ValueError("hazard values must lie in [0, 1]")
+    with np.errstate(divide="ignore"):
+        log_stay = np.log1p(-H)
+        log_h = np.log(H)
+    log_surv = np.zeros(max_len + 1)
+    log_surv[2:] = np.cumsum(log_stay[:-1])        # no boundary after frames 1..j-1 of the segment
+    log_end = np.full(max_len + 1, -np.inf)
+    log_end[1:] = log_surv[1:] + log_h
+    log_surv[0] = -np.inf
+    return log_end, log_surv
 
 
 class RenewalSmoother:
-    """``RenewalSmoother(model, hazard=h, max_segment_len=None).fit(X) -> RenewalResult``."""
+    """``RenewalSmoother(model, hazard=h, max_segment_len=None).fit(X) -> RenewalResult``.
 
-    def __init__(self, model, hazard: float = 1 / 120, max_segment_len: int | None = None):
-        if not 0.0 < hazard < 1.0:
-            raise ValueError("hazard must be in (0, 1)")
+    ``hazard``: a number (constant hazard per frame, as ``OnlineSegmenter``) or an ``actseg.service.Hazard``.
+    """
+
+    def __init__(self, model, hazard: float | Hazard = 1 / 120, max_segment_len: int | None = None):
+        hazard = as_hazard(hazard)
         if max_segment_len is not None and max_segment_len < 1:
             raise ValueError("max_segment_len must be >= 1 frame")
         self.model = model
-        self.hazard = float(hazard)
+        self.hazard = hazard
         self.max_segment_len = None if max_segment_len is None else int(max_segment_len)
 
     def fit(self, X: np.ndarray, table: np.ndarray | None = None) -> RenewalResult:
@@ -94,15 +109,17 @@ class RenewalSmoother:
         return fit_renewal_table(S, self.hazard, model=self.model, timings=timings)
 
 
-def fit_renewal_table(S: np.ndarray, hazard: float, model=None, timings: dict | None = None) -> RenewalResult:
+def fit_renewal_table(S: np.ndarray, hazard: float | Hazard, model=None,
+                      timings: dict | None = None) -> RenewalResult:
     """Renewal-prior smoothing on a segment log-likelihood table ``S`` (T, Lmax)."""
     S = np.ascontiguousarray(S, dtype=float)
     T, Lmax = S.shape
+    hazard = as_hazard(hazard)
     timings = dict(timings or {})
     t0 = time.perf_counter()
-    log_h, log_1mh = _log_hazards(hazard)
-    F, G, back = chain_dp.renewal_forward(S, log_h, log_1mh)
-    Bk = chain_dp.renewal_backward(S, log_h, log_1mh)
+    log_end, log_surv = length_prior_tables(hazard, Lmax)
+    F, G, back = chain_dp.renewal_forward(S, log_end, log_surv)
+    Bk = chain_dp.renewal_backward(S, log_end, log_surv)
     log_evidence = float(F[T])
     if not np.isfinite(log_evidence):
         raise ValueError("no segmentation is feasible: raise max_segment_len")
@@ -110,6 +127,6 @@ def fit_renewal_table(S: np.ndarray, hazard: float, model=None, timings: dict | 
     boundary_prob[1:] = np.exp(F[1:T] + Bk[1:T] - log_evidence)
     map_boundaries = chain_dp.backtrack_renewal(back, T)
     timings["dp_s"] = time.perf_counter() - t0
-    return RenewalResult(T=T, hazard=float(hazard), max_segment_len=Lmax, boundary_prob=boundary_prob,
+    return RenewalResult(T=T, hazard=hazard, max_segment_len=Lmax, boundary_prob=boundary_prob,
                          log_evidence=log_evidence, map_boundaries=[int(b) for b in map_boundaries], model=model,
-                         table=S, forward=F, backward=Bk, timings=timings)
+                         table=S, forward=F, backward=Bk, log_end=log_end, log_surv=log_surv, timings=timings)
