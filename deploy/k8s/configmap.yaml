@@ -29,8 +29,8 @@ data:
     state_dir = "/var/lib/actseg"
 
     # Archive every stream's incoming frames (with the source's counters and timestamps) as session files that
-    # `actseg replay` plays back. Empty: no recording.
-    record_dir = ""
+    # `actseg replay` plays back. Left out: no recording.
+    # record_dir = "/var/lib/actseg/recordings"
 
     # A stream is checkpointed when either bound is reached, whichever comes first (600 frames = 5 s at 120 Hz).
     # Frames after the last checkpoint are the ones a rig keeps and re-sends after a daemon restart.
@@ -45,22 +45,22 @@ data:
     order = 3                          # degree of the polynomial mean of each segment
     noise_sd = 0.05                    # observation noise standard deviation, radians
     coef_var = 160.0                   # prior variance of the polynomial coefficients
-    # nu = 31                          # Wishart degrees of freedom; left out = the model's default for the dims
+    # nu = 32                          # Wishart degrees of freedom; left out = the model's default (32 for 30 dims)
     hazard = 0.008333333333333333      # prior probability that a frame starts a segment: 1/120, one per second
     lag = 30                           # published boundary probabilities look back 30 frames (0.25 s at 120 Hz)
     max_hypotheses = 256               # run-length hypotheses kept per stream (pruned by weight)
 
     # --- Limits -----------------------------------------------------------------------------------------------
     # Anything beyond these is answered with an error, counted in the metrics, and never reaches the engine.
+    # They can only tighten the wire protocol's own limits (protocol/limits.py: e.g. at most 512 dims, 4096 frames
+    # per batch, lag 1024, 4 MiB per message; stream ids and channel names are fixed at 64 characters there).
     [limits]
     max_streams = 256                  # concurrently open streams
     max_dims = 512                     # values per frame (L)
-    max_batch_frames = 256             # frames in one frames message
-    max_message_bytes = 2097152        # whole ZeroMQ message (also set as ZMQ_MAXMSGSIZE on the ingest socket)
-    max_stream_id_length = 128         # characters
-    max_channel_name_length = 64       # characters
-    max_lag = 1200                     # largest lag a rig may ask for (10 s at 120 Hz)
-    max_hypotheses = 4096              # largest max_hypotheses a rig may ask for
+    max_batch_frames = 4096            # frames in one frames message
+    max_message_bytes = 4194304        # whole ZeroMQ message (also set as ZMQ_MAXMSGSIZE on the ingest socket)
+    max_lag = 1024                     # largest lag a rig may ask for (8.5 s at 120 Hz)
+    max_hypotheses = 4096              # largest max_hypotheses a rig may ask for (memory and CPU per stream)
     publish_hwm = 10000                # PUB send high-water mark: a slow subscriber loses messages, not ingest
     stream_idle_timeout = 60.0         # seconds without frames or heartbeats before a stream is closed
 
