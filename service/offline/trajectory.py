@@ -5,9 +5,9 @@ Regrouping by start c: frame c+i gets sum_{j >= i} P(c, j) * fit_{c,j}(i), so pe
 cumulative sum over lengths of probability-weighted fits, O(T * Lmax * L * S^2) in total.
 
 The per-segment fit is the model's posterior mean:
-- GaussWishartPoly: x ~ N(a tau, P^-1), prior mean A = 0, so E[x at relative time t] = A_hat tau(t) with
-  A_hat B_hat = sum x tau^T, B_hat = B + sum tau tau^T (independent of the Wishart part; missing frames add
-  nothing but keep their time).
+- GaussWishartPoly: x ~ N(a tau, P^-1), a ~ N(A, B^-1 (x) P^-1), so E[x at relative time t] = A_hat tau(t)
+  with B_hat A_hat^T = B A^T + sum tau x^T, B_hat = B + sum tau tau^T (the model's own A = prior_mean and
+  B = coef_prec; independent of the Wishart part; missing frames add nothing but keep their time).
 - BernoulliBeta: one event probability per segment shared by all L observer trials, so
   E[x] = (gamma + K) / (gamma + delta + N) with K events in N trials pooled over frames and channels.
 """
@@ -22,21 +22,22 @@ def predictive_trajectory_from_segments(model, X: np.ndarray, seg_logpost: np.nd
     if X.ndim == 1:
         X = X[:, None]
     P = np.exp(seg_logpost)
-    if hasattr(model, "coef_var") and hasattr(model, "order"):
-        return _polynomial_trajectory(X, P, order=int(model.order), dt=float(model.dt),
-                                      coef_var=float(model.coef_var))
+    if hasattr(model, "coef_prec") and hasattr(model, "prior_mean"):
+        return _polynomial_trajectory(X, P, dt=float(model.dt), coef_prec=np.asarray(model.coef_prec, float),
+                                      prior_mean=np.asarray(model.prior_mean, float))
     if hasattr(model, "gamma") and hasattr(model, "delta"):
         return _beta_trajectory(X, P, gamma=float(model.gamma), delta=float(model.delta))
     raise TypeError(f"no posterior-mean fit known for {type(model).__name__}")
 
 
-def _polynomial_trajectory(X, P, order, dt, coef_var):
+def _polynomial_trajectory(X, P, dt, coef_prec, prior_mean):
     T, L = X.shape
     Lmax = P.shape[1]
-    S = order + 1
+    S = coef_prec.shape[0]
     tau = (np.arange(Lmax)[:, None] * dt) ** np.arange(S)[None, :]          # (Lmax, S)
     outer = tau[:, :, None] * tau[:, None, :]                                  # (Lmax, S, S)
-    prior = np.eye(S) / coef_var
+    prior = coef_prec
+    Y0 = (coef_prec @ prior_mean.T).T                                          # B A^T, transposed: (L, S)
     observed = ~np.isnan(X).any(axis=1)
     Xz = np.where(observed[:, None], X, 0.0)
     shared_inv = None
@@ -49,7 +50,7 @@ def _polynomial_trajectory(X, P, order, dt, coef_var):
         if not np.any(p > 0.0):
             continue
         xs = Xz[c:c + n]                                                        # (n, L)
-        G = np.cumsum(xs[:, :, None] * tau[:n, None, :], axis=0)              # sum x tau^T: (n, L, S)
+        G = Y0 + np.cumsum(xs[:, :, None] * tau[:n, None, :], axis=0)         # (B A^T + sum tau x^T)^T
         if shared_inv is not None:
             Binv = shared_inv[:n]
         else:
