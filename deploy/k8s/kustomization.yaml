@@ -5,3 +5,8 @@ resources:
   - configmap.yaml
   - service.yaml
   - statefulset.yaml
+# The StatefulSet names the image actseg:0.1.0; to pull it from your registry instead:
+# images:
+#   - name: actseg
+#     newName: REGISTRY/actseg
+#     newTag: 0.1.0
