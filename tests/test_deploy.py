@@ -638,11 +638,12 @@ def _wait_for_notify(sock: socket.socket, message: str, deadline: float, proc) -
     raise AssertionError(f"no {message} from the daemon (got {seen}, exit code {proc.poll()})")
 
 
-@pytest.mark.timeout(240)
-def test_daemon_with_the_example_config_notifies_ready_serves_metrics_and_stops_on_sigterm(tmp_path,
-                                                                                          example_config):
-    if not _serve_available():
-        pytest.skip("`actseg serve` is not available yet")
+def check_daemon_contract(command: list[str], tmp_path: Path, drain_timeout: float) -> None:
+    """Start `command ... serve` the way systemd does and check READY=1, /metrics, WATCHDOG=1, SIGTERM -> exit 0.
+
+    `command` is what runs the actseg CLI (e.g. [python, -m, actseg.client.cli]); the rest of the argument list
+    uses the example config with free loopback ports and a temporary state directory.
+    """
     ingest, publish, control, metrics = _free_ports(4)
     notify_path = tmp_path / "notify.sock"
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -650,29 +651,37 @@ def test_daemon_with_the_example_config_notifies_ready_serves_metrics_and_stops_
     env = dict(os.environ, NOTIFY_SOCKET=str(notify_path), WATCHDOG_USEC="2000000",
                NUMBA_CACHE_DIR=str(tmp_path / "numba"), OMP_NUM_THREADS="1")
     env.pop("WATCHDOG_PID", None)
-    argv = [sys.executable, "-m", "actseg.client.cli", "serve", "--config", str(EXAMPLE_CONFIG),
+    argv = [*command, "serve", "--config", str(EXAMPLE_CONFIG),
             "--state-dir", str(tmp_path / "state"), "--ingest", f"tcp://127.0.0.1:{ingest}",
             "--publish", f"tcp://127.0.0.1:{publish}", "--control", f"tcp://127.0.0.1:{control}",
             "--metrics-port", str(metrics)]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        seen = _wait_for_notify(notify, "READY=1", time.monotonic() + 180, proc)
+        _wait_for_notify(notify, "READY=1", time.monotonic() + 180, proc)
         # The health check of the image and the probes of the StatefulSet, against the live daemon.
         from urllib.request import urlopen
         with urlopen(f"http://127.0.0.1:{metrics}/metrics", timeout=5) as response:
             assert response.status == 200
             assert b"# TYPE" in response.read()
         # With WATCHDOG_USEC set the daemon must keep pinging (systemd kills it after WatchdogSec otherwise).
-        seen += _wait_for_notify(notify, "WATCHDOG=1", time.monotonic() + 5, proc)
+        _wait_for_notify(notify, "WATCHDOG=1", time.monotonic() + 5, proc)
         proc.send_signal(signal.SIGTERM)
-        seen += _wait_for_notify(notify, "STOPPING=1", time.monotonic() + 10, proc)
-        budget = example_config["shutdown"]["drain_timeout"] + 10
-        assert proc.wait(timeout=budget) == 0
+        _wait_for_notify(notify, "STOPPING=1", time.monotonic() + 10, proc)
+        assert proc.wait(timeout=drain_timeout + 10) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
-        stdout, stderr = proc.communicate(timeout=10)
+        _stdout, stderr = proc.communicate(timeout=10)
         notify.close()
     # Logs are JSON lines on stderr (journald and container runtimes collect them there).
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert lines and all(isinstance(json.loads(line), dict) for line in lines), stderr[-2000:]
+
+
+@pytest.mark.timeout(240)
+def test_daemon_with_the_example_config_notifies_ready_serves_metrics_and_stops_on_sigterm(tmp_path,
+                                                                                          example_config):
+    if not _serve_available():
+        pytest.skip("`actseg serve` is not available yet")
+    check_daemon_contract([sys.executable, "-m", "actseg.client.cli"], tmp_path,
+                          example_config["shutdown"]["drain_timeout"])
