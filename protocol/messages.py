@@ -1,0 +1,394 @@
+"""The messages of protocol v1, one dataclass each, with the schema (field kinds, in canonical order).
+
+Directions (SPEC.md section per direction):
+  INGEST   rig -> daemon        (DEALER -> ROUTER):  open, frames, close, heartbeat
+  REPLY    daemon -> rig        (ROUTER -> DEALER):  opened, error, ack
+  PUBLISH  daemon -> subscriber (PUB -> SUB, first frame = topic = stream id): stream_opened, update, boundary,
+                                stream_closed, daemon_heartbeat (topic "$daemon")
+  CONTROL  client -> daemon     (REQ/DEALER -> ROUTER): status, list_streams, snapshot
+  CONTROL_REPLY daemon -> client: status_reply, streams_reply, snapshot_reply, error
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from actseg.protocol import limits
+from actseg.protocol.errors import ErrorCode, ProtocolError
+from actseg.protocol.fields import (CHANNEL, COUNTER, DIMS, LAG, NAME, SEQ, STREAM_ID, TEXT, Array, Bool, Field,
+                                    Float, FloatOrArray, Int, Optional, Record, RecordList, Str, StrList)
+
+# --- model settings shared by `open` and `stream_opened` -------------------------------------------------------
+# Defaults are the engine's documented defaults; a rig that sends only {stream, dims, dt} gets them.
+DEFAULT_ORDER = 3
+DEFAULT_NOISE_SD = 0.05
+DEFAULT_COEF_VAR = 160.0
+DEFAULT_HAZARD = 1.0 / 120.0
+DEFAULT_LAG = 30
+DEFAULT_MAX_HYPOTHESES = 256
+
+_FRAME_ROWS = Array(dtypes=("<f8", "<f4"), ndims=(2,), max_cols=limits.MAX_DIMS, nan=True, inf=False)
+_TIMESTAMPS = Array(dtypes=("<f8",), ndims=(1,))
+_NOISE_SD = FloatOrArray(scalar=Float(0.0, lo_open=True),
+                         array=Array(dtypes=("<f8",), ndims=(1,), max_rows=limits.MAX_DIMS))
+
+SETTINGS_FIELDS = (
+    Field("dims", DIMS),
+    Field("dt", Float(limits.MIN_DT, limits.MAX_DT)),
+    Field("channels", StrList(item=CHANNEL, max_items=limits.MAX_DIMS), False, []),
+    Field("order", Int(0, limits.MAX_ORDER), False, DEFAULT_ORDER),
+    Field("noise_sd", _NOISE_SD, False, DEFAULT_NOISE_SD),
+    Field("coef_var", Float(0.0, lo_open=True), False, DEFAULT_COEF_VAR),
+    Field("nu", Optional(inner=Float(0.0, lo_open=True)), False, None),
+    Field("hazard", Float(0.0, 1.0, lo_open=True, hi_open=True), False, DEFAULT_HAZARD),
+    Field("lag", LAG, False, DEFAULT_LAG),
+    Field("max_hypotheses", Optional(inner=Int(1, limits.MAX_HYPOTHESES)), False, DEFAULT_MAX_HYPOTHESES),
+    Field("all_lags", Bool(), False, False),
+    Field("first_counter", COUNTER, False, 0),
+    # Reserved for later (named presets / segmentation granularity); defined now so the schema need not change.
+    Field("profile", Optional(inner=NAME), False, None),
+    Field("granularity", Optional(inner=NAME), False, None),
+)
+SETTINGS_NAMES = tuple(f.name for f in SETTINGS_FIELDS)
+
+
+def _check_settings(m) -> None:
+    if m.channels and len(m.channels) != m.dims:
+        raise ProtocolError(ErrorCode.BAD_ARRAY, f"{len(m.channels)} channel names for dims={m.dims}")
+    if len(set(m.channels)) != len(m.channels):
+        raise ProtocolError(ErrorCode.OUT_OF_RANGE, "channel names must be unique")
+    if isinstance(m.noise_sd, np.ndarray) and m.noise_sd.shape != (m.dims,):
+        raise ProtocolError(ErrorCode.BAD_ARRAY, f"noise_sd has {m.noise_sd.shape[0]} values for dims={m.dims}")
+    if m.nu is not None and not m.nu > m.dims - 1:
+        raise ProtocolError(ErrorCode.OUT_OF_RANGE, f"nu={m.nu} must exceed dims-1={m.dims - 1}")
+
+
+class Message:
+    """Base of all messages. Subclasses declare TYPE, FIELDS (canonical order) and matching dataclass fields."""
+    TYPE: ClassVar[str]
+    FIELDS: ClassVar[tuple]
+
+    def validate(self) -> None:
+        """Cross-field checks, run after every field passed its own check (decode) and before encode."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in self.FIELDS}
+
+
+# ------------------------------------------------------------------------------------------------- ingest
+@dataclass(slots=True, eq=False)
+class Open(Message):
+    TYPE: ClassVar[str] = "open"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID),) + SETTINGS_FIELDS
+    stream: str
+    dims: int
+    dt: float
+    channels: list = field(default_factory=list)
+    order: int = DEFAULT_ORDER
+    noise_sd: Any = DEFAULT_NOISE_SD
+    coef_var: float = DEFAULT_COEF_VAR
+    nu: float | None = None
+    hazard: float = DEFAULT_HAZARD
+    lag: int = DEFAULT_LAG
+    max_hypotheses: int | None = DEFAULT_MAX_HYPOTHESES
+    all_lags: bool = False
+    first_counter: int = 0
+    profile: str | None = None
+    granularity: str | None = None
+
+    def validate(self):
+        _check_settings(self)
+
+    def settings(self) -> dict[str, Any]:
+        return {n: getattr(self, n) for n in SETTINGS_NAMES}
+
+
+@dataclass(slots=True, eq=False)
+class Frames(Message):
+    """A batch of n consecutive frames: counters counter..counter+n-1, one timestamp per frame, x is n x dims."""
+    TYPE: ClassVar[str] = "frames"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("counter", COUNTER),
+                               Field("ts", _TIMESTAMPS), Field("x", _FRAME_ROWS))
+    stream: str
+    counter: int
+    ts: np.ndarray
+    x: np.ndarray
+
+    def validate(self):
+        if self.ts.shape[0] != self.x.shape[0]:
+            raise ProtocolError(ErrorCode.BAD_ARRAY, f"{self.ts.shape[0]} timestamps for {self.x.shape[0]} frames")
+        if self.counter + self.x.shape[0] - 1 > limits.MAX_COUNTER:
+            raise ProtocolError(ErrorCode.OUT_OF_RANGE, "frame counter overflows int64")
+
+
+@dataclass(slots=True, eq=False)
+class Close(Message):
+    TYPE: ClassVar[str] = "close"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID),)
+    stream: str
+
+
+@dataclass(slots=True, eq=False)
+class Heartbeat(Message):
+    """Liveness from a rig; with a stream it also asks for an `ack` of that stream."""
+    TYPE: ClassVar[str] = "heartbeat"
+    FIELDS: ClassVar[tuple] = (Field("stream", Optional(inner=STREAM_ID), False, None),
+                               Field("t", Float(), False, 0.0))
+    stream: str | None = None
+    t: float = 0.0
+
+
+# -------------------------------------------------------------------------------------------------- reply
+@dataclass(slots=True, eq=False)
+class Opened(Message):
+    """Answer to `open`: `next_counter` is the first counter the daemon still needs (resume point)."""
+    TYPE: ClassVar[str] = "opened"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("resumed", Bool()), Field("next_counter", COUNTER),
+                               Field("seq", SEQ), Field("durable", Bool()))
+    stream: str
+    resumed: bool
+    next_counter: int
+    seq: int
+    durable: bool
+
+
+@dataclass(slots=True, eq=False)
+class ErrorMessage(Message):
+    """Something the peer sent was refused. `ref_type`/`stream`/`counter` say which message (nil when unknown)."""
+    TYPE: ClassVar[str] = "error"
+    FIELDS: ClassVar[tuple] = (Field("code", Int(0, 999)), Field("message", TEXT),
+                               Field("ref_type", Optional(inner=NAME), False, None),
+                               Field("stream", Optional(inner=STREAM_ID), False, None),
+                               Field("counter", Optional(inner=COUNTER), False, None))
+    code: int
+    message: str
+    ref_type: str | None = None
+    stream: str | None = None
+    counter: int | None = None
+
+    def to_exception(self) -> ProtocolError:
+        err = ProtocolError(self.code, self.message)
+        err.ref_type, err.stream, err.counter = self.ref_type, self.stream, self.counter
+        return err
+
+
+@dataclass(slots=True, eq=False)
+class Ack(Message):
+    """Every frame with counter <= `counter` is processed (durable=False) or covered by a checkpoint (True)."""
+    TYPE: ClassVar[str] = "ack"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("counter", COUNTER), Field("durable", Bool()))
+    stream: str
+    counter: int
+    durable: bool
+
+
+# ------------------------------------------------------------------------------------------------ publish
+@dataclass(slots=True, eq=False)
+class StreamOpened(Message):
+    TYPE: ClassVar[str] = "stream_opened"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ)) + SETTINGS_FIELDS
+    stream: str
+    seq: int
+    dims: int
+    dt: float
+    channels: list = field(default_factory=list)
+    order: int = DEFAULT_ORDER
+    noise_sd: Any = DEFAULT_NOISE_SD
+    coef_var: float = DEFAULT_COEF_VAR
+    nu: float | None = None
+    hazard: float = DEFAULT_HAZARD
+    lag: int = DEFAULT_LAG
+    max_hypotheses: int | None = DEFAULT_MAX_HYPOTHESES
+    all_lags: bool = False
+    first_counter: int = 0
+    profile: str | None = None
+    granularity: str | None = None
+
+    def validate(self):
+        _check_settings(self)
+
+
+_UPDATE_P = Array(dtypes=("<f8",), ndims=(1, 2), max_cols=limits.MAX_LAG + 1, nan=True)
+
+
+@dataclass(slots=True, eq=False)
+class Update(Message):
+    """Boundary probabilities for n consecutive frames t = frame..frame+n-1.
+
+    p has shape (n,) holding q_t(lag) = P(frame t-lag starts a segment | x_0..x_t), or (n, lag+1) holding
+    q_t(0..lag) when the stream was opened with all_lags. ts echoes the source timestamps (NaN for frames the
+    daemon filled in as missing).
+    """
+    TYPE: ClassVar[str] = "update"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("frame", COUNTER),
+                               Field("lag", LAG), Field("p", _UPDATE_P),
+                               Field("ts", Array(dtypes=("<f8",), ndims=(1,), nan=True)))
+    stream: str
+    seq: int
+    frame: int
+    lag: int
+    p: np.ndarray
+    ts: np.ndarray
+
+    def validate(self):
+        n = self.p.shape[0]
+        if self.ts.shape[0] != n:
+            raise ProtocolError(ErrorCode.BAD_ARRAY, f"{self.ts.shape[0]} timestamps for {n} updates")
+        if self.p.ndim == 2 and self.p.shape[1] != self.lag + 1:
+            raise ProtocolError(ErrorCode.BAD_ARRAY, f"all-lags p has {self.p.shape[1]} columns for lag={self.lag}")
+
+
+EVENT_ID = Str(max_len=96, pattern=re.compile(r"[A-Za-z0-9_.\-]{1,64}:[0-9]{1,19}"))
+
+
+@dataclass(slots=True, eq=False)
+class Boundary(Message):
+    """A boundary event: frame `frame` (at `time` = frame*dt seconds) starts a segment with probability p.
+
+    `id` is "<stream>:<frame>", stable across re-sends and revisions; a later message with the same id and a
+    higher `revision` replaces an earlier one.
+    """
+    TYPE: ClassVar[str] = "boundary"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("id", EVENT_ID),
+                               Field("frame", COUNTER), Field("time", Float(0.0)), Field("p", Float(0.0, 1.0)),
+                               Field("revision", Int(0, 2**31 - 1)))
+    stream: str
+    seq: int
+    id: str
+    frame: int
+    time: float
+    p: float
+    revision: int = 0
+
+
+@dataclass(slots=True, eq=False)
+class StreamClosed(Message):
+    TYPE: ClassVar[str] = "stream_closed"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("frames", COUNTER),
+                               Field("reason", NAME))
+    stream: str
+    seq: int
+    frames: int
+    reason: str
+
+
+@dataclass(slots=True, eq=False)
+class DaemonHeartbeat(Message):
+    """Published on topic "$daemon" every heartbeat interval: subscribers learn the daemon (and their
+    subscription) is alive."""
+    TYPE: ClassVar[str] = "daemon_heartbeat"
+    FIELDS: ClassVar[tuple] = (Field("t", Float()), Field("uptime", Float(0.0)),
+                               Field("streams", Int(0, limits.MAX_STREAMS_IN_LIST)))
+    t: float
+    uptime: float
+    streams: int
+
+
+# ------------------------------------------------------------------------------------------------ control
+@dataclass(slots=True, eq=False)
+class StatusRequest(Message):
+    TYPE: ClassVar[str] = "status"
+    FIELDS: ClassVar[tuple] = ()
+
+
+@dataclass(slots=True, eq=False)
+class ListStreamsRequest(Message):
+    TYPE: ClassVar[str] = "list_streams"
+    FIELDS: ClassVar[tuple] = ()
+
+
+@dataclass(slots=True, eq=False)
+class SnapshotRequest(Message):
+    TYPE: ClassVar[str] = "snapshot"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID),)
+    stream: str
+
+
+@dataclass(slots=True, eq=False)
+class StatusReply(Message):
+    TYPE: ClassVar[str] = "status_reply"
+    FIELDS: ClassVar[tuple] = (Field("version", Str(max_len=limits.MAX_DAEMON_TEXT, printable=True)),
+                               Field("uptime", Float(0.0)), Field("streams", Int(0, limits.MAX_STREAMS_IN_LIST)),
+                               Field("frames_in", COUNTER), Field("errors", COUNTER), Field("durable", Bool()))
+    version: str
+    uptime: float
+    streams: int
+    frames_in: int
+    errors: int
+    durable: bool
+
+
+STREAM_SUMMARY = Record(fields=(Field("stream", STREAM_ID), Field("dims", DIMS), Field("lag", LAG),
+                                Field("frames", COUNTER), Field("seq", SEQ), Field("next_counter", COUNTER)))
+
+
+@dataclass(slots=True, eq=False)
+class StreamsReply(Message):
+    TYPE: ClassVar[str] = "streams_reply"
+    FIELDS: ClassVar[tuple] = (Field("streams", RecordList(record=STREAM_SUMMARY,
+                                                           max_items=limits.MAX_STREAMS_IN_LIST)),)
+    streams: list
+
+
+EVENT_RECORD = Record(fields=(Field("id", EVENT_ID), Field("seq", SEQ), Field("frame", COUNTER),
+                              Field("time", Float(0.0)), Field("p", Float(0.0, 1.0)),
+                              Field("revision", Int(0, 2**31 - 1))))
+
+
+@dataclass(slots=True, eq=False)
+class SnapshotReply(Message):
+    """The state of a stream as of sequence number `seq` (Clone pattern): apply published messages with a
+    higher seq on top. `q` holds q_t(0..lag) for the last processed frame t = `frame` (nil before any frame);
+    `events` the most recent boundary events (oldest first)."""
+    TYPE: ClassVar[str] = "snapshot_reply"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("dims", DIMS),
+                               Field("dt", Float(limits.MIN_DT, limits.MAX_DT)), Field("lag", LAG),
+                               Field("frame", Optional(inner=COUNTER), False, None),
+                               Field("q", Optional(inner=Array(dtypes=("<f8",), ndims=(1,),
+                                                               max_rows=limits.MAX_LAG + 1, nan=True)), False, None),
+                               Field("events", RecordList(record=EVENT_RECORD), False, []),
+                               Field("next_counter", COUNTER, False, 0))
+    stream: str
+    seq: int
+    dims: int
+    dt: float
+    lag: int
+    frame: int | None = None
+    q: np.ndarray | None = None
+    events: list = field(default_factory=list)
+    next_counter: int = 0
+
+    def validate(self):
+        if (self.q is None) != (self.frame is None):
+            raise ProtocolError(ErrorCode.BAD_ARRAY, "q and frame are both set or both nil")
+        if self.q is not None and self.q.shape[0] != self.lag + 1:
+            raise ProtocolError(ErrorCode.BAD_ARRAY, f"q has {self.q.shape[0]} values for lag={self.lag}")
+
+
+# --------------------------------------------------------------------------------------------- registries
+def _registry(*classes) -> dict[str, type[Message]]:
+    return {c.TYPE: c for c in classes}
+
+
+INGEST = _registry(Open, Frames, Close, Heartbeat)
+REPLY = _registry(Opened, ErrorMessage, Ack)
+PUBLISH = _registry(StreamOpened, Update, Boundary, StreamClosed, DaemonHeartbeat)
+CONTROL = _registry(StatusRequest, ListStreamsRequest, SnapshotRequest)
+CONTROL_REPLY = _registry(StatusReply, StreamsReply, SnapshotReply, ErrorMessage)
+ALL = {**INGEST, **REPLY, **PUBLISH, **CONTROL, **CONTROL_REPLY}
+
+DAEMON_TOPIC = b"$daemon"   # PUB topic of daemon_heartbeat; '$' cannot appear in a stream id
+
+
+def _check_schema_matches_dataclass() -> None:
+    # The canonical field order is FIELDS; keep the dataclass in the same order so positional use is safe.
+    for cls in ALL.values():
+        names = tuple(f.name for f in dataclasses.fields(cls))
+        assert names == tuple(f.name for f in cls.FIELDS), (cls.TYPE, names)
+
+
+_check_schema_matches_dataclass()
