@@ -8,6 +8,8 @@ Samples the file marks invalid (negative residual) are NaN. The rate is POINT:RA
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from actseg.client.readers.recording import RawMotion, RecordingError
@@ -50,7 +52,9 @@ def _unique(labels: list[str]) -> list[str]:
 def read_c3d(path) -> RawMotion:
     c3d = _import_c3d()
     try:
-        with open(path, "rb") as handle:
+        with open(path, "rb") as handle, warnings.catch_warnings():
+            # the library warns about ordinary things (e.g. 'No analog data found in file.')
+            warnings.simplefilter("ignore", UserWarning)
             reader = c3d.Reader(handle)
             labels = [l.strip() for l in reader.point_labels][: reader.point_used]
             rate = float(reader.point_rate)
