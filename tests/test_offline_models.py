@@ -28,7 +28,14 @@ def piecewise_poly(rng, T, L, starts, dt, noise=0.05):
 
 
 def model_seg_loglik(model, X):
-    return lambda c, e: model.segment_loglik(X[c:e + 1])
+    """The closed form on frames c..e, memoised (2^(T-1) segmentations share T(T+1)/2 segments)."""
+    memo = {}
+
+    def f(c, e):
+        if (c, e) not in memo:
+            memo[c, e] = model.segment_loglik(X[c:e + 1])
+        return memo[c, e]
+    return f
 
 
 def gw(L=2, order=2, dt=0.05):

@@ -1,0 +1,213 @@
+"""`actseg segment INPUT --json OUT`: exact offline segmentation of a recorded session.
+
+Two methods over the same observation models as the online engine:
+  binning  (default) Endres et al. (2011)'s Bayesian binning: M boundaries uniform on 0..M_max, placements
+           equally likely; gives P(M | D), the boundary density, the MAP segmentation for the MAP M.
+  renewal  the online engine's constant-hazard prior, smoothed forward-backward (what the online filter's
+           boundary probabilities converge to as the lag grows).
+A maximum segment length (--max-segment-s, default 2 s) bands the computation to O(M_max * T * Lmax): a 40 s
+recording at 120 Hz with 8 channels takes a few seconds.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+DEFAULT_MAX_SEGMENT_S = 2.0
+DEFAULT_MAX_BOUNDARIES = 100
+
+
+def _finite_or_none(values):
+    return [float(v) if math.isfinite(v) else None for v in np.asarray(values, dtype=float)]
+
+
+def _build_model(args, dims: int, dt: float):
+    from actseg.service import BernoulliBeta, GaussWishartPoly
+
+    if args.model == "bernoulli-beta":
+        return BernoulliBeta(dims=dims, gamma=args.gamma, delta=args.delta)
+    return GaussWishartPoly(dims=dims, order=args.order, dt=dt, coef_var=args.coef_var, nu=args.nu,
+                            noise_sd=args.noise_sd)
+
+
+def _progress(quiet: bool):
+    """A rich spinner with the current stage and elapsed time on stderr (nothing when --quiet)."""
+    from contextlib import nullcontext
+
+    if quiet:
+        return nullcontext(None)
+    from rich.console import Console
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    return Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                    console=Console(stderr=True), transient=True)
+
+
+class _Stages:
+    """Names the stage being worked on in the progress display."""
+
+    def __init__(self, progress):
+        self.progress = progress
+        self.task = None
+
+    def __call__(self, text: str) -> None:
+        if self.progress is None:
+            return
+        if self.task is None:
+            self.task = self.progress.add_task(text, total=None)
+        else:
+            self.progress.update(self.task, description=text)
+
+
+def segment_recording(X: np.ndarray, dt: float, model, method: str, *, max_segment_len: int,
+                      max_boundaries: int | None, hazard: float, samples: int = 0, trajectory: bool = False,
+                      seed: int = 0, stage=lambda text: None) -> dict:
+    """Run one method and return the JSON-able result (see the module docstring of the command)."""
+    from actseg.service.offline import BayesianBinning, RenewalSmoother
+    from actseg.service.offline.table import build_table
+
+    T = X.shape[0]
+    Lmax = min(int(max_segment_len), T)
+    stage(f"segment likelihoods: {T} starts x {Lmax} lengths")
+    t0 = time.perf_counter()
+    S = build_table(model, X, Lmax)
+    t_table = time.perf_counter() - t0
+    out: dict = {"T": int(T), "dt": float(dt), "method": method}
+    if method == "binning":
+        min_needed = max(0, math.ceil(T / Lmax) - 1)       # fewer boundaries leave a segment longer than Lmax
+        M = max(DEFAULT_MAX_BOUNDARIES, 2 * min_needed) if max_boundaries is None else int(max_boundaries)
+        if M < min_needed:
+            raise ValueError(f"{T * dt:.1f} s with segments of at most {Lmax * dt:.2f} s needs at least "
+                             f"{min_needed} boundaries; raise --max-boundaries (now {M}) or --max-segment-s")
+        stage(f"Bayesian binning: M_max={M}, sum-product over {T} frames")
+        res = BayesianBinning(model, max_boundaries=M, max_segment_len=Lmax).fit(X, table=S)
+        out.update(posterior_M=res.posterior_M.tolist(), log_evidence_M=_finite_or_none(res.log_evidence_M),
+                   map_M=res.map_M, max_boundaries=M)
+    elif method == "renewal":
+        stage(f"renewal smoother: hazard={hazard:.4g}, forward-backward over {T} frames")
+        res = RenewalSmoother(model, hazard=hazard, max_segment_len=Lmax).fit(X, table=S)
+        out.update(hazard=float(hazard))
+    else:
+        raise ValueError(f"unknown method {method!r}")
+    out.update(
+        boundary_prob=res.boundary_prob.tolist(),
+        map_boundaries=list(res.map_boundaries),
+        map_boundary_times=[b * dt for b in res.map_boundaries],
+        log_evidence=float(res.log_evidence),
+        expected_boundaries=float(res.boundary_prob.sum()),
+        max_segment_len=int(Lmax),
+        model=model.to_dict(),
+    )
+    if samples:
+        stage(f"{samples} exact posterior samples")
+        out["samples"] = [s.tolist() for s in res.sample(int(samples), np.random.default_rng(seed))]
+        out["sample_seed"] = int(seed)
+    if trajectory:
+        stage("posterior predictive trajectory")
+        out["trajectory"] = res.predictive_trajectory(X).tolist()
+    out["timings"] = {"table_s": t_table, "dp_s": float(res.timings.get("dp_s", float("nan")))}
+    return out
+
+
+def _summary(out: dict, source: str, channels, elapsed: float) -> str:
+    T, dt = out["T"], out["dt"]
+    lines = [f"{source}: {T} frames, {T * dt:.2f} s at {1 / dt:.6g} Hz, {len(channels)} channels"]
+    if out["method"] == "binning":
+        pm = np.asarray(out["posterior_M"])
+        lines.append(f"  Bayesian binning (M_max={out['max_boundaries']}): MAP M = {out['map_M']} "
+                     f"(P = {pm[out['map_M']]:.3f}), E[M | D] = {np.dot(np.arange(pm.size), pm):.2f}")
+    else:
+        lines.append(f"  renewal smoother (hazard {out['hazard']:.4g}/frame): "
+                     f"E[#boundaries | D] = {out['expected_boundaries']:.2f}")
+    lines.append(f"  log evidence {out['log_evidence']:.2f}")
+    times = out["map_boundary_times"]
+    shown = ", ".join(f"{t:.2f}" for t in times[:40]) + (" ..." if len(times) > 40 else "")
+    lines.append(f"  MAP boundaries ({len(times)}) [s]: {shown if times else '(none)'}")
+    tm = out["timings"]
+    lines.append(f"  time: {elapsed:.2f} s (segment table {tm['table_s']:.2f} s, DP {tm['dp_s']:.2f} s)")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from actseg.client.readers import load_recording
+
+    try:
+        rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf)
+    except (ValueError, OSError) as e:
+        print(f"actseg segment: {e}", file=sys.stderr)
+        return 1
+    X, dt = rec.X, rec.dt
+    if X.shape[0] < 1 or X.shape[1] < 1:
+        print(f"actseg segment: {args.input}: no frames or no channels", file=sys.stderr)
+        return 1
+    max_seg_frames = max(1, int(round(args.max_segment_s / dt)))
+    t0 = time.perf_counter()
+    try:
+        model = _build_model(args, X.shape[1], dt)
+        with _progress(args.quiet) as progress:
+            out = segment_recording(X, dt, model, args.method, max_segment_len=max_seg_frames,
+                                    max_boundaries=args.max_boundaries, hazard=args.hazard, samples=args.samples,
+                                    trajectory=args.trajectory, seed=args.seed, stage=_Stages(progress))
+    except ValueError as e:
+        print(f"actseg segment: {e}", file=sys.stderr)
+        return 1
+    elapsed = time.perf_counter() - t0
+    out.update(source=rec.source, channels=list(rec.channels), max_segment_s=float(args.max_segment_s),
+               elapsed_s=elapsed)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, allow_nan=False)
+    if not args.quiet:
+        print(_summary(out, rec.source, rec.channels, elapsed))
+        if args.json:
+            print(f"  wrote {args.json}")
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "segment", help="exact offline segmentation of a recording (Bayesian binning or renewal smoother)",
+        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+    p.add_argument("input", metavar="INPUT", help="capture file (.npz with X and dt, .amc, .bvh, .c3d, .csv)")
+    p.add_argument("--method", choices=("binning", "renewal"), default="binning",
+                   help="binning: the paper's prior on the number of boundaries (default); renewal: the online "
+                        "engine's constant-hazard prior")
+    p.add_argument("--json", metavar="OUT", default=None,
+                   help="write T, dt, boundary_prob, map_boundaries, log_evidence, posterior_M (binning), ... here")
+    g = p.add_argument_group("observation model (the parameters of GaussWishartPoly)")
+    g.add_argument("--model", choices=("gauss-wishart", "bernoulli-beta"), default="gauss-wishart",
+                   help="gauss-wishart: polynomial segments of joint angles (default); bernoulli-beta: 0/1 event "
+                        "series such as observers' key presses")
+    g.add_argument("--order", type=int, default=3, help="polynomial order K (default 3)")
+    g.add_argument("--noise-sd", type=float, default=0.05,
+                   help="expected noise s.d. per channel, in data units (radians; default 0.05)")
+    g.add_argument("--coef-var", type=float, default=160.0,
+                   help="prior coefficient variance relative to the noise, B = I/coef_var (default 160)")
+    g.add_argument("--nu", type=float, default=None, help="Wishart degrees of freedom (default L + 2)")
+    g.add_argument("--gamma", type=float, default=1.0, help="bernoulli-beta: Beta prior gamma (default 1)")
+    g.add_argument("--delta", type=float, default=1.0, help="bernoulli-beta: Beta prior delta (default 1)")
+    g = p.add_argument_group("segmentation prior")
+    g.add_argument("--hazard", type=float, default=1 / 120,
+                   help="renewal: P(a segment ends after a frame) (default 1/120: 1 s mean at 120 Hz)")
+    g.add_argument("--max-boundaries", type=int, default=None, metavar="M",
+                   help=f"binning: M_max (default {DEFAULT_MAX_BOUNDARIES}, or twice the fewest boundaries "
+                        "--max-segment-s allows, if more)")
+    g.add_argument("--max-segment-s", type=float, default=DEFAULT_MAX_SEGMENT_S, metavar="X",
+                   help=f"longest possible segment in seconds (default {DEFAULT_MAX_SEGMENT_S:g})")
+    g = p.add_argument_group("input")
+    g.add_argument("--channels", metavar="SPEC", default=None,
+                   help="channel selection: names, globs or presets (shoulders, elbows, arms, hips, knees, legs)")
+    g.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120)")
+    g.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
+    g = p.add_argument_group("extras")
+    g.add_argument("--samples", type=int, default=0, metavar="N",
+                   help="also write N exact posterior samples of whole segmentations (boundary frames)")
+    g.add_argument("--seed", type=int, default=0, help="random seed for --samples (default 0)")
+    g.add_argument("--trajectory", action="store_true",
+                   help="also write the posterior predictive trajectory (T x L, the fitted piecewise model)")
+    g.add_argument("--quiet", action="store_true", help="no progress display and no summary")
+    p.set_defaults(func=run)
