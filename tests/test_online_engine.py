@@ -160,3 +160,19 @@ def test_model_settings_round_trip():
     assert model_from_dict(BernoulliBeta(dims=3, gamma=2.0).to_dict()).gamma == 2.0
     with pytest.raises(ValueError, match="unknown model"):
         model_from_dict({"model": "nope"})
+
+
+def test_compiled_filter_block_equals_generic_path():
+    """The model's compiled whole-frame kernel and the generic Python orchestration agree to the bit."""
+    rng = np.random.default_rng(12)
+    X = synthetic(rng, 500, 4)
+    X[[10, 200, 201]] = np.nan
+    for max_h, thr in [(32, None), (None, None), (64, 1e-8)]:
+        a = OnlineSegmenter(GaussWishartPoly(dims=4), lag=25, max_hypotheses=max_h, prune_threshold=thr,
+                            on_nan="missing")
+        b = OnlineSegmenter(GaussWishartPoly(dims=4), lag=25, max_hypotheses=max_h, prune_threshold=thr,
+                            on_nan="missing")
+        b.use_compiled = False
+        np.testing.assert_array_equal(a.run(X), b.run(X))
+        assert a.log_evidence == pytest.approx(b.log_evidence, rel=1e-13)
+        assert (a.n, a.missing_frames, a.frames_seen) == (b.n, b.missing_frames, b.frames_seen) == (a.n, 3, 500)

@@ -21,3 +21,7 @@ __all__ = ["match_boundaries", "score_point_sets", "MatchResult", "Score", "expe
            "poisson_at_fp", "PoissonLine", "HumanSegmentation", "simulate_keypresses", "KeyPresses",
            "LabelAnnotation", "label_boundary_times", "load_human", "parse_labels", "parse_times_csv",
            "presses_to_events", "read_keypress_json", "read_label_file", "read_times_csv"]
+from .machine import MachineOutput, load_machine
+from .report import evaluate
+
+__all__ += ["MachineOutput", "load_machine", "evaluate"]

@@ -53,19 +53,31 @@ class PosteriorBoundaries:
 
 
 class SampleList:
-    """Boundary-time 'sampler' that cycles through pre-drawn samples (e.g. read from a segment JSON)."""
+    """A finite set of pre-drawn samples (e.g. the ``samples`` of ``actseg segment --samples N``), used in order.
 
-    def __init__(self, samples):
-        self.samples = [as_sorted_times(s) for s in samples]
-        if not self.samples:
+    It never repeats a sample: ``expected_scores`` caps the number of joint samples at ``size``.
+    """
+
+    def __init__(self, samples, dt: float | None = None):
+        """``samples``: arrays of boundary times in seconds, or of frames if ``dt`` is given (frame 0 dropped)."""
+        out = []
+        for s in samples:
+            s = np.asarray(s, dtype=np.float64).ravel()
+            if dt is not None:
+                s = s[s > 0] * float(dt)
+            out.append(as_sorted_times(s))
+        if not out:
             raise ValueError("no samples")
+        self.samples = out
         self._next = 0
 
+    @property
+    def size(self) -> int:
+        return len(self.samples)
+
     def sample_times(self, n: int, rng: np.random.Generator) -> list[np.ndarray]:
-        out = []
-        for _ in range(n):
-            out.append(self.samples[self._next % len(self.samples)])
-            self._next += 1
+        out = self.samples[self._next:self._next + n]
+        self._next += len(out)
         return out
 
 
@@ -105,6 +117,9 @@ def expected_scores(machine, human, duration: float, window: float = 0.25, tol: 
         raise ValueError("duration must be > 0")
     rng = np.random.default_rng(rng)
     reach = float(window) + TIME_TOLERANCE
+    for source in (machine, human):                 # a finite sample list caps the number of joint samples
+        if hasattr(source, "size") and hasattr(source, "sample_times"):
+            max_samples = min(max_samples, int(source.size))
     fixed_m = as_sorted_times(machine) if _is_fixed(machine) else None
     fixed_h = as_sorted_times(human) if _is_fixed(human) else None
     if fixed_m is not None and fixed_h is not None:
@@ -115,6 +130,8 @@ def expected_scores(machine, human, duration: float, window: float = 0.25, tol: 
     converged = False
     while len(fp) < max_samples:
         k = min(batch, max_samples - len(fp))
+        if k <= 0:
+            break
         ms = [fixed_m] * k if fixed_m is not None else machine.sample_times(k, rng)
         hs = [fixed_h] * k if fixed_h is not None else human.sample_times(k, rng)
         for m, h in zip(ms, hs):

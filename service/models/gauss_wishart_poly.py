@@ -39,12 +39,15 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-from scipy.special import multigammaln
+from scipy.special import gammaln, multigammaln
 
+from ..online.recursion import lag_step, prune, reweight
 from .base import ObservationModel, Stats
 from .packed import diag_offset, pack_lower, packed_size
 
 LOG_PI = math.log(math.pi)
+CHUNK = 64                 # hypotheses per cache block in the factor update
+LGAMMA_TABLE_SIZE = 8192   # segments longer than this (68 s at 120 Hz) call lgamma directly
 
 
 class GaussWishartPoly(ObservationModel):
@@ -81,8 +84,12 @@ class GaussWishartPoly(ObservationModel):
         self._W0 = pack_lower(np.linalg.cholesky(Vinv))
         self._logdetW0 = float(np.sum(np.log(np.diag(Vinv))))
         self._B0 = pack_lower(np.linalg.cholesky(self.coef_prec))
-        self._Y0 = self.coef_prec @ self.prior_mean.T  # S x L
+        self._Y0 = np.ascontiguousarray(self.coef_prec @ self.prior_mean.T)  # S x L
         self._logdetB0 = float(np.linalg.slogdet(self.coef_prec)[1])
+        # lgamma((nu+n+1)/2) - lgamma((nu+n-L+1)/2) by observed count n: two lgamma calls per hypothesis per
+        # frame would cost as much as the rest of a small model's update.
+        n_obs = np.arange(LGAMMA_TABLE_SIZE)
+        self._lgamma_table = gammaln((self.nu + n_obs + 1) / 2) - gammaln((self.nu + n_obs - L + 1) / 2)
 
     # ---- statistics -----------------------------------------------------------------------------------
     def new_stats(self, capacity: int) -> Stats:
@@ -103,10 +110,20 @@ class GaussWishartPoly(ObservationModel):
         stats["n"][slot] = 0.0
 
     def step(self, stats: Stats, n: int, frames: np.ndarray, rel: np.ndarray, out: np.ndarray) -> None:
-        per_slot = frames.ndim == 2
-        f2 = frames if per_slot else frames[None, :]
-        gw_step(stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], n, f2, per_slot,
-                rel, self.dt, self.nu, out)
+        args = (stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], n)
+        if frames.ndim == 2:
+            gw_step_per_slot(*args, frames, rel, self.dt, self.nu, self._lgamma_table, out)
+        elif np.isnan(frames[0]):
+            out[:n] = 0.0   # a missing frame: no likelihood term, statistics unchanged
+        else:
+            gw_step_shared(*args, frames, rel, self.dt, self.nu, self._lgamma_table, out)
+
+    def filter_block(self, stats: Stats, X: np.ndarray, f, Q: np.ndarray, totals: np.ndarray) -> tuple[int, int]:
+        """Compiled fast path of OnlineSegmenter for this model (see gw_filter_block); f: the filter arrays."""
+        return gw_filter_block(X, stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], self._W0,
+                               self._logdetW0, self._B0, self._Y0, self.dt, self.nu, self._lgamma_table,
+                               f.logw, f.runlen, f.rel, f.logpred, f.moves, f.ring, f.n, f.t, f.log_h, f.log_1mh,
+                               f.max_keep, f.log_threshold, Q, totals)
 
     # ---- closed form (the reference every recursion is tested against) --------------------------------
     def segment_loglik(self, X: np.ndarray) -> float:
@@ -138,11 +155,16 @@ class GaussWishartPoly(ObservationModel):
                 "noise_sd": float(sd[0]) if np.all(sd == sd[0]) else sd.tolist()}
 
 
-@njit(cache=True)
-def gw_step(W, logdetW, Bc, Y, nobs, n, frames, per_slot, rel, dt, nu, out):
+# error_model="numpy": no Python-style zero-division checks, which would stop LLVM from vectorising the loops
+# over hypotheses. Of fastmath only "contract" (fused multiply-add) is allowed: no reassociation, and NaN
+# tests (missing frames) keep working.
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out):
     """Score and absorb one frame into hypotheses 0..n-1 (see the module docstring for the maths).
 
-    Every loop nest runs over hypotheses innermost (unit stride in the slot axis), so it vectorises.
+    xs[:, h] is slot h's frame, w[h] 1.0 if it is observed, 0.0 if missing (then xs[:, h] must be 0).
+    Every loop nest runs over hypotheses innermost (unit stride in the slot axis) without branches, so it
+    vectorises. A missing frame enters with weight 0: zero prediction error leaves W exactly unchanged.
     """
     S = Y.shape[0]
     L = Y.shape[1]
@@ -156,17 +178,14 @@ def gw_step(W, logdetW, Bc, Y, nobs, n, frames, per_slot, rel, dt, nu, out):
     ck = np.empty(n)
     ck_inv = np.empty(n)
     sk = np.empty(n)
-    observed = np.empty(n, dtype=np.bool_)
 
     for h in range(n):
-        t = rel[h] * dt
-        p = 1.0
-        for s in range(S):
-            tau[s, h] = p
-            g[s, h] = p
-            p *= t
-        row = h if per_slot else 0
-        observed[h] = not math.isnan(frames[row, 0])
+        tau[0, h] = 1.0
+        g[0, h] = 1.0
+    for s in range(1, S):
+        for h in range(n):
+            tau[s, h] = tau[s - 1, h] * (rel[h] * dt)
+            g[s, h] = tau[s, h]
     # g = B_hat^-1 tau: forward solve with the packed factor, then the back solve with its transpose.
     for k in range(S):
         dk = diag_offset(k, S)
@@ -183,61 +202,70 @@ def gw_step(W, logdetW, Bc, Y, nobs, n, frames, per_slot, rel, dt, nu, out):
         for h in range(n):
             g[k, h] /= Bc[dk, h]
     for h in range(n):
-        acc = 1.0
-        for s in range(S):
-            acc += tau[s, h] * g[s, h]
-        c[h] = acc
-    # Prediction error e = x - Y^T g; missing frames get e = 0, which leaves W exactly unchanged.
+        c[h] = 1.0
+    for s in range(S):
+        for h in range(n):
+            c[h] += tau[s, h] * g[s, h]
+    for h in range(n):
+        ck[h] = w[h] / math.sqrt(c[h])
+    # Prediction error e = x - Y^T g (zero for a missing frame), and v = e / sqrt(c).
     for l in range(L):
         for h in range(n):
-            if observed[h]:
-                row = h if per_slot else 0
-                acc = frames[row, l]
-                for s in range(S):
-                    acc -= Y[s, l, h] * g[s, h]
-                e[l, h] = acc
-                v[l, h] = acc / math.sqrt(c[h])
-            else:
-                e[l, h] = 0.0
-                v[l, h] = 0.0
-    # One pass over W's factor: forward solve (old column) for e^T W^-1 e, then the rank-one update of it.
-    for k in range(L):
-        dk = diag_offset(k, L)
-        for h in range(n):
-            lkk = W[dk, h]
-            y = e[k, h] / lkk
-            yk[h] = y
-            quad[h] += y * y
-            vk = v[k, h]
-            r = math.sqrt(lkk * lkk + vk * vk)
-            ck[h] = r / lkk
-            ck_inv[h] = lkk / r
-            sk[h] = vk / lkk
-            W[dk, h] = r
-        for i in range(k + 1, L):
-            idx = dk + i - k
+            e[l, h] = xs[l, h]
+        for s in range(S):
             for h in range(n):
-                lik = W[idx, h]
-                e[i, h] -= lik * yk[h]
-                new = (lik + sk[h] * v[i, h]) * ck_inv[h]
-                W[idx, h] = new
-                v[i, h] = ck[h] * v[i, h] - sk[h] * new
+                e[l, h] -= Y[s, l, h] * g[s, h]
+        for h in range(n):
+            e[l, h] *= w[h]
+            v[l, h] = e[l, h] * ck[h]
+    # One pass over W's factor: forward solve (old column) for e^T W^-1 e, then the rank-one update of it.
+    # Hypotheses go in chunks so that a chunk's e and v rows stay in L1 cache while the factor streams by.
+    for h0 in range(0, n, CHUNK):
+        h1 = min(n, h0 + CHUNK)
+        for k in range(L):
+            dk = diag_offset(k, L)
+            for h in range(h0, h1):
+                lkk = W[dk, h]
+                inv = 1.0 / lkk
+                y = e[k, h] * inv
+                yk[h] = y
+                quad[h] += y * y
+                vk = v[k, h]
+                r = math.sqrt(lkk * lkk + vk * vk)
+                ck[h] = r * inv
+                ck_inv[h] = lkk / r
+                sk[h] = vk * inv
+                W[dk, h] = r
+            for i in range(k + 1, L):
+                idx = dk + i - k
+                for h in range(h0, h1):
+                    lik = W[idx, h]
+                    e[i, h] -= lik * yk[h]
+                    new = (lik + sk[h] * v[i, h]) * ck_inv[h]
+                    W[idx, h] = new
+                    v[i, h] = ck[h] * v[i, h] - sk[h] * new
+    n_table = lgamma_table.shape[0]
     half_l = 0.5 * L
     for h in range(n):
-        if observed[h]:
-            nh = nu + nobs[h]
-            grow = math.log1p(quad[h] / c[h])
-            out[h] = (math.lgamma(0.5 * (nh + 1.0)) - math.lgamma(0.5 * (nh - L + 1.0))
-                      - half_l * (LOG_PI + math.log(c[h])) - 0.5 * logdetW[h] - 0.5 * (nh + 1.0) * grow)
-            logdetW[h] += grow
-            nobs[h] += 1.0
+        k_obs = int(nobs[h])
+        nh = nu + nobs[h]
+        if k_obs < n_table:
+            gam = lgamma_table[k_obs]
         else:
-            out[h] = 0.0
-    # B_hat += tau tau^T (rank-one Cholesky update) and Y += tau x^T, for observed frames only.
-    for h in range(n):
-        if not observed[h]:
-            for s in range(S):
-                tau[s, h] = 0.0
+            gam = math.lgamma(0.5 * (nh + 1.0)) - math.lgamma(0.5 * (nh - L + 1.0))
+        grow = math.log1p(quad[h] / c[h])
+        lp = gam - half_l * (LOG_PI + math.log(c[h])) - 0.5 * logdetW[h] - 0.5 * (nh + 1.0) * grow
+        out[h] = lp * w[h]
+        logdetW[h] += grow   # grow == 0 exactly for a missing frame (quad == 0)
+        nobs[h] += w[h]
+    # B_hat += tau tau^T (rank-one Cholesky update; tau scaled by 0 for a missing frame) and Y += tau x^T.
+    for s in range(S):
+        for l in range(L):
+            for h in range(n):
+                Y[s, l, h] += tau[s, h] * xs[l, h]
+    for s in range(S):
+        for h in range(n):
+            tau[s, h] *= w[h]
     for k in range(S):
         dk = diag_offset(k, S)
         for h in range(n):
@@ -254,13 +282,86 @@ def gw_step(W, logdetW, Bc, Y, nobs, n, frames, per_slot, rel, dt, nu, out):
                 new = (Bc[idx, h] + sk[h] * tau[i, h]) * ck_inv[h]
                 Bc[idx, h] = new
                 tau[i, h] = ck[h] * tau[i, h] - sk[h] * new
-    # (tau was consumed by the update above: rebuild the features from rel)
+
+
+@njit(cache=True)
+def gw_step_shared(W, logdetW, Bc, Y, nobs, n, x, rel, dt, nu, lgamma_table, out):
+    """The online case: the same observed frame x (L,) for slots 0..n-1."""
+    L = x.shape[0]
+    xs = np.empty((L, n))
+    for l in range(L):
+        xl = x[l]
+        for h in range(n):
+            xs[l, h] = xl
+    gw_core(W, logdetW, Bc, Y, nobs, n, xs, np.ones(n), rel, dt, nu, lgamma_table, out)
+
+
+@njit(cache=True)
+def gw_step_per_slot(W, logdetW, Bc, Y, nobs, n, frames, rel, dt, nu, lgamma_table, out):
+    """Segment tables: slot h gets frames[h]; rows with NaN are missing."""
+    L = frames.shape[1]
+    xs = np.zeros((L, n))
+    w = np.zeros(n)
     for h in range(n):
-        if observed[h]:
-            row = h if per_slot else 0
-            t = rel[h] * dt
-            p = 1.0
-            for s in range(S):
-                for l in range(L):
-                    Y[s, l, h] += p * frames[row, l]
-                p *= t
+        if not math.isnan(frames[h, 0]):
+            w[h] = 1.0
+            for l in range(L):
+                xs[l, h] = frames[h, l]
+    gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out)
+
+
+@njit(cache=True)
+def gw_filter_block(X, W, logdetW, Bc, Y, nobs, W0, logdetW0, B0, Y0, dt, nu, lgamma_table,
+                    logw, runlen, rel, logpred, moves, ring, n, t0, log_h, log_1mh, max_keep, log_threshold,
+                    Q, totals):
+    """The whole online filter step for a block of frames, compiled in one piece (no Python per frame).
+
+    Mirrors OnlineSegmenter._advance exactly (the tests hold the two paths to the same numbers). Stops early
+    when the slots are full (unbounded mode) so that Python can grow them; returns (n, frames done).
+    totals[0] += log evidence, totals[1] += pruned mass, totals[2] += missing frames.
+    """
+    capacity = logw.shape[0]
+    T = X.shape[0]
+    for i in range(T):
+        if n + 1 > capacity:
+            return n, i
+        x = X[i]
+        for p in range(W0.shape[0]):
+            W[p, n] = W0[p]
+        logdetW[n] = logdetW0
+        for p in range(B0.shape[0]):
+            Bc[p, n] = B0[p]
+        for s_ in range(Y0.shape[0]):
+            for l in range(Y0.shape[1]):
+                Y[s_, l, n] = Y0[s_, l]
+        nobs[n] = 0.0
+        for j in range(n):
+            rel[j] = runlen[j] + 1
+        rel[n] = 0
+        missing = math.isnan(x[0])
+        if missing:
+            for j in range(n + 1):
+                logpred[j] = 0.0
+        else:
+            gw_step_shared(W, logdetW, Bc, Y, nobs, n + 1, x, rel, dt, nu, lgamma_table, logpred)
+        totals[0] += reweight(logw, runlen, n, logpred, log_h, log_1mh)
+        n += 1
+        if n > max_keep or log_threshold > -math.inf:
+            n, n_moves, dropped = prune(logw, runlen, n, max_keep, log_threshold, moves)
+            for k in range(n_moves):
+                src = moves[k, 0]
+                dst = moves[k, 1]
+                for p in range(W.shape[0]):
+                    W[p, dst] = W[p, src]
+                logdetW[dst] = logdetW[src]
+                for p in range(Bc.shape[0]):
+                    Bc[p, dst] = Bc[p, src]
+                for s_ in range(Y.shape[0]):
+                    for l in range(Y.shape[1]):
+                        Y[s_, l, dst] = Y[s_, l, src]
+                nobs[dst] = nobs[src]
+            totals[1] += dropped
+        lag_step(logw, runlen, n, t0 + i, ring, Q[i])
+        if missing:
+            totals[2] += 1.0
+    return n, T

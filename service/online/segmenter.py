@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..hazards import Hazard, as_hazard
-from ..models import ObservationModel
+from ..models.base import ObservationModel
 from .recursion import lag_step, prune, reweight
 
 
@@ -84,7 +84,8 @@ class OnlineSegmenter:
         self._moves = np.zeros((capacity, 2), dtype=np.int64)
         self._ring = np.zeros((max(self.lag, 1), self.lag + 1))
         self.n = 0                 # active hypotheses, slots 0..n-1
-        self.frames_seen = 0       # t of the next frame
+        self.t = 0                 # index of the next frame
+        self.use_compiled = True   # use the model's compiled filter_block when it has one
         self.log_evidence = 0.0
         self.pruned_mass = 0.0     # total posterior probability dropped by pruning (0 when exact)
         self.missing_frames = 0
@@ -92,14 +93,13 @@ class OnlineSegmenter:
     # ---- one frame ----------------------------------------------------------------------------------------
     def update(self, x) -> BoundaryUpdate:
         x = self._check_frame(x)
-        q = np.empty(self.lag + 1)
-        missing = self._advance(x, q)
-        return BoundaryUpdate(self.frames_seen - 1, q, self.run_length_probs(), self.log_evidence, missing)
+        q = self._absorb(x[None, :])[0]
+        return BoundaryUpdate(self.frames_seen - 1, q, self.run_length_probs(), self.log_evidence,
+                              bool(np.isnan(x[0])))
 
     def update_missing(self) -> BoundaryUpdate:
         """A frame known to be missing (e.g. a frame-counter gap): time advances, no likelihood term."""
-        q = np.empty(self.lag + 1)
-        self._advance(np.full(self.model.dims, np.nan), q)
+        q = self._absorb(np.full((1, self.model.dims), np.nan))[0]
         return BoundaryUpdate(self.frames_seen - 1, q, self.run_length_probs(), self.log_evidence, True)
 
     def run(self, X) -> np.ndarray:
@@ -107,10 +107,27 @@ class OnlineSegmenter:
 
         Exactly the numbers update() gives frame by frame. The whole block is checked before any frame is used.
         """
-        X = self._check_block(X)
+        return self._absorb(self._check_block(X))
+
+    def _absorb(self, X: np.ndarray) -> np.ndarray:
         Q = np.empty((X.shape[0], self.lag + 1))
-        for i in range(X.shape[0]):
-            self._advance(X[i], Q[i])
+        fused = getattr(self.model, "filter_block", None) if self.use_compiled else None
+        if fused is None:
+            for i in range(X.shape[0]):
+                self._advance(X[i], Q[i])
+            return Q
+        done = 0
+        # running sums continue inside the kernel, so that the result does not depend on how frames are blocked
+        totals = np.array([self.log_evidence, self.pruned_mass, 0.0])
+        while done < X.shape[0]:
+            if self.n + 1 > self._logw.shape[0]:
+                self._grow(2 * self._logw.shape[0])
+            self.n, k = fused(self._stats, X[done:], self, Q[done:], totals)
+            self.t += k
+            done += k
+        self.log_evidence = float(totals[0])
+        self.pruned_mass = float(totals[1])
+        self.missing_frames += int(totals[2])
         return Q
 
     def run_length_probs(self) -> np.ndarray:
@@ -121,6 +138,25 @@ class OnlineSegmenter:
         out = np.zeros(int(r.max()) + 1)
         out[r] = np.exp(self._logw[:n])
         return out
+
+    @property
+    def frames_seen(self) -> int:
+        return self.t
+
+    # arrays the compiled filter_block of a model works on
+    logw = property(lambda self: self._logw)
+    runlen = property(lambda self: self._runlen)
+    rel = property(lambda self: self._rel)
+    logpred = property(lambda self: self._logpred)
+    moves = property(lambda self: self._moves)
+    ring = property(lambda self: self._ring)
+    log_h = property(lambda self: self._log_h)
+    log_1mh = property(lambda self: self._log_1mh)
+    log_threshold = property(lambda self: self._log_threshold)
+
+    @property
+    def max_keep(self) -> int:
+        return self.max_hypotheses if self.max_hypotheses is not None else self._logw.shape[0]
 
     # ---- internals ----------------------------------------------------------------------------------------
     def _advance(self, x: np.ndarray, q_out: np.ndarray) -> bool:
@@ -143,8 +179,8 @@ class OnlineSegmenter:
                 model.copy_slot(stats, int(self._moves[k, 0]), int(self._moves[k, 1]))
             self.pruned_mass += dropped
         self.n = n
-        lag_step(self._logw, self._runlen, n, self.frames_seen, self._ring, q_out)
-        self.frames_seen += 1
+        lag_step(self._logw, self._runlen, n, self.t, self._ring, q_out)
+        self.t += 1
         self.missing_frames += missing
         return missing
 
@@ -185,7 +221,7 @@ class OnlineSegmenter:
         """The complete filter state (numpy arrays and numbers); ``from_state`` restores it exactly."""
         n = self.n
         state = {
-            "n": n, "frames_seen": self.frames_seen, "log_evidence": self.log_evidence,
+            "n": n, "frames_seen": self.t, "log_evidence": self.log_evidence,
             "pruned_mass": self.pruned_mass, "missing_frames": self.missing_frames,
             "logw": self._logw[:n].copy(), "runlen": self._runlen[:n].copy(), "ring": self._ring.copy(),
             "lag": self.lag, "max_hypotheses": -1 if self.max_hypotheses is None else self.max_hypotheses,
@@ -206,7 +242,7 @@ class OnlineSegmenter:
         if n + 1 > seg._logw.shape[0]:
             seg._grow(max(2 * n, 64))
         seg.n = n
-        seg.frames_seen = int(state["frames_seen"])
+        seg.t = int(state["frames_seen"])
         seg.log_evidence = float(state["log_evidence"])
         seg.pruned_mass = float(state["pruned_mass"])
         seg.missing_frames = int(state["missing_frames"])
