@@ -227,3 +227,20 @@ def test_frame_number_gap_gives_nan_rows(tmp_path):
     assert np.isnan(rec.X[57:59]).all()
     assert np.isfinite(rec.X[59]).all()
     np.testing.assert_allclose(rec.X[59], load_recording(AMC86).X[57])
+
+
+def test_bones_in_another_order_and_blank_lines(tmp_path):
+    lines = _lines86()
+    # frame 57's rradius and rwrist lines swapped, blank lines added: same values
+    lines[1693], lines[1694] = lines[1694], lines[1693]
+    lines.insert(1000, "")
+    lines.insert(3, "")
+    rec = load_recording(_write(tmp_path, lines))
+    np.testing.assert_array_equal(rec.X, load_recording(AMC86).X)
+
+
+def test_asf_argument_may_be_a_skeleton_key(tmp_path):
+    amc = tmp_path / "trial.amc"
+    shutil.copy(AMC13, amc)
+    rec = load_recording(amc, asf=DATA / "SkeletonJoints.key")
+    assert rec.channels == load_recording(AMC13).channels

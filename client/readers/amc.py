@@ -202,21 +202,22 @@ def _first_frame_layout(lines, start, path, skeleton):
 
 def _fast_parse(body: list[str], layout) -> tuple[np.ndarray, np.ndarray] | None:
     """(frame numbers, values) if every frame block has the first block's layout; None otherwise."""
-    per_frame = 1 + len(layout)
-    if len(body) % per_frame:
-        return None
-    T = len(body) // per_frame
+    # Only tokens matter (blank lines are harmless): frame number, then 'bone values...' per bone, repeated.
+    # Checking every name and frame number at its expected position makes this exact, not a guess.
     tokens = " ".join(body).split()
     width = 1 + sum(1 + len(d) for _, d in layout)
-    if len(tokens) != T * width:
+    if len(tokens) % width:
         return None
-    table = np.array(tokens).reshape(T, width)
+    T = len(tokens) // width
+    # an object array of the str tokens: converting it with astype(float) is ~3x faster than via a unicode array
+    table = np.array(tokens, dtype=object).reshape(T, width)
     name_cols, value_cols, col = [], [], 1
     for _, d in layout:
         name_cols.append(col)
         value_cols.extend(range(col + 1, col + 1 + len(d)))
         col += 1 + len(d)
-    if not np.array_equal(table[:, name_cols], np.broadcast_to(np.array([b for b, _ in layout]), (T, len(layout)))):
+    expected = np.array([b for b, _ in layout], dtype=object)
+    if not (table[:, name_cols] == expected).all():
         return None
     try:
         frames = table[:, 0].astype(np.int64)
@@ -300,7 +301,7 @@ def read_amc(path, asf=None) -> RawMotion:
     layout = _first_frame_layout(lines, start, path, skeleton)
 
     body = lines[start:]
-    parsed = _fast_parse(body, layout) if all(s.strip() for s in body) else None
+    parsed = _fast_parse(body, layout)
     if parsed is None:
         parsed = _slow_parse(lines, start, layout, path, skeleton)
     frames, values = parsed

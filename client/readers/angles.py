@@ -54,33 +54,34 @@ def continuous_rotvec(rotvec: np.ndarray) -> np.ndarray:
     and the next valid frame continues from the last valid one.
     """
     r = np.array(rotvec, dtype=np.float64)
+    shape = r.shape
+    r = r.reshape(shape[0], -1, 3)
+    # Everything that does not depend on the previous frame is computed up front; the loop over frames (which
+    # is inherently sequential) does a handful of small vector operations per frame, all joints at once.
+    theta = np.linalg.norm(r, axis=-1)                        # NaN where the frame is missing
+    valid = np.isfinite(theta)
+    tiny = valid & (theta < 1e-9)                             # identity: the axis is undefined
+    with np.errstate(invalid="ignore", divide="ignore"):
+        axis = r / theta[..., None]
+    theta = np.where(tiny, 0.0, theta)
     out = np.full_like(r, np.nan)
-    prev = None
+    prev = np.zeros(r.shape[1:])                              # zero before any valid frame: k = 0
     for t in range(r.shape[0]):
-        cur = r[t]
-        valid = np.all(np.isfinite(cur), axis=-1)
-        if prev is None:
-            out[t] = cur
-            prev = np.where(valid[..., None], cur, np.nan)
-            continue
-        theta = np.linalg.norm(cur, axis=-1)
-        # Where theta ~ 0 the axis is undefined; the identity's representatives are 2*pi*k along any axis, so
-        # continue along the previous direction.
-        tiny = theta < 1e-9
-        has_prev = np.all(np.isfinite(prev), axis=-1)
-        prev_safe = np.where(has_prev[..., None], prev, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            axis = cur / np.where(tiny, 1.0, theta)[..., None]
-            prev_norm = np.linalg.norm(prev_safe, axis=-1)
-            prev_dir = prev_safe / np.where(prev_norm > 0, prev_norm, 1.0)[..., None]
-        axis = np.where(tiny[..., None], prev_dir, axis)
-        proj = np.einsum("...i,...i->...", prev_safe, axis)
-        k = np.round((proj - theta) / TWO_PI)
-        best = (theta + TWO_PI * k)[..., None] * axis
-        best = np.where(valid[..., None], best, np.nan)
-        out[t] = best
-        prev = np.where(valid[..., None], best, prev)
-    return out
+        ax, th = axis[t], theta[t]
+        if tiny[t].any():
+            # the identity's representatives are 2*pi*k along any axis: continue along the previous direction
+            norm = np.linalg.norm(prev, axis=-1, keepdims=True)
+            prev_dir = np.divide(prev, norm, out=np.zeros_like(prev), where=norm > 0)
+            ax = np.where(tiny[t][:, None], prev_dir, ax)
+        k = np.rint((np.einsum("ij,ij->i", prev, ax) - th) / TWO_PI)
+        best = (th + TWO_PI * k)[:, None] * ax
+        v = valid[t]
+        if v.all():
+            out[t] = prev = best
+        else:
+            out[t][v] = best[v]
+            prev = np.where(v[:, None], best, prev)
+    return out.reshape(shape)
 
 
 def _euler_to_rotvec(angles: np.ndarray, order: str) -> np.ndarray:
