@@ -50,11 +50,13 @@ def test_sample_cap_is_reported():
 
 
 def test_sample_list_and_no_human_boundary():
-    e = expected_scores(SampleList([[1.0], [1.0, 3.0]]), SampleList([[1.1], []]), duration=4.0,
-                        min_samples=4, batch=4, max_samples=4)
-    # pairs: ([1],[1.1]) hit, ([1,3],[]) 2 FP, repeated twice; hit rate only from samples with humans
-    assert e.hit_rate == 1.0 and e.n_no_human == 2
-    assert e.fp_per_s == pytest.approx((0 + 2 + 0 + 2) / 4 / 4.0)
+    # machine samples in frames at 10 Hz (frame 0 is no boundary): [1.0 s], [1.0 s, 3.0 s]
+    machine = SampleList([[0, 10], [10, 30]], dt=0.1)
+    e = expected_scores(machine, SampleList([[1.1], [], [2.0]]), duration=4.0, batch=1)
+    # two joint samples (the shorter list caps): ([1],[1.1]) one hit; ([1,3],[]) 2 FP and no hit rate
+    assert e.n_samples == 2 and not e.converged
+    assert e.hit_rate == 1.0 and e.n_no_human == 1
+    assert e.fp_per_s == pytest.approx((0 + 2) / 2 / 4.0)
 
 
 def _steps(rng, T=150, dt=1 / 30):
