@@ -35,7 +35,8 @@ def _build_model(args, dims: int, dt: float):
 
 
 def _progress(quiet: bool):
-    """A rich spinner with the current stage and elapsed time on stderr (nothing when --quiet)."""
+    """A rich spinner with the current stage and elapsed time on stderr (nothing when --quiet or when stderr is
+    not a terminal, so logs and pipes stay clean)."""
     from contextlib import nullcontext
 
     if quiet:
@@ -43,8 +44,11 @@ def _progress(quiet: bool):
     from rich.console import Console
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
+    console = Console(stderr=True)
+    if not console.is_terminal:
+        return nullcontext(None)
     return Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
-                    console=Console(stderr=True), transient=True)
+                    console=console, transient=True)
 
 
 class _Stages:
