@@ -49,6 +49,20 @@ def timed(fn):
     return out, time.perf_counter() - t0
 
 
+def cli_seconds(X, dt):
+    """The CLI with its default settings, in-process (no interpreter start-up), on an .npz of X."""
+    import tempfile
+
+    from actseg.client.cli import main as cli
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "rec.npz")
+        np.savez(path, X=X, dt=dt)
+        t0 = time.perf_counter()
+        assert cli(["segment", path, "--json", os.path.join(tmp, "out.json"), "--quiet"]) == 0
+        return time.perf_counter() - t0
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--T", type=int, default=4800)
@@ -76,6 +90,7 @@ def main():
     ren, t_ren = timed(lambda: RenewalSmoother(model, hazard=args.hazard, max_segment_len=Lmax).fit(X, table=S))
     _, t_samp = timed(lambda: res.sample(1000, np.random.default_rng(1)))
     _, t_traj = timed(lambda: res.predictive_trajectory(X))
+    t_cli = cli_seconds(X, 1 / args.fps)
 
     print(f"machine: {cpu_name()} x{os.cpu_count()}, {platform.python_implementation()} "
           f"{platform.python_version()}, numpy {np.__version__}")
@@ -87,6 +102,7 @@ def main():
         ("renewal smoother DP (same table)", t_ren),
         ("binning: 1000 exact samples", t_samp),
         ("binning: predictive trajectory", t_traj),
+        ("`actseg segment` with defaults (read, fit, JSON)", t_cli),
     ]
     w = max(len(r[0]) for r in rows)
     print(f"{'step'.ljust(w)}  seconds")
