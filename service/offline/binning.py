@@ -14,6 +14,7 @@ plausible.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,10 +94,8 @@ class BayesianBinning:
         self.max_boundaries = int(max_boundaries)
         self.max_segment_len = None if max_segment_len is None else int(max_segment_len)
 
-    def fit(self, X: np.ndarray, table: np.ndarray | None = None, progress=None) -> BinningResult:
+    def fit(self, X: np.ndarray, table: np.ndarray | None = None) -> BinningResult:
         """Fit to frames ``X`` (T, L). ``table`` may pass a precomputed ``segment_loglik_table`` (same X)."""
-        import time
-
         X = np.asarray(X, dtype=float)
         T = X.shape[0]
         if T < 1:
@@ -113,8 +112,6 @@ class BayesianBinning:
 
 def fit_table(S: np.ndarray, max_boundaries: int, model=None, timings: dict | None = None) -> BinningResult:
     """Bayesian binning on a segment log-likelihood table ``S`` (T, Lmax) (see ``chain_dp``)."""
-    import time
-
     S = np.ascontiguousarray(S, dtype=float)
     T, Lmax = S.shape
     M_req = int(max_boundaries)
