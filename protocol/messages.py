@@ -2,7 +2,7 @@
 
 Directions (SPEC.md section per direction):
   INGEST   rig -> daemon        (DEALER -> ROUTER):  open, frames, close, heartbeat
-  REPLY    daemon -> rig        (ROUTER -> DEALER):  opened, error, ack
+  REPLY    daemon -> rig        (ROUTER -> DEALER):  opened, error, ack, closed
   PUBLISH  daemon -> subscriber (PUB -> SUB, first frame = topic = stream id): stream_opened, update, boundary,
                                 stream_closed, daemon_heartbeat (topic "$daemon")
   CONTROL  client -> daemon     (REQ/DEALER -> ROUTER): status, list_streams, snapshot
@@ -22,15 +22,11 @@ from actseg.protocol.errors import ErrorCode, ProtocolError
 from actseg.protocol.fields import (CHANNEL, COUNTER, DIMS, LAG, NAME, SEQ, STREAM_ID, TEXT, Array, Bool, Field,
                                     Float, FloatOrArray, Int, Optional, Record, RecordList, Str, StrList)
 
-# --- model settings shared by `open` and `stream_opened` -------------------------------------------------------
-# Defaults are the engine's documented defaults; a rig that sends only {stream, dims, dt} gets them.
-DEFAULT_ORDER = 3
-DEFAULT_NOISE_SD = 0.05
-DEFAULT_COEF_VAR = 160.0
-DEFAULT_HAZARD = 1.0 / 120.0
-DEFAULT_LAG = 30
-DEFAULT_MAX_HYPOTHESES = 256
-
+# --- stream settings shared by `open` and `stream_opened` -----------------------------------------------------
+# In `open`, a model setting left nil takes the daemon's default ([model] in its config; built in: order 3,
+# noise_sd 0.05, coef_var 160, nu = the model's own default, hazard 1/120, lag 30, max_hypotheses 256).
+# `stream_opened` carries the values the stream actually uses (nu stays nil when the model's default applies).
+# max_hypotheses = 0 means exact filtering (no pruning).
 _FRAME_ROWS = Array(dtypes=("<f8", "<f4"), ndims=(2,), max_cols=limits.MAX_DIMS, nan=True, inf=False)
 _TIMESTAMPS = Array(dtypes=("<f8",), ndims=(1,))
 _NOISE_SD = FloatOrArray(scalar=Float(0.0, lo_open=True),
@@ -40,13 +36,13 @@ SETTINGS_FIELDS = (
     Field("dims", DIMS),
     Field("dt", Float(limits.MIN_DT, limits.MAX_DT)),
     Field("channels", StrList(item=CHANNEL, max_items=limits.MAX_DIMS), False, []),
-    Field("order", Int(0, limits.MAX_ORDER), False, DEFAULT_ORDER),
-    Field("noise_sd", _NOISE_SD, False, DEFAULT_NOISE_SD),
-    Field("coef_var", Float(0.0, lo_open=True), False, DEFAULT_COEF_VAR),
+    Field("order", Optional(inner=Int(0, limits.MAX_ORDER)), False, None),
+    Field("noise_sd", Optional(inner=_NOISE_SD), False, None),
+    Field("coef_var", Optional(inner=Float(0.0, lo_open=True)), False, None),
     Field("nu", Optional(inner=Float(0.0, lo_open=True)), False, None),
-    Field("hazard", Float(0.0, 1.0, lo_open=True, hi_open=True), False, DEFAULT_HAZARD),
-    Field("lag", LAG, False, DEFAULT_LAG),
-    Field("max_hypotheses", Optional(inner=Int(1, limits.MAX_HYPOTHESES)), False, DEFAULT_MAX_HYPOTHESES),
+    Field("hazard", Optional(inner=Float(0.0, 1.0, lo_open=True, hi_open=True)), False, None),
+    Field("lag", Optional(inner=LAG), False, None),
+    Field("max_hypotheses", Optional(inner=Int(0, limits.MAX_HYPOTHESES)), False, None),
     Field("all_lags", Bool(), False, False),
     Field("first_counter", COUNTER, False, 0),
     # Reserved for later (named presets / segmentation granularity); defined now so the schema need not change.
@@ -88,13 +84,13 @@ class Open(Message):
     dims: int
     dt: float
     channels: list = field(default_factory=list)
-    order: int = DEFAULT_ORDER
-    noise_sd: Any = DEFAULT_NOISE_SD
-    coef_var: float = DEFAULT_COEF_VAR
+    order: int | None = None
+    noise_sd: Any = None
+    coef_var: float | None = None
     nu: float | None = None
-    hazard: float = DEFAULT_HAZARD
-    lag: int = DEFAULT_LAG
-    max_hypotheses: int | None = DEFAULT_MAX_HYPOTHESES
+    hazard: float | None = None
+    lag: int | None = None
+    max_hypotheses: int | None = None
     all_lags: bool = False
     first_counter: int = 0
     profile: str | None = None
@@ -186,6 +182,17 @@ class Ack(Message):
     durable: bool
 
 
+@dataclass(slots=True, eq=False)
+class Closed(Message):
+    """Answer to `close`: the stream is gone; `frames` is how many frames its engine absorbed, `next_counter`
+    the first counter it had not seen."""
+    TYPE: ClassVar[str] = "closed"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("frames", COUNTER), Field("next_counter", COUNTER))
+    stream: str
+    frames: int
+    next_counter: int
+
+
 # ------------------------------------------------------------------------------------------------ publish
 @dataclass(slots=True, eq=False)
 class StreamOpened(Message):
@@ -196,13 +203,13 @@ class StreamOpened(Message):
     dims: int
     dt: float
     channels: list = field(default_factory=list)
-    order: int = DEFAULT_ORDER
-    noise_sd: Any = DEFAULT_NOISE_SD
-    coef_var: float = DEFAULT_COEF_VAR
+    order: int | None = None
+    noise_sd: Any = None
+    coef_var: float | None = None
     nu: float | None = None
-    hazard: float = DEFAULT_HAZARD
-    lag: int = DEFAULT_LAG
-    max_hypotheses: int | None = DEFAULT_MAX_HYPOTHESES
+    hazard: float | None = None
+    lag: int | None = None
+    max_hypotheses: int | None = None
     all_lags: bool = False
     first_counter: int = 0
     profile: str | None = None
@@ -375,7 +382,7 @@ def _registry(*classes) -> dict[str, type[Message]]:
 
 
 INGEST = _registry(Open, Frames, Close, Heartbeat)
-REPLY = _registry(Opened, ErrorMessage, Ack)
+REPLY = _registry(Opened, ErrorMessage, Ack, Closed)
 PUBLISH = _registry(StreamOpened, Update, Boundary, StreamClosed, DaemonHeartbeat)
 CONTROL = _registry(StatusRequest, ListStreamsRequest, SnapshotRequest)
 CONTROL_REPLY = _registry(StatusReply, StreamsReply, SnapshotReply, ErrorMessage)

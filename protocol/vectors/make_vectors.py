@@ -16,7 +16,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from actseg.protocol import (Ack, Boundary, Close, DaemonHeartbeat, ErrorCode, ErrorMessage, Frames, Heartbeat,
+from actseg.protocol import (Ack, Boundary, Close, Closed, DaemonHeartbeat, ErrorCode, ErrorMessage, Frames, Heartbeat,
                              ListStreamsRequest, Open, Opened, SnapshotReply, SnapshotRequest, StatusReply,
                              StatusRequest, StreamClosed, StreamOpened, StreamsReply, Update, encode)
 from actseg.protocol.describe import describe
@@ -30,7 +30,7 @@ def valid_messages():
     yield "open_minimal", Open("rig-1", dims=3, dt=1 / 120)
     yield "open_full", Open("rig-1", dims=3, dt=1 / 120, channels=ch, order=4,
                             noise_sd=np.array([0.05, 0.1, 0.025]), coef_var=100.0, nu=5.5, hazard=0.01,
-                            lag=12, max_hypotheses=None, all_lags=True, first_counter=1000)
+                            lag=12, max_hypotheses=0, all_lags=True, first_counter=1000)
     yield "frames_one", Frames("rig-1", 0, np.array([0.0]), np.array([[0.5, -0.25, 1.0]]))
     yield "frames_batch_f8", Frames("rig-1", 1, np.array([1 / 120, 2 / 120]), ramp)
     yield "frames_batch_f4_missing", Frames("rig-1", 3, np.array([0.025, 0.03333]),
@@ -44,7 +44,9 @@ def valid_messages():
                                        "frames", "rig-1", 17)
     yield "error_undecodable", ErrorMessage(int(ErrorCode.MALFORMED), "not a msgpack message (ValueError)")
     yield "ack", Ack("rig-1", 2, False)
-    yield "stream_opened", StreamOpened("rig-1", 0, dims=3, dt=1 / 120, channels=ch, lag=30)
+    yield "closed", Closed("rig-1", 240, 240)
+    yield "stream_opened", StreamOpened("rig-1", 0, dims=3, dt=1 / 120, channels=ch, order=3, noise_sd=0.05,
+                                        coef_var=160.0, nu=None, hazard=1 / 120, lag=30, max_hypotheses=256)
     yield "update_one", Update("rig-1", 1, 0, 30, np.array([0.0]), np.array([0.0]))
     yield "update_batch_missing_ts", Update("rig-1", 2, 1, 30, np.array([0.125, 0.5]), np.array([1 / 120, NAN]))
     yield "update_all_lags", Update("rig-1", 3, 3, 2, np.array([[1.0, 0.0, 0.0], [0.25, 0.5, 0.0]]),

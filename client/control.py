@@ -1,0 +1,114 @@
+"""Control client: status, list of streams, snapshot of a stream (for subscribers that join late).
+
+Uses a DEALER with an empty delimiter frame (the REQ envelope) rather than REQ itself, so that a timed-out
+request does not leave the socket stuck in REQ's send/receive lock-step.
+"""
+from __future__ import annotations
+
+import time
+
+import zmq
+import zmq.asyncio
+
+from actseg.protocol import (CONTROL_REPLY, ErrorMessage, ListStreamsRequest, SnapshotRequest, StatusRequest,
+                             decode, encode)
+from actseg.client.errors import DaemonError, DaemonTimeout
+
+
+def _answer(payload: bytes):
+    msg = decode(payload, CONTROL_REPLY)
+    if isinstance(msg, ErrorMessage):
+        raise DaemonError.from_message(msg)
+    return msg
+
+
+class ControlClient:
+    def __init__(self, endpoint: str, *, context: zmq.Context | None = None, timeout: float = 5.0):
+        self.endpoint, self.timeout = endpoint, timeout
+        self._own_ctx = context is None
+        self.ctx = context or zmq.Context()
+        self.sock = None
+        self._connect()
+
+    def _connect(self) -> None:
+        if self.sock is not None:
+            self.sock.close(linger=0)
+        self.sock = self.ctx.socket(zmq.DEALER)
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.connect(self.endpoint)
+
+    def request(self, msg, timeout: float | None = None):
+        self.sock.send_multipart([b"", encode(msg)])
+        wait = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + wait
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.sock.poll(timeout=max(1, int(left * 1000)), flags=zmq.POLLIN):
+                self._connect()    # a late answer must not be taken for the next request's
+                raise DaemonTimeout(f"no answer to {msg.TYPE} from {self.endpoint} within {wait:g} s")
+            frames = self.sock.recv_multipart()
+            if frames and frames[0] == b"":
+                return _answer(frames[-1])
+
+    def status(self, timeout: float | None = None):
+        return self.request(StatusRequest(), timeout)
+
+    def list_streams(self, timeout: float | None = None) -> list[dict]:
+        return self.request(ListStreamsRequest(), timeout).streams
+
+    def snapshot(self, stream: str, timeout: float | None = None):
+        return self.request(SnapshotRequest(stream), timeout)
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+        if self._own_ctx:
+            self.ctx.term()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class AsyncControlClient:
+    def __init__(self, endpoint: str, *, context: zmq.asyncio.Context | None = None, timeout: float = 5.0):
+        self.endpoint, self.timeout = endpoint, timeout
+        self._own_ctx = context is None
+        self.ctx = context or zmq.asyncio.Context()
+        self.sock = None
+        self._connect()
+
+    def _connect(self) -> None:
+        if self.sock is not None:
+            self.sock.close(linger=0)
+        self.sock = self.ctx.socket(zmq.DEALER)
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.connect(self.endpoint)
+
+    async def request(self, msg, timeout: float | None = None):
+        await self.sock.send_multipart([b"", encode(msg)])
+        wait = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + wait
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not await self.sock.poll(timeout=max(1, int(left * 1000)), flags=zmq.POLLIN):
+                self._connect()
+                raise DaemonTimeout(f"no answer to {msg.TYPE} from {self.endpoint} within {wait:g} s")
+            frames = await self.sock.recv_multipart()
+            if frames and frames[0] == b"":
+                return _answer(frames[-1])
+
+    async def status(self, timeout: float | None = None):
+        return await self.request(StatusRequest(), timeout)
+
+    async def list_streams(self, timeout: float | None = None) -> list[dict]:
+        return (await self.request(ListStreamsRequest(), timeout)).streams
+
+    async def snapshot(self, stream: str, timeout: float | None = None):
+        return await self.request(SnapshotRequest(stream), timeout)
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+        if self._own_ctx:
+            self.ctx.term()

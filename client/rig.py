@@ -1,0 +1,276 @@
+"""Rig clients: open a stream on the daemon, send frames or batches, get refusals back as exceptions.
+
+    with RigPublisher("tcp://127.0.0.1:5555") as rig:
+        rig.open("rig-1", dims=30, dt=1/120, lag=30)
+        for x in frames:                      # x: (30,) joint angles in radians
+            rig.send("rig-1", x)              # or rig.send_batch("rig-1", X) with X (n, 30)
+        rig.close_stream("rig-1")             # waits for every frame to be acknowledged, then closes
+
+Errors about frames arrive asynchronously (the daemon answers while we keep sending): they are raised as
+DaemonError from the next call. `open`/`close_stream`/`flush` wait for the daemon and raise DaemonTimeout when
+it does not answer. AsyncRigPublisher is the same API with `await`.
+"""
+from __future__ import annotations
+
+import asyncio
+import time
+
+import zmq
+import zmq.asyncio
+
+from actseg.client.errors import DaemonError, DaemonTimeout
+from actseg.client.rig_core import RigCore
+
+DEFAULT_TIMEOUT = 10.0
+
+
+def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter):
+    return dict(order=order, noise_sd=noise_sd, coef_var=coef_var, nu=nu, hazard=hazard, lag=lag,
+                max_hypotheses=max_hypotheses, all_lags=all_lags, first_counter=first_counter)
+
+
+def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None) -> None:
+    sock.setsockopt(zmq.LINGER, linger_ms)
+    sock.setsockopt(zmq.SNDHWM, sndhwm)
+    sock.setsockopt(zmq.RCVHWM, 0)      # replies are small; never drop an ack or an error
+    if identity:
+        sock.setsockopt(zmq.IDENTITY, identity)
+
+
+class RigPublisher:
+    def __init__(self, endpoint: str, *, context: zmq.Context | None = None, timeout: float = DEFAULT_TIMEOUT,
+                 max_unacked: int = 100_000, linger_ms: int = 2000, sndhwm: int = 10_000,
+                 identity: bytes | None = None):
+        self.endpoint = endpoint
+        self.timeout = timeout
+        self.core = RigCore(max_unacked)
+        self._own_ctx = context is None
+        self.ctx = context or zmq.Context()
+        self.sock = self.ctx.socket(zmq.DEALER)
+        _configure(self.sock, linger_ms, sndhwm, identity)
+        self.sock.connect(endpoint)
+
+    # -- I/O helpers ---------------------------------------------------------------------------------------
+    def _drain(self) -> None:
+        while True:
+            try:
+                payload = self.sock.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self.core.on_reply(payload)
+
+    def _wait(self, ready, what: str, timeout: float | None):
+        """Process replies until ready() returns something truthy; DaemonTimeout after `timeout` seconds."""
+        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        while True:
+            self._drain()
+            result = ready()
+            if result:
+                return result
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DaemonTimeout(f"no {what} from the daemon at {self.endpoint} within "
+                                    f"{self.timeout if timeout is None else timeout:g} s")
+            self.sock.poll(timeout=max(1, int(min(left, 0.1) * 1000)), flags=zmq.POLLIN)
+
+    # -- API -----------------------------------------------------------------------------------------------
+    def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None, coef_var=None,
+             nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False, first_counter=0,
+             timeout: float | None = None):
+        """Open (or resume) a stream; returns the daemon's `opened` (next_counter, resumed, seq)."""
+        data = self.core.open_message(stream, dims, dt, channels, **_settings(
+            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter))
+        self.core.register_open(stream, dims, first_counter)
+        self.core.take_answer("open", stream)
+        self.sock.send(data)
+        answer = self._wait(lambda: self.core.take_answer("open", stream), "answer to open", timeout)
+        if isinstance(answer, DaemonError):
+            self.core.streams.pop(stream, None)
+            raise answer
+        self.core.after_open(stream, answer)
+        return answer
+
+    def send(self, stream: str, x, ts: float | None = None) -> int:
+        """One frame (L values); returns its counter."""
+        return self.send_batch(stream, x, None if ts is None else [ts])
+
+    def send_batch(self, stream: str, X, ts=None) -> int:
+        """n frames (n, L) with n timestamps (default: now); returns the first counter."""
+        self._drain()
+        self.core.raise_pending()
+        if self.core.needs_room(stream):
+            self._wait(lambda: not self.core.needs_room(stream) or self.core.pending_errors, "acknowledgement",
+                       None)
+            self.core.raise_pending()
+        data, counter, _ts, _X = self.core.frames_message(stream, X, ts)
+        self.sock.send(data, copy=len(data) > 65536)
+        return counter
+
+    def heartbeat(self, stream: str | None = None) -> None:
+        self.sock.send(self.core.heartbeat_message(stream))
+        self._drain()
+
+    def flush(self, stream: str, timeout: float | None = None) -> None:
+        """Wait until every frame sent on `stream` is acknowledged (or a refusal is raised)."""
+        if self.core.streams[stream].frames_sent == 0:
+            return
+        self._wait(lambda: self.core.all_acked(stream) or self.core.pending_errors, "acknowledgement", timeout)
+        self.core.raise_pending()
+
+    def resend_unacked(self, stream: str, from_counter: int | None = None) -> int:
+        """Re-send every unacknowledged batch (e.g. after the daemon restarted); returns how many batches."""
+        count = 0
+        for data in self.core.resend_batches(stream, from_counter):
+            self.sock.send(data)
+            count += 1
+        return count
+
+    def close_stream(self, stream: str, timeout: float | None = None):
+        """Flush, close the stream on the daemon, and return its `closed` (frames absorbed)."""
+        self.flush(stream, timeout)
+        self.core.take_answer("close", stream)
+        self.sock.send(self.core.close_message(stream))
+        answer = self._wait(lambda: self.core.take_answer("close", stream), "answer to close", timeout)
+        self.core.streams.pop(stream, None)
+        if isinstance(answer, DaemonError):
+            raise answer
+        return answer
+
+    def unacked_frames(self, stream: str) -> int:
+        return self.core.streams[stream].unacked_frames
+
+    @property
+    def warnings(self) -> list:
+        return self.core.warnings
+
+    def close(self) -> None:
+        if not self.sock.closed:
+            self.sock.close()
+        if self._own_ctx:
+            self.ctx.term()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class AsyncRigPublisher:
+    """RigPublisher for asyncio: the same methods, as coroutines (send/send_batch too, since they may wait for
+    acknowledgements when max_unacked is reached)."""
+
+    def __init__(self, endpoint: str, *, context: zmq.asyncio.Context | None = None,
+                 timeout: float = DEFAULT_TIMEOUT, max_unacked: int = 100_000, linger_ms: int = 2000,
+                 sndhwm: int = 10_000, identity: bytes | None = None):
+        self.endpoint = endpoint
+        self.timeout = timeout
+        self.core = RigCore(max_unacked)
+        self._own_ctx = context is None
+        self.ctx = context or zmq.asyncio.Context()
+        self.sock = self.ctx.socket(zmq.DEALER)
+        _configure(self.sock, linger_ms, sndhwm, identity)
+        self.sock.connect(endpoint)
+        self._raw = zmq.Socket.shadow(self.sock.underlying)   # NOBLOCK drains without a future per message
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                payload = self._raw.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self.core.on_reply(payload)
+
+    async def _wait(self, ready, what: str, timeout: float | None):
+        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        while True:
+            self._drain()
+            result = ready()
+            if result:
+                return result
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DaemonTimeout(f"no {what} from the daemon at {self.endpoint}")
+            await self.sock.poll(timeout=max(1, int(min(left, 0.1) * 1000)), flags=zmq.POLLIN)
+
+    async def _send(self, data: bytes) -> None:
+        try:
+            self._raw.send(data, zmq.NOBLOCK)
+        except zmq.Again:                 # high-water mark reached: wait for the socket without blocking the loop
+            await self.sock.send(data)
+
+    async def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None,
+                   coef_var=None, nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False,
+                   first_counter=0, timeout: float | None = None):
+        data = self.core.open_message(stream, dims, dt, channels, **_settings(
+            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter))
+        self.core.register_open(stream, dims, first_counter)
+        self.core.take_answer("open", stream)
+        await self._send(data)
+        answer = await self._wait(lambda: self.core.take_answer("open", stream), "answer to open", timeout)
+        if isinstance(answer, DaemonError):
+            self.core.streams.pop(stream, None)
+            raise answer
+        self.core.after_open(stream, answer)
+        return answer
+
+    async def send(self, stream: str, x, ts: float | None = None) -> int:
+        return await self.send_batch(stream, x, None if ts is None else [ts])
+
+    async def send_batch(self, stream: str, X, ts=None) -> int:
+        self._drain()
+        self.core.raise_pending()
+        if self.core.needs_room(stream):
+            await self._wait(lambda: not self.core.needs_room(stream) or self.core.pending_errors,
+                             "acknowledgement", None)
+            self.core.raise_pending()
+        data, counter, _ts, _X = self.core.frames_message(stream, X, ts)
+        await self._send(data)
+        return counter
+
+    async def heartbeat(self, stream: str | None = None) -> None:
+        await self._send(self.core.heartbeat_message(stream))
+        self._drain()
+
+    async def flush(self, stream: str, timeout: float | None = None) -> None:
+        if self.core.streams[stream].frames_sent == 0:
+            return
+        await self._wait(lambda: self.core.all_acked(stream) or self.core.pending_errors, "acknowledgement",
+                         timeout)
+        self.core.raise_pending()
+
+    async def resend_unacked(self, stream: str, from_counter: int | None = None) -> int:
+        count = 0
+        for data in self.core.resend_batches(stream, from_counter):
+            await self._send(data)
+            count += 1
+        return count
+
+    async def close_stream(self, stream: str, timeout: float | None = None):
+        await self.flush(stream, timeout)
+        self.core.take_answer("close", stream)
+        await self._send(self.core.close_message(stream))
+        answer = await self._wait(lambda: self.core.take_answer("close", stream), "answer to close", timeout)
+        self.core.streams.pop(stream, None)
+        if isinstance(answer, DaemonError):
+            raise answer
+        return answer
+
+    def unacked_frames(self, stream: str) -> int:
+        return self.core.streams[stream].unacked_frames
+
+    @property
+    def warnings(self) -> list:
+        return self.core.warnings
+
+    def close(self) -> None:
+        if not self.sock.closed:
+            self.sock.close()
+        if self._own_ctx:
+            self.ctx.term()
+
+    async def __aenter__(self):
+        return self
+
+    async def __aexit__(self, *exc):
+        self.close()

@@ -1,0 +1,180 @@
+"""What a rig client does, without any I/O: build messages, track counters, keep unacknowledged frames, and
+interpret the daemon's replies. RigPublisher (blocking) and AsyncRigPublisher (asyncio) wrap it with sockets.
+
+Unacknowledged frames. Every batch sent stays in `unacked` until an `ack` covers its last counter, so after a
+daemon restart (or a dropped connection) `resend_batches()` yields exactly what the daemon may not have.
+The daemon drops duplicates by frame counter (a re-send of something it has is harmless: a DUPLICATE_FRAMES
+warning). `max_unacked` bounds the buffer: the wrappers block until acks make room (end-to-end backpressure).
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from actseg.protocol import (REPLY, Ack, Close, Closed, ErrorMessage, Heartbeat, Open, Opened, ProtocolError,
+                             decode, encode)
+from actseg.protocol.codec import encode_frames
+from actseg.protocol.limits import MAX_BATCH_FRAMES, MAX_BATCH_VALUES, STREAM_ID_RE
+from actseg.client.errors import DaemonError
+
+
+@dataclass
+class StreamState:
+    stream: str
+    dims: int
+    next_counter: int
+    opened: Opened | None = None
+    acked: int = -1                        # highest counter the daemon acknowledged
+    unacked: deque = field(default_factory=deque)   # (first counter, ts, x) batches not yet acknowledged
+    unacked_frames: int = 0
+    last_ts: float = -np.inf
+    frames_sent: int = 0
+    closed: Closed | None = None
+
+
+class RigCore:
+    def __init__(self, max_unacked: int = 100_000):
+        self.max_unacked = int(max_unacked)
+        self.streams: dict[str, StreamState] = {}
+        self.pending_errors: deque = deque()   # DaemonErrors to raise on the next call
+        self.warnings: list = []               # DaemonErrors that are only warnings (duplicates after re-send)
+        self._answers: dict = {}               # (kind, stream) -> Opened / Closed / DaemonError for open/close
+
+    # -- building messages ---------------------------------------------------------------------------------
+    @staticmethod
+    def open_message(stream: str, dims: int, dt: float, channels=(), **settings) -> bytes:
+        return encode(Open(stream, int(dims), float(dt), list(channels), **settings))
+
+    def frames_message(self, stream: str, X, ts=None) -> tuple[bytes, int, np.ndarray, np.ndarray]:
+        """Encode a batch (n, L) or one frame (L,); returns (bytes, first counter, ts, X) and books it."""
+        st = self.streams.get(stream)
+        if st is None:
+            raise ValueError(f"stream {stream!r} is not open (call open first)")
+        X = np.asarray(X)
+        if X.ndim == 1:
+            X = X[None, :]
+        if X.dtype != np.float32:
+            X = X.astype(np.float64, copy=False)
+        X = np.ascontiguousarray(X)
+        n = X.shape[0]
+        if X.ndim != 2 or X.shape[1] != st.dims:
+            raise ValueError(f"frames must have {st.dims} values, got shape {X.shape}")
+        if not 1 <= n <= MAX_BATCH_FRAMES or n * st.dims > MAX_BATCH_VALUES:
+            raise ValueError(f"a batch holds 1..{MAX_BATCH_FRAMES} frames and at most {MAX_BATCH_VALUES} values")
+        if ts is None:
+            ts = np.full(n, time.time())
+        ts = np.ascontiguousarray(np.broadcast_to(np.asarray(ts, dtype=np.float64), (n,)))
+        counter = st.next_counter
+        data = encode_frames(stream, counter, ts, X)
+        st.next_counter += n
+        st.frames_sent += n
+        st.last_ts = float(ts[-1])
+        st.unacked.append((counter, ts, X))
+        st.unacked_frames += n
+        return data, counter, ts, X
+
+    @staticmethod
+    def close_message(stream: str) -> bytes:
+        return encode(Close(stream))
+
+    @staticmethod
+    def heartbeat_message(stream: str | None = None) -> bytes:
+        return encode(Heartbeat(stream, time.time()))
+
+    def resend_batches(self, stream: str, from_counter: int | None = None):
+        """The unacknowledged batches (first counter, ts, x) at or after from_counter, re-encoded."""
+        st = self.streams[stream]
+        for counter, ts, X in st.unacked:
+            end = counter + X.shape[0]
+            if from_counter is not None and end <= from_counter:
+                continue
+            skip = 0 if from_counter is None else max(0, from_counter - counter)
+            yield encode_frames(stream, counter + skip, ts[skip:], X[skip:])
+
+    # -- replies -------------------------------------------------------------------------------------------
+    def register_open(self, stream: str, dims: int, first_counter: int) -> None:
+        self.streams.setdefault(stream, StreamState(stream, int(dims), int(first_counter)))
+
+    def on_reply(self, payload: bytes) -> None:
+        try:
+            msg = decode(payload, REPLY)
+        except ProtocolError as exc:   # a daemon bug or a version mismatch: surface it, do not crash here
+            self.pending_errors.append(DaemonError(exc.code, f"undecodable reply: {exc.message}"))
+            return
+        if isinstance(msg, Ack):
+            self._on_ack(msg)
+        elif isinstance(msg, Opened):
+            st = self.streams.get(msg.stream)
+            if st is not None:
+                st.opened = msg
+            self._answers[("open", msg.stream)] = msg
+        elif isinstance(msg, Closed):
+            st = self.streams.get(msg.stream)
+            if st is not None:
+                st.closed = msg
+            self._answers[("close", msg.stream)] = msg
+        elif isinstance(msg, ErrorMessage):
+            err = DaemonError.from_message(msg)
+            if err.ref_type in ("open", "close") and err.stream is not None:
+                self._answers[(err.ref_type, err.stream)] = err
+            elif err.is_warning:
+                self.warnings.append(err)
+                del self.warnings[:-100]
+            else:
+                if err.ref_type == "frames" and err.stream in self.streams and err.counter is not None:
+                    self._forget_refused(self.streams[err.stream], err.counter)
+                self.pending_errors.append(err)
+
+    def _on_ack(self, msg: Ack) -> None:
+        st = self.streams.get(msg.stream)
+        if st is None or msg.counter <= st.acked:
+            return
+        st.acked = msg.counter
+        while st.unacked:
+            counter, ts, X = st.unacked[0]
+            end = counter + X.shape[0] - 1
+            if end <= msg.counter:
+                st.unacked.popleft()
+                st.unacked_frames -= X.shape[0]
+            else:
+                if counter <= msg.counter:   # partly covered: keep the rest
+                    k = msg.counter - counter + 1
+                    st.unacked[0] = (msg.counter + 1, ts[k:], X[k:])
+                    st.unacked_frames -= k
+                break
+
+    @staticmethod
+    def _forget_refused(st: StreamState, counter: int) -> None:
+        """A refused batch will never be acknowledged: stop holding it (its counters become a gap)."""
+        kept = deque()
+        for batch in st.unacked:
+            first, _ts, X = batch
+            if first <= counter < first + X.shape[0]:
+                st.unacked_frames -= X.shape[0]
+            else:
+                kept.append(batch)
+        st.unacked = kept
+
+    def take_answer(self, kind: str, stream: str):
+        return self._answers.pop((kind, stream), None)
+
+    def raise_pending(self) -> None:
+        if self.pending_errors:
+            raise self.pending_errors.popleft()
+
+    def after_open(self, stream: str, opened: Opened) -> None:
+        """A resumed stream continues at the daemon's next_counter unless we hold frames it lacks."""
+        st = self.streams[stream]
+        st.opened = opened
+        if opened.resumed and not st.unacked:
+            st.next_counter = max(st.next_counter, opened.next_counter)
+            st.acked = max(st.acked, opened.next_counter - 1)
+
+    def needs_room(self, stream: str) -> bool:
+        return self.streams[stream].unacked_frames > self.max_unacked
+
+    def all_acked(self, stream: str) -> bool:
+        return not self.streams[stream].unacked

@@ -1,0 +1,270 @@
+"""Subscribers: updates and boundary events for chosen streams, with sequence-gap detection and catch-up.
+
+    with Subscriber("tcp://127.0.0.1:5556", streams=["rig-1"], control="tcp://127.0.0.1:5557") as sub:
+        sub.wait_ready()                  # the subscription is live (a daemon heartbeat arrived)
+        snap = sub.catch_up("rig-1")      # current probabilities + recent events, for a late joiner
+        for msg in sub:                   # Update, Boundary, StreamOpened, StreamClosed (and SequenceGap)
+            ...
+
+Every published message carries its stream's sequence number. A jump means messages were lost (the PUB
+high-water mark dropped them for a slow reader, or we joined late): it is counted in `gaps` and, with
+report_gaps=True, yielded as a SequenceGap. catch_up() is the ZeroMQ Guide's Clone pattern: subscribe first,
+then take a snapshot; published messages with seq <= snapshot.seq are already in it and are skipped.
+The topic is the stream id; ZeroMQ filters by prefix, so frames of other streams with a longer id ("rig-10"
+for "rig-1") are dropped here by exact comparison.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import zmq
+import zmq.asyncio
+
+from actseg.protocol import DAEMON_TOPIC, PUBLISH, DaemonHeartbeat, ProtocolError, decode
+from actseg.client.control import AsyncControlClient, ControlClient
+
+
+@dataclass(frozen=True)
+class SequenceGap:
+    stream: str
+    expected: int      # the seq that should have come next
+    received: int      # the seq that came
+
+    TYPE = "gap"
+
+    @property
+    def lost(self) -> int:
+        return self.received - self.expected
+
+
+class SequenceTracker:
+    """Per-stream expected sequence numbers (shared by the sync and async subscribers)."""
+
+    def __init__(self):
+        self.expected: dict[str, int] = {}
+        self.gaps: list[SequenceGap] = []
+        self.stale = 0                       # messages already covered by a snapshot
+
+    def check(self, stream: str, seq: int):
+        """'ok', 'stale' (skip it) or a SequenceGap (deliver the message after reporting it)."""
+        exp = self.expected.get(stream)
+        if exp is not None and seq < exp:
+            self.stale += 1
+            return "stale"
+        self.expected[stream] = seq + 1
+        if exp is not None and seq > exp:
+            gap = SequenceGap(stream, exp, seq)
+            self.gaps.append(gap)
+            del self.gaps[:-1000]
+            return gap
+        return "ok"
+
+    def covered_by(self, stream: str, seq: int) -> None:
+        """A snapshot covers everything up to seq."""
+        self.expected[stream] = max(self.expected.get(stream, 0), seq + 1)
+
+
+def _configure(sock, streams, rcvhwm: int) -> set[bytes] | None:
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RCVHWM, rcvhwm)
+    if streams is None:
+        sock.setsockopt(zmq.SUBSCRIBE, b"")
+        return None
+    topics = {s.encode() for s in streams}
+    for t in topics | {DAEMON_TOPIC}:
+        sock.setsockopt(zmq.SUBSCRIBE, t)
+    return topics
+
+
+class _Base:
+    def _accept(self, frames):
+        """Decode one multipart message; returns the items to deliver ([] to skip)."""
+        if len(frames) != 2:
+            self.bad_messages += 1
+            return []
+        topic, payload = frames
+        try:
+            msg = decode(payload, PUBLISH)
+        except ProtocolError:
+            self.bad_messages += 1
+            return []
+        if isinstance(msg, DaemonHeartbeat):
+            self.last_heartbeat = msg
+            self.ready = True
+            return [msg] if self.include_heartbeats else []
+        if topic != msg.stream.encode() or (self.topics is not None and topic not in self.topics):
+            return []
+        verdict = self.tracker.check(msg.stream, msg.seq)
+        if verdict == "stale":
+            return []
+        if isinstance(verdict, SequenceGap):
+            return [verdict, msg] if self.report_gaps else [msg]
+        return [msg]
+
+    @property
+    def gaps(self) -> list[SequenceGap]:
+        return self.tracker.gaps
+
+
+class Subscriber(_Base):
+    def __init__(self, endpoint: str, streams=None, *, control: str | None = None,
+                 context: zmq.Context | None = None, rcvhwm: int = 100_000, report_gaps: bool = False,
+                 include_heartbeats: bool = False):
+        self.endpoint, self.control_endpoint = endpoint, control
+        self.report_gaps, self.include_heartbeats = report_gaps, include_heartbeats
+        self._own_ctx = context is None
+        self.ctx = context or zmq.Context()
+        self.sock = self.ctx.socket(zmq.SUB)
+        self.topics = _configure(self.sock, streams, rcvhwm)
+        self.sock.connect(endpoint)
+        self.tracker = SequenceTracker()
+        self._pending: deque = deque()
+        self.bad_messages = 0
+        self.ready = False
+        self.last_heartbeat = None
+        self._control = None
+
+    def recv(self, timeout: float | None = None):
+        """The next message (Update, Boundary, StreamOpened, StreamClosed, SequenceGap), or None on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._pending:
+            if deadline is None:
+                self.sock.poll(flags=zmq.POLLIN)
+            else:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self.sock.poll(timeout=max(1, int(left * 1000)), flags=zmq.POLLIN):
+                    return None
+            for _ in range(4096):   # drain what is queued without waiting again
+                try:
+                    frames = self.sock.recv_multipart(zmq.NOBLOCK)
+                except zmq.Again:
+                    break
+                self._pending.extend(self._accept(frames))
+        return self._pending.popleft()
+
+    def __iter__(self):
+        while True:
+            yield self.recv()
+
+    def wait_ready(self, timeout: float = 10.0) -> bool:
+        """Wait until a daemon heartbeat arrives: from then on nothing published is missed (slow joiner)."""
+        deadline = time.monotonic() + timeout
+        while not self.ready and time.monotonic() < deadline:
+            if self.sock.poll(timeout=50, flags=zmq.POLLIN):
+                try:
+                    self._pending.extend(self._accept(self.sock.recv_multipart(zmq.NOBLOCK)))
+                except zmq.Again:
+                    pass
+        return self.ready
+
+    def _control_client(self) -> ControlClient:
+        if self.control_endpoint is None:
+            raise ValueError("catch-up needs the daemon's control endpoint (control=...)")
+        if self._control is None:
+            self._control = ControlClient(self.control_endpoint, context=self.ctx)
+        return self._control
+
+    def snapshot(self, stream: str):
+        return self._control_client().snapshot(stream)
+
+    def catch_up(self, stream: str):
+        """Snapshot `stream` and skip published messages it already covers (Clone pattern)."""
+        snap = self.snapshot(stream)
+        self.tracker.covered_by(stream, snap.seq)
+        self._pending = deque(m for m in self._pending
+                              if getattr(m, "stream", None) != stream or getattr(m, "seq", snap.seq + 1) > snap.seq
+                              or isinstance(m, SequenceGap))
+        return snap
+
+    def close(self) -> None:
+        if self._control is not None:
+            self._control.close()
+        self.sock.close(linger=0)
+        if self._own_ctx:
+            self.ctx.term()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class AsyncSubscriber(_Base):
+    """`async for msg in AsyncSubscriber(...)`: the same as Subscriber for asyncio."""
+
+    def __init__(self, endpoint: str, streams=None, *, control: str | None = None,
+                 context: zmq.asyncio.Context | None = None, rcvhwm: int = 100_000, report_gaps: bool = False,
+                 include_heartbeats: bool = False):
+        self.endpoint, self.control_endpoint = endpoint, control
+        self.report_gaps, self.include_heartbeats = report_gaps, include_heartbeats
+        self._own_ctx = context is None
+        self.ctx = context or zmq.asyncio.Context()
+        self.sock = self.ctx.socket(zmq.SUB)
+        self.topics = _configure(self.sock, streams, rcvhwm)
+        self.sock.connect(endpoint)
+        self._raw = zmq.Socket.shadow(self.sock.underlying)
+        self.tracker = SequenceTracker()
+        self._pending: deque = deque()
+        self.bad_messages = 0
+        self.ready = False
+        self.last_heartbeat = None
+        self._control = None
+
+    def _drain(self) -> None:
+        for _ in range(4096):
+            try:
+                frames = self._raw.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self._pending.extend(self._accept(frames))
+
+    async def recv(self, timeout: float | None = None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._pending:
+            self._drain()
+            if self._pending:
+                break
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return None
+            await self.sock.poll(timeout=None if left is None else max(1, int(left * 1000)), flags=zmq.POLLIN)
+        return self._pending.popleft()
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self):
+        return await self.recv()
+
+    async def wait_ready(self, timeout: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while not self.ready and time.monotonic() < deadline:
+            self._drain()
+            if not self.ready:
+                await self.sock.poll(timeout=50, flags=zmq.POLLIN)
+        return self.ready
+
+    async def snapshot(self, stream: str):
+        if self.control_endpoint is None:
+            raise ValueError("catch-up needs the daemon's control endpoint (control=...)")
+        if self._control is None:
+            self._control = AsyncControlClient(self.control_endpoint, context=self.ctx)
+        return await self._control.snapshot(stream)
+
+    async def catch_up(self, stream: str):
+        snap = await self.snapshot(stream)
+        self.tracker.covered_by(stream, snap.seq)
+        self._pending = deque(m for m in self._pending
+                              if getattr(m, "stream", None) != stream or getattr(m, "seq", snap.seq + 1) > snap.seq
+                              or isinstance(m, SequenceGap))
+        return snap
+
+    def close(self) -> None:
+        if self._control is not None:
+            self._control.close()
+        self.sock.close(linger=0)
+        if self._own_ctx:
+            self.ctx.term()

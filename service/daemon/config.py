@@ -1,0 +1,203 @@
+"""Daemon configuration: built-in defaults < TOML file (`--config`) < command-line flags.
+
+The file's layout is documented key by key in deploy/config/actseg.toml. Top-level keys are the long flags of
+`actseg serve` with "-" as "_"; tables group the rest. Unknown keys and wrong types are errors at start-up (a
+typo must not silently fall back to a default). [limits] may only tighten the protocol's own limits.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from actseg.protocol import limits as wire
+
+
+class ConfigError(ValueError):
+    """The configuration file or a flag is invalid; the message names the key."""
+
+
+@dataclass(frozen=True)
+class ModelDefaults:
+    """Settings a rig's `open` leaves nil (the same names and meanings as `actseg segment`'s options)."""
+    order: int = 3
+    noise_sd: float = 0.05
+    coef_var: float = 160.0
+    nu: float | None = None          # None: the model's own default (dims + 2)
+    hazard: float = 1.0 / 120.0
+    lag: int = 30
+    max_hypotheses: int = 256        # 0: exact (no pruning)
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_streams: int = 256
+    max_dims: int = wire.MAX_DIMS
+    max_batch_frames: int = wire.MAX_BATCH_FRAMES
+    max_message_bytes: int = wire.MAX_MESSAGE_BYTES
+    max_lag: int = wire.MAX_LAG
+    max_hypotheses: int = 4096
+    publish_hwm: int = 10_000        # PUB send high-water mark per subscriber: a slow subscriber loses messages
+    stream_idle_timeout: float = 60.0  # seconds without frames or heartbeats before a stream is closed (0: never)
+    max_gap_frames: int = 1200       # a counter jump up to this many frames is filled with missing frames
+    ingest_hwm: int = 10_000         # ROUTER receive high-water mark (beyond it TCP pushes back on the rig)
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    every_frames: int = 600
+    every_seconds: float = 5.0
+
+
+@dataclass(frozen=True)
+class Shutdown:
+    drain_timeout: float = 10.0
+
+
+@dataclass(frozen=True)
+class Log:
+    level: str = "info"
+
+
+@dataclass(frozen=True)
+class Events:
+    threshold: float = 0.5           # emit a boundary for frame t-D once q_t(D) reaches this
+    keep_recent: int = 256           # boundary events kept per stream for snapshots
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    interval: float = 1.0            # seconds between daemon_heartbeat messages on topic "$daemon"
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    ingest: str = "tcp://127.0.0.1:5555"
+    publish: str = "tcp://127.0.0.1:5556"
+    control: str = "tcp://127.0.0.1:5557"
+    metrics_bind: str = "127.0.0.1"
+    metrics_port: int = 9108         # 0: no metrics endpoint
+    state_dir: str | None = None
+    record_dir: str | None = None
+    checkpoint: Checkpoint = field(default_factory=Checkpoint)
+    model: ModelDefaults = field(default_factory=ModelDefaults)
+    limits: Limits = field(default_factory=Limits)
+    shutdown: Shutdown = field(default_factory=Shutdown)
+    log: Log = field(default_factory=Log)
+    events: Events = field(default_factory=Events)
+    heartbeat: Heartbeat = field(default_factory=Heartbeat)
+
+
+_TABLES = {"checkpoint": Checkpoint, "model": ModelDefaults, "limits": Limits, "shutdown": Shutdown, "log": Log,
+           "events": Events, "heartbeat": Heartbeat}
+_CLI_KEYS = ("ingest", "publish", "control", "state_dir", "metrics_port", "record_dir", "metrics_bind")
+
+
+def _coerce(owner: str, name: str, value: Any, annotation: str):
+    """Check one value against its field's annotation (as written in the dataclass, a string)."""
+    key = f"{owner}{name}"
+    optional = "None" in annotation
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(f"{key}: a value is required")
+    if annotation.startswith("int"):
+        if type(value) is not int:
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if annotation.startswith("float"):
+        if type(value) not in (int, float) or not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if annotation.startswith("str"):
+        if type(value) is not str:
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported setting")  # pragma: no cover
+
+
+def _build(cls, table: dict, owner: str):
+    known = {f.name: f for f in fields(cls)}
+    values = {}
+    for name, value in table.items():
+        if name not in known:
+            raise ConfigError(f"{owner}{name}: unknown setting (known: {', '.join(sorted(known))})")
+        values[name] = _coerce(owner, name, value, str(known[name].type))
+    return cls(**values)
+
+
+def _validate(cfg: DaemonConfig) -> DaemonConfig:
+    lim, m = cfg.limits, cfg.model
+    checks = [
+        (1 <= lim.max_streams <= wire.MAX_STREAMS_IN_LIST, f"limits.max_streams in 1..{wire.MAX_STREAMS_IN_LIST}"),
+        (1 <= lim.max_dims <= wire.MAX_DIMS, f"limits.max_dims in 1..{wire.MAX_DIMS}"),
+        (1 <= lim.max_batch_frames <= wire.MAX_BATCH_FRAMES, f"limits.max_batch_frames in 1..{wire.MAX_BATCH_FRAMES}"),
+        (1024 <= lim.max_message_bytes <= wire.MAX_MESSAGE_BYTES,
+         f"limits.max_message_bytes in 1024..{wire.MAX_MESSAGE_BYTES}"),
+        (0 <= lim.max_lag <= wire.MAX_LAG, f"limits.max_lag in 0..{wire.MAX_LAG}"),
+        (1 <= lim.max_hypotheses <= wire.MAX_HYPOTHESES, f"limits.max_hypotheses in 1..{wire.MAX_HYPOTHESES}"),
+        (lim.publish_hwm >= 0 and lim.ingest_hwm >= 0, "limits.publish_hwm and ingest_hwm >= 0"),
+        (lim.stream_idle_timeout >= 0, "limits.stream_idle_timeout >= 0"),
+        (0 <= lim.max_gap_frames <= 10 ** 7, "limits.max_gap_frames in 0..10^7"),
+        (0 <= m.order <= wire.MAX_ORDER, f"model.order in 0..{wire.MAX_ORDER}"),
+        (m.noise_sd > 0 and m.coef_var > 0, "model.noise_sd and model.coef_var > 0"),
+        (m.nu is None or m.nu > 0, "model.nu > 0"),
+        (0 < m.hazard < 1, "model.hazard in (0, 1)"),
+        (0 <= m.lag <= lim.max_lag, "model.lag in 0..limits.max_lag"),
+        (0 <= m.max_hypotheses <= lim.max_hypotheses, "model.max_hypotheses in 0..limits.max_hypotheses"),
+        (cfg.checkpoint.every_frames >= 0 and cfg.checkpoint.every_seconds >= 0, "checkpoint.* >= 0"),
+        (cfg.shutdown.drain_timeout >= 0, "shutdown.drain_timeout >= 0"),
+        (cfg.log.level in ("debug", "info", "warning", "error"), "log.level is debug, info, warning or error"),
+        (0 < cfg.events.threshold <= 1, "events.threshold in (0, 1]"),
+        (0 <= cfg.events.keep_recent <= wire.MAX_EVENTS_IN_SNAPSHOT,
+         f"events.keep_recent in 0..{wire.MAX_EVENTS_IN_SNAPSHOT}"),
+        (cfg.heartbeat.interval > 0, "heartbeat.interval > 0"),
+        (0 <= cfg.metrics_port <= 65535, "metrics_port in 0..65535"),
+    ]
+    for ok, what in checks:
+        if not ok:
+            raise ConfigError(f"invalid configuration: need {what}")
+    for name in ("ingest", "publish", "control"):
+        endpoint = getattr(cfg, name)
+        if not endpoint.startswith(("tcp://", "ipc://", "inproc://")):
+            raise ConfigError(f"{name}: {endpoint!r} is not a tcp://, ipc:// or inproc:// endpoint")
+    return cfg
+
+
+def config_from_dict(data: dict, source: str = "config") -> DaemonConfig:
+    top, tables = {}, {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            if key not in _TABLES:
+                raise ConfigError(f"[{key}]: unknown table in {source} (known: {', '.join(sorted(_TABLES))})")
+            tables[key] = _build(_TABLES[key], value, f"{key}.")
+        else:
+            top[key] = value
+    base = _build(DaemonConfig, {}, "")
+    top_fields = {f.name: f for f in fields(DaemonConfig) if f.name not in _TABLES}
+    values = {}
+    for key, value in top.items():
+        if key not in top_fields:
+            raise ConfigError(f"{key}: unknown setting in {source}")
+        values[key] = _coerce("", key, value, str(top_fields[key].type))
+    return _validate(replace(base, **values, **tables))
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> DaemonConfig:
+    """Read `path` (TOML) if given, then apply `overrides` (flag name -> value; None values are ignored)."""
+    data: dict = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    for key, value in (overrides or {}).items():
+        if key not in _CLI_KEYS:
+            raise ConfigError(f"{key}: not a command-line setting")
+        if value is not None:
+            data[key] = value
+    return config_from_dict(data, str(path) if path else "defaults")

@@ -1,0 +1,446 @@
+"""The daemon: three ZeroMQ sockets, each owned by one asyncio task, around one StreamSession per stream.
+
+    ingest  ROUTER  rigs: open / frames / close / heartbeat  ->  opened / error / ack / closed
+    publish PUB     subscribers: [topic = stream id, message]; daemon_heartbeat on topic "$daemon"
+    control ROUTER  status / list_streams / snapshot
+
+Receive loops poll, then drain with NOBLOCK until EAGAIN (or a budget, so one flood cannot starve the other
+tasks): one await per wake-up, not per message. The ingest task decodes, validates and runs the engine, then
+hands encoded messages to the publish task through an in-process queue (a deque and an Event: one task switch
+per drain, not per message). Malformed input is answered with an error, counted, logged (rate-limited) and never
+reaches an engine; a stream's refused or failing input touches no other stream.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import signal
+import time
+from collections import deque
+from pathlib import Path
+
+import zmq
+import zmq.asyncio
+
+from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, DaemonHeartbeat, ErrorCode,
+                             ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
+                             SnapshotRequest, StatusReply, StatusRequest, StreamsReply, encode)
+from actseg.protocol.codec import decode
+from actseg.service.daemon.config import DaemonConfig
+from actseg.service.daemon.metrics import Metrics
+from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
+from actseg.service.daemon.sdnotify import SystemdNotifier
+from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings, same_settings
+
+log = logging.getLogger("actseg.daemon")
+
+VERSION = "actseg 0.1.0 protocol 1"
+DRAIN_BUDGET = 512            # messages per wake-up before yielding to the other tasks
+DRAIN_SECONDS = 0.020         # ... or this much time
+LINGER_MS = 1000              # pending replies/publications get this long to leave at close
+CONTROL_MAX_BYTES = 64 * 1024
+
+
+class RateLimitedLog:
+    """At most `burst` log lines per key per `window` seconds; the rest are counted and reported once."""
+
+    def __init__(self, burst: int = 10, window: float = 10.0):
+        self.burst, self.window = burst, window
+        self._state: dict = {}
+
+    def warning(self, key, msg: str, **extra) -> None:
+        now = time.monotonic()
+        start, count, suppressed = self._state.get(key, (now, 0, 0))
+        if now - start > self.window:
+            if suppressed:
+                log.warning("similar messages suppressed", extra={"key": str(key), "suppressed": suppressed})
+            start, count, suppressed = now, 0, 0
+        if count < self.burst:
+            log.warning(msg, extra=extra)
+            count += 1
+        else:
+            suppressed += 1
+        self._state[key] = (start, count, suppressed)
+
+
+class Daemon:
+    def __init__(self, config: DaemonConfig, environ=None):
+        self.cfg = config
+        self.metrics = Metrics()
+        self.notifier = SystemdNotifier(environ)
+        self.sessions: dict[str, StreamSession] = {}
+        self.activity: dict[str, float] = {}
+        self.started = time.monotonic()
+        self.frames_in = 0
+        self.errors_sent = 0
+        self.endpoints: dict[str, str] = {}
+        self.metrics_port: int | None = None
+        self._outbox: deque = deque()          # (topic, payload, type, t_received or None)
+        self._stop_requested = None            # asyncio.Event, created in the loop
+        self._outbox_ready = None
+        self._intake_open = True
+        self._ratelog = RateLimitedLog()
+        self.ctx = None
+
+    # ------------------------------------------------------------------------------------------ lifecycle
+    def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
+        sock = self.ctx.socket(kind)
+        sock.setsockopt(zmq.LINGER, LINGER_MS)
+        for opt, value in options.items():
+            sock.setsockopt(getattr(zmq, opt), value)
+        sock.bind(endpoint)
+        self.endpoints[name] = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        return sock
+
+    def _bind(self) -> None:
+        lim = self.cfg.limits
+        self.ctx = zmq.asyncio.Context()
+        self.ingest = self._socket(zmq.ROUTER, self.cfg.ingest, "ingest", MAXMSGSIZE=lim.max_message_bytes,
+                                   RCVHWM=lim.ingest_hwm, SNDHWM=lim.ingest_hwm)
+        self.pub = self._socket(zmq.PUB, self.cfg.publish, "publish", SNDHWM=lim.publish_hwm)
+        self.control = self._socket(zmq.ROUTER, self.cfg.control, "control", MAXMSGSIZE=CONTROL_MAX_BYTES)
+        # Synchronous views of the same sockets for NOBLOCK drains and sends (no future per message).
+        self._ingest_raw = zmq.Socket.shadow(self.ingest.underlying)
+
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
+        from actseg.service.daemon.session import build_segmenter
+        import numpy as np
+        m = self.cfg.model
+        seg = build_segmenter({"dims": 2, "dt": 0.01, "channels": [], "order": m.order, "noise_sd": m.noise_sd,
+                               "coef_var": m.coef_var, "nu": None, "hazard": m.hazard, "lag": 2,
+                               "max_hypotheses": 4, "all_lags": False, "first_counter": 0})
+        seg.run(np.zeros((3, 2)))
+
+    async def serve(self) -> int:
+        loop = asyncio.get_running_loop()
+        self._stop_requested = asyncio.Event()
+        self._outbox_ready = asyncio.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                loop.add_signal_handler(sig, self.request_stop)
+            except (NotImplementedError, RuntimeError):   # not the main thread (tests run daemons in threads)
+                pass
+        if self.cfg.state_dir:
+            Path(self.cfg.state_dir).mkdir(parents=True, exist_ok=True)
+        if self.cfg.record_dir:
+            finish_leftovers(self.cfg.record_dir)
+        self._warm_up()
+        self._bind()
+        if self.cfg.metrics_port:
+            self.metrics_port = self.metrics.serve(self.cfg.metrics_bind, self.cfg.metrics_port)
+        tasks = [asyncio.create_task(coro, name=name) for name, coro in (
+            ("ingest", self._ingest_loop()), ("publish", self._publish_loop()),
+            ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()))]
+        log.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
+                                 "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir})
+        self.notifier.ready(f"serving on {self.endpoints['ingest']}")
+        stop = asyncio.create_task(self._stop_requested.wait())
+        done, _ = await asyncio.wait([stop, *tasks], return_when=asyncio.FIRST_COMPLETED)
+        failed = [t for t in done if t is not stop and t.exception() is not None]
+        for t in failed:
+            log.critical("task failed", extra={"task": t.get_name()}, exc_info=t.exception())
+        await self._shutdown(tasks)
+        return 1 if failed else 0
+
+    def request_stop(self) -> None:
+        if self._stop_requested is not None and not self._stop_requested.is_set():
+            log.info("stop requested")
+            self._stop_requested.set()
+
+    async def _shutdown(self, tasks) -> None:
+        """Stop intake, process what is already queued (up to drain_timeout), close streams, flush, exit."""
+        self.notifier.stopping()
+        deadline = time.monotonic() + self.cfg.shutdown.drain_timeout
+        self._intake_open = False
+        for t in tasks:
+            if t.get_name() != "publish":
+                t.cancel()
+        await asyncio.gather(*[t for t in tasks if t.get_name() != "publish"], return_exceptions=True)
+        raw = self._ingest_raw
+        while time.monotonic() < deadline and self._drain_ingest(raw, deadline=deadline):
+            pass
+        # Without checkpoints the streams end here; subscribers learn it (reason "shutdown").
+        for stream in list(self.sessions):
+            self._end_stream(stream, "shutdown")
+        self._outbox_ready.set()
+        while self._outbox and time.monotonic() < deadline:
+            await asyncio.sleep(0.005)
+        publish = next(t for t in tasks if t.get_name() == "publish")
+        publish.cancel()
+        await asyncio.gather(publish, return_exceptions=True)
+        for sock in (self.ingest, self.pub, self.control):
+            sock.close(linger=min(LINGER_MS, max(0, int((deadline - time.monotonic()) * 1000))))
+        self.ctx.term()
+        self.metrics.close()
+        self.notifier.close()
+        log.info("stopped", extra={"frames_in": self.frames_in})
+
+    # ------------------------------------------------------------------------------------------ publishing
+    def _publish(self, msgs, t_received: float | None) -> None:
+        for msg in msgs:
+            self._outbox.append((msg.stream.encode(), encode(msg, validate=False), msg.TYPE, t_received))
+        if msgs:
+            self._outbox_ready.set()
+
+    async def _publish_loop(self) -> None:
+        raw = zmq.Socket.shadow(self.pub.underlying)
+        outbox, latency, published = self._outbox, self.metrics.publish_latency, self.metrics.published
+        while True:
+            await self._outbox_ready.wait()
+            self._outbox_ready.clear()
+            while outbox:
+                topic, payload, kind, t_received = outbox.popleft()
+                try:
+                    raw.send_multipart((topic, payload), flags=zmq.NOBLOCK, copy=len(payload) < 8192)
+                except zmq.Again:      # PUB drops at the high-water mark instead; kept for safety
+                    self.metrics.frames_dropped.labels("publish_hwm").inc()
+                    continue
+                published.labels(kind).inc()
+                if t_received is not None:
+                    latency.observe(time.perf_counter() - t_received)
+
+    # ------------------------------------------------------------------------------------------ ingest
+    async def _ingest_loop(self) -> None:
+        raw = self._ingest_raw
+        while self._intake_open:
+            if not await self.ingest.poll(timeout=250, flags=zmq.POLLIN):
+                continue
+            self._drain_ingest(raw)
+            await asyncio.sleep(0)      # let the publisher send what this drain produced
+
+    def _drain_ingest(self, raw: zmq.Socket, deadline: float | None = None) -> int:
+        """Receive and handle every queued ingest message (up to the budget); returns how many."""
+        acks: dict = {}
+        handled = 0
+        stop_at = time.perf_counter() + DRAIN_SECONDS
+        while handled < DRAIN_BUDGET:
+            try:
+                frames = raw.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            handled += 1
+            t_received = time.perf_counter()
+            if len(frames) < 2:
+                continue      # a ROUTER always prepends the peer identity; nothing to answer
+            self._handle_ingest(frames[:-1], frames[-1], t_received, acks)
+            if t_received > stop_at or (deadline is not None and time.monotonic() > deadline):
+                break
+        for (envelope, stream), session in acks.items():
+            if session.next_counter > session.first_counter:
+                self._reply(raw, list(envelope), Ack(stream, session.next_counter - 1, False))
+        return handled
+
+    def _reply(self, raw: zmq.Socket, envelope: list, msg) -> None:
+        try:
+            raw.send_multipart([*envelope, encode(msg, validate=False)], flags=zmq.NOBLOCK)
+        except (zmq.Again, zmq.ZMQError):   # peer gone or its queue full: replies are best effort
+            self.metrics.frames_dropped.labels("reply_undeliverable").inc()
+
+    def _error(self, raw, envelope, code: ErrorCode, message: str, ref_type=None, stream=None, counter=None):
+        self.errors_sent += 1
+        self.metrics.errors_sent.labels(ErrorCode(code).name).inc()
+        self._reply(raw, envelope, ErrorMessage(int(code), message[:1024], ref_type, stream, counter))
+
+    def _handle_ingest(self, envelope: list, payload: bytes, t_received: float, acks: dict) -> None:
+        raw = self._ingest_raw
+        self.metrics.bytes_in.inc(len(payload))
+        try:
+            msg = decode(payload, INGEST)
+        except ProtocolError as exc:
+            self.metrics.decode_errors.labels(exc.code.name).inc()
+            self._ratelog.warning(("decode", exc.code), "refused an undecodable message",
+                                  code=exc.code.name, error=exc.message, bytes=len(payload))
+            self._error(raw, envelope, exc.code, exc.message)
+            return
+        self.metrics.messages_in.labels(msg.TYPE).inc()
+        if isinstance(msg, Frames):
+            self._on_frames(raw, envelope, msg, t_received, acks)
+        elif isinstance(msg, Open):
+            self._on_open(raw, envelope, msg)
+        elif isinstance(msg, Close):
+            self._on_close(raw, envelope, msg)
+        elif isinstance(msg, Heartbeat):
+            self._on_heartbeat(raw, envelope, msg)
+
+    def _on_open(self, raw, envelope, msg: Open) -> None:
+        try:
+            settings = resolve_settings(msg, self.cfg.model, self.cfg.limits)
+            existing = self.sessions.get(msg.stream)
+            if existing is not None:
+                if not same_settings(existing.settings, settings):
+                    raise SessionError(ErrorCode.STREAM_EXISTS,
+                                       f"stream {msg.stream} is open with different settings")
+                self.activity[msg.stream] = time.monotonic()
+                self._reply(raw, envelope, Opened(msg.stream, True, existing.next_counter, max(existing.seq, 0),
+                                                  False))
+                return
+            if len(self.sessions) >= self.cfg.limits.max_streams:
+                raise SessionError(ErrorCode.TOO_MANY_STREAMS,
+                                   f"this daemon serves at most {self.cfg.limits.max_streams} streams")
+            recorder = SessionRecorder(self.cfg.record_dir, msg.stream, settings) if self.cfg.record_dir else None
+            try:
+                session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
+                                        self.cfg.events.keep_recent, recorder)
+            except (ValueError, TypeError) as exc:
+                if recorder is not None:
+                    recorder.finish()
+                raise SessionError(ErrorCode.BAD_SETTINGS, f"the engine refused the settings: {exc}") from None
+        except SessionError as exc:
+            self._ratelog.warning(("open", exc.code), "refused an open", stream=msg.stream, code=exc.code.name,
+                                  error=exc.message)
+            self._error(raw, envelope, exc.code, exc.message, "open", msg.stream)
+            return
+        self.sessions[msg.stream] = session
+        self.activity[msg.stream] = time.monotonic()
+        self.metrics.streams_opened.inc()
+        self.metrics.streams_active.set(len(self.sessions))
+        self._publish([session.opened_message()], None)
+        self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, False))
+        log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
+                                         "recording": recorder.base if recorder else None})
+
+    def _on_frames(self, raw, envelope, msg: Frames, t_received: float, acks: dict) -> None:
+        n = msg.x.shape[0]
+        session = self.sessions.get(msg.stream)
+        if session is None:
+            self.metrics.frames_dropped.labels("unknown_stream").inc(n)
+            self._ratelog.warning(("frames", msg.stream), "frames for a stream that is not open",
+                                  stream=msg.stream, counter=msg.counter)
+            self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "frames",
+                        msg.stream, msg.counter)
+            return
+        self.activity[msg.stream] = time.monotonic()
+        try:
+            out = session.process(msg)
+        except SessionError as exc:
+            self.metrics.frames_dropped.labels(exc.code.name.lower()).inc(n)
+            self._ratelog.warning(("frames", msg.stream, exc.code), "refused frames", stream=msg.stream,
+                                  code=exc.code.name, error=exc.message, counter=msg.counter)
+            self._error(raw, envelope, exc.code, exc.message, "frames", msg.stream, exc.counter)
+            if exc.fatal:
+                log.error("stream failed and is closed", extra={"stream": msg.stream, "error": exc.message})
+                self._end_stream(msg.stream, "error")
+            return
+        m = self.metrics
+        if out.accepted:
+            self.frames_in += out.accepted
+            m.frames_in.inc(out.accepted)
+            m.engine_seconds.inc(out.engine_seconds)
+        if out.missing:
+            m.sequence_gaps.inc()
+            m.missing_frames.inc(out.missing)
+        if out.nan_frames:
+            m.missing_frames.inc(out.nan_frames)
+        if out.duplicates:
+            m.frames_dropped.labels("duplicate").inc(out.duplicates)
+        if out.late:
+            m.frames_dropped.labels("late").inc(out.late)
+        if out.warning is not None:
+            w = out.warning
+            self._error(raw, envelope, w.code, w.message, "frames", msg.stream, w.counter)
+        self._publish(out.published, t_received)
+        acks[(tuple(envelope), msg.stream)] = session
+
+    def _on_close(self, raw, envelope, msg: Close) -> None:
+        session = self.sessions.get(msg.stream)
+        if session is None:
+            self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "close",
+                        msg.stream)
+            return
+        self._end_stream(msg.stream, "close")
+        self._reply(raw, envelope, Closed(msg.stream, session.frames, session.next_counter))
+
+    def _on_heartbeat(self, raw, envelope, msg: Heartbeat) -> None:
+        if msg.stream is None:
+            return
+        session = self.sessions.get(msg.stream)
+        if session is None:
+            self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "heartbeat",
+                        msg.stream)
+            return
+        self.activity[msg.stream] = time.monotonic()
+        if session.next_counter > session.first_counter:
+            self._reply(raw, envelope, Ack(msg.stream, session.next_counter - 1, False))
+
+    def _end_stream(self, stream: str, reason: str) -> None:
+        session = self.sessions.pop(stream, None)
+        self.activity.pop(stream, None)
+        if session is None:
+            return
+        try:
+            self._publish(session.close(reason), None)
+        except Exception:   # a failing recorder must not take the daemon down
+            log.exception("closing the stream failed", extra={"stream": stream})
+        self.metrics.streams_closed.labels(reason).inc()
+        self.metrics.streams_active.set(len(self.sessions))
+        log.info("stream closed", extra={"stream": stream, "reason": reason, "frames": session.frames})
+
+    # ------------------------------------------------------------------------------------------ control
+    async def _control_loop(self) -> None:
+        raw = zmq.Socket.shadow(self.control.underlying)
+        while True:
+            if not await self.control.poll(timeout=1000, flags=zmq.POLLIN):
+                continue
+            for _ in range(DRAIN_BUDGET):
+                try:
+                    frames = raw.recv_multipart(zmq.NOBLOCK)
+                except zmq.Again:
+                    break
+                if len(frames) >= 2:
+                    self._handle_control(raw, frames[:-1], frames[-1])
+
+    def _handle_control(self, raw, envelope, payload: bytes) -> None:
+        try:
+            msg = decode(payload, CONTROL)
+        except ProtocolError as exc:
+            self.metrics.decode_errors.labels(exc.code.name).inc()
+            self._error(raw, envelope, exc.code, exc.message)
+            return
+        self.metrics.messages_in.labels(msg.TYPE).inc()
+        if isinstance(msg, StatusRequest):
+            reply = StatusReply(VERSION, time.monotonic() - self.started, len(self.sessions), self.frames_in,
+                                self.errors_sent, False)
+        elif isinstance(msg, ListStreamsRequest):
+            reply = StreamsReply([s.summary() for s in list(self.sessions.values())[:4096]])
+        elif isinstance(msg, SnapshotRequest):
+            session = self.sessions.get(msg.stream)
+            if session is None:
+                self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
+                            "snapshot", msg.stream)
+                return
+            reply = session.snapshot()
+        else:  # pragma: no cover - CONTROL has no other types
+            self._error(raw, envelope, ErrorCode.BAD_REQUEST, f"cannot serve {msg.TYPE}")
+            return
+        self._reply(raw, envelope, reply)
+
+    # ------------------------------------------------------------------------------------------ housekeeping
+    async def _housekeeping_loop(self) -> None:
+        """Watchdog pings, daemon heartbeats on PUB, idle-stream timeouts, event-loop lag."""
+        period = min(0.25, self.cfg.heartbeat.interval, self.notifier.watchdog_interval or 1.0)
+        next_beat = next_dog = time.monotonic()
+        idle = self.cfg.limits.stream_idle_timeout
+        while True:
+            before = time.monotonic()
+            await asyncio.sleep(period)
+            now = time.monotonic()
+            self.metrics.loop_lag.set(max(0.0, now - before - period))
+            if self.notifier.watchdog_interval and now >= next_dog:
+                self.notifier.watchdog()
+                next_dog = now + self.notifier.watchdog_interval
+            if now >= next_beat:
+                next_beat = now + self.cfg.heartbeat.interval
+                beat = DaemonHeartbeat(time.time(), now - self.started, len(self.sessions))
+                self._outbox.append((DAEMON_TOPIC, encode(beat, validate=False), beat.TYPE, None))
+                self._outbox_ready.set()
+            if idle > 0:
+                for stream, last in list(self.activity.items()):
+                    if now - last > idle:
+                        log.info("closing an idle stream", extra={"stream": stream, "idle_seconds": now - last})
+                        self._end_stream(stream, "idle")
+
+
+def run_daemon(config: DaemonConfig) -> int:
+    return asyncio.run(Daemon(config).serve())

@@ -1,0 +1,280 @@
+"""One stream: its engine, frame counters, sequence numbers and boundary events, without any sockets.
+
+The daemon keeps one StreamSession per open stream; `actseg replay --local` drives the same class in-process,
+which is why a replay through the daemon and a local replay give identical numbers.
+
+Frame counters. The stream's frame t is source counter first_counter + t. A batch that jumps ahead leaves a gap:
+the skipped counters become missing frames (time advances, no likelihood term; the engine's NaN rows), up to
+limits.max_gap_frames. Frames at or below the highest counter seen are dropped: DUPLICATE_FRAMES if they were
+processed (normal after a re-send), LATE_FRAMES if their slot was already filled in as missing. Timestamps must
+not decrease. Every refusal is a SessionError with a protocol error code; the stream's state is unchanged by it.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from actseg.protocol import Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened, Update
+from actseg.service.daemon.config import Limits, ModelDefaults
+from actseg.service.daemon.events import event_id, make_policy
+
+MAX_FILLED_RANGES = 64   # gap ranges remembered to tell late frames from duplicates
+
+
+class SessionError(Exception):
+    def __init__(self, code: ErrorCode, message: str, counter: int | None = None, fatal: bool = False):
+        super().__init__(message)
+        self.code, self.message, self.counter, self.fatal = code, message, counter, fatal
+
+
+def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict:
+    """The settings a stream will run with: `open`'s values, nil ones from the daemon's [model] defaults."""
+    if msg.profile is not None or msg.granularity is not None:
+        raise SessionError(ErrorCode.UNSUPPORTED, "profile and granularity are reserved and not supported yet")
+    s = msg.settings()
+    for name in ("order", "noise_sd", "coef_var", "hazard", "lag", "max_hypotheses"):
+        if s[name] is None:
+            s[name] = getattr(defaults, name)
+    if s["nu"] is None and defaults.nu is not None:
+        s["nu"] = defaults.nu
+    if s["dims"] > limits.max_dims:
+        raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"dims={s['dims']} exceeds this daemon's {limits.max_dims}")
+    if s["lag"] > limits.max_lag:
+        raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"lag={s['lag']} exceeds this daemon's {limits.max_lag}")
+    if s["max_hypotheses"] == 0 or s["max_hypotheses"] > limits.max_hypotheses:
+        raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"max_hypotheses={s['max_hypotheses']}: this daemon allows "
+                                                     f"1..{limits.max_hypotheses} (exact filtering is not served)")
+    if s["nu"] is not None and not s["nu"] > s["dims"] - 1:
+        raise SessionError(ErrorCode.BAD_SETTINGS, f"nu={s['nu']} must exceed dims-1={s['dims'] - 1}")
+    return s
+
+
+def same_settings(a: dict, b: dict) -> bool:
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not np.array_equal(np.asarray(x, dtype=float), np.asarray(y, dtype=float)):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def build_segmenter(settings: dict):
+    """The engine for resolved settings (the BRIEF's API). NaN rows are missing frames, never an error."""
+    from actseg.service import GaussWishartPoly, OnlineSegmenter
+
+    noise = settings["noise_sd"]
+    model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=settings["dt"],
+                             coef_var=settings["coef_var"], nu=settings["nu"],
+                             noise_sd=np.asarray(noise, dtype=float) if isinstance(noise, np.ndarray) else noise)
+    return OnlineSegmenter(model, hazard=settings["hazard"], lag=settings["lag"],
+                           max_hypotheses=settings["max_hypotheses"], on_nan="missing")
+
+
+@dataclass
+class FramesOutcome:
+    published: list = field(default_factory=list)   # Update then Boundary messages, in seq order
+    accepted: int = 0        # frames from this message used by the engine
+    missing: int = 0         # frames filled in for a counter gap
+    nan_frames: int = 0      # received frames with NaN (missing as a whole, partially observed ones included)
+    partial_frames: int = 0  # received frames with some but not all values NaN
+    duplicates: int = 0
+    late: int = 0
+    warning: SessionError | None = None
+    engine_seconds: float = 0.0
+
+
+class StreamSession:
+    def __init__(self, stream: str, settings: dict, limits: Limits, threshold: float = 0.5,
+                 keep_recent: int = 256, recorder=None, segmenter=None):
+        self.stream = stream
+        self.topic = stream.encode()
+        self.settings = settings
+        self.limits = limits
+        self.dims, self.lag, self.dt = settings["dims"], settings["lag"], settings["dt"]
+        self.all_lags = settings["all_lags"]
+        self.seg = segmenter if segmenter is not None else build_segmenter(settings)
+        self.policy = make_policy(self.lag, threshold)
+        self.first_counter = settings["first_counter"]
+        self.next_counter = self.first_counter   # lowest counter not yet seen
+        self.last_ts = -math.inf
+        self.seq = -1                            # last sequence number published
+        self.last_q: np.ndarray | None = None
+        self.recent = deque(maxlen=keep_recent)  # boundary events for snapshots
+        self.filled = deque(maxlen=MAX_FILLED_RANGES)   # [start, end) counter ranges filled in as missing
+        self.recorder = recorder
+        self.frames_received = 0
+        self.closed = False
+
+    # -- sequence numbers -----------------------------------------------------------------------------------
+    def _next_seq(self) -> int:
+        self.seq += 1
+        return self.seq
+
+    @property
+    def frames(self) -> int:
+        """Frames the engine has absorbed (received and filled in)."""
+        return self.seg.frames_seen
+
+    def opened_message(self) -> StreamOpened:
+        s = self.settings
+        return StreamOpened(self.stream, self._next_seq(), s["dims"], s["dt"], list(s["channels"]), s["order"],
+                            s["noise_sd"], s["coef_var"], s["nu"], s["hazard"], s["lag"], s["max_hypotheses"],
+                            s["all_lags"], s["first_counter"], None, None)
+
+    # -- frames ---------------------------------------------------------------------------------------------
+    def _classify_old(self, start: int, end: int) -> tuple[int, int]:
+        late = 0
+        for a, b in self.filled:
+            late += max(0, min(b, end) - max(a, start))
+        return (end - start) - late, late
+
+    def process(self, msg: Frames, clock=None) -> FramesOutcome:
+        import time
+        clock = clock or time.perf_counter
+        x, ts, counter = msg.x, msg.ts, msg.counter
+        n = x.shape[0]
+        if x.shape[1] != self.dims:
+            raise SessionError(ErrorCode.DIMS_MISMATCH,
+                               f"frames have {x.shape[1]} values per row, stream {self.stream} has {self.dims}",
+                               counter)
+        if counter < self.first_counter:
+            raise SessionError(ErrorCode.BAD_COUNTER,
+                               f"counter {counter} is before the stream's first_counter {self.first_counter}",
+                               counter)
+        out = FramesOutcome()
+        end = counter + n
+        if counter < self.next_counter:                      # some or all already seen
+            old_end = min(end, self.next_counter)
+            out.duplicates, out.late = self._classify_old(counter, old_end)
+            if out.late:
+                out.warning = SessionError(ErrorCode.LATE_FRAMES, f"{out.late} frames arrived after their slot "
+                                           f"was filled in as missing; dropped", counter)
+            else:
+                out.warning = SessionError(ErrorCode.DUPLICATE_FRAMES,
+                                           f"{out.duplicates} frames already processed; dropped", counter)
+            if end <= self.next_counter:
+                return out
+            skip = self.next_counter - counter
+            x, ts, counter = x[skip:], ts[skip:], self.next_counter
+        gap = counter - self.next_counter
+        if gap > self.limits.max_gap_frames:
+            raise SessionError(ErrorCode.GAP_TOO_LARGE,
+                               f"counter {counter} jumps {gap} frames ahead of {self.next_counter} "
+                               f"(at most {self.limits.max_gap_frames} are filled in as missing)", counter)
+        if ts[0] < self.last_ts or (ts.shape[0] > 1 and bool((np.diff(ts) < 0).any())):
+            raise SessionError(ErrorCode.TIMESTAMPS_BACKWARDS,
+                               f"timestamps decrease (previous {self.last_ts!r}, batch starts {float(ts[0])!r})",
+                               counter)
+        X = x if x.dtype == np.float64 else x.astype(np.float64)
+        ts_all = ts
+        if gap:
+            X = np.vstack([np.full((gap, self.dims), np.nan), X])
+            ts_all = np.concatenate([np.full(gap, np.nan), ts])
+        nan_rows = np.isnan(x).any(axis=1) if not math.isfinite(float(x.sum())) else None
+        if nan_rows is not None:
+            out.nan_frames = int(nan_rows.sum())
+            out.partial_frames = int((nan_rows & ~np.isnan(x).all(axis=1)).sum())
+        t0 = self.seg.frames_seen
+        started = clock()
+        try:
+            Q = self.seg.run(X)
+        except Exception as exc:   # the engine checked the block before touching its state, or it is corrupt
+            raise SessionError(ErrorCode.INTERNAL, f"engine failed: {type(exc).__name__}: {exc}", counter,
+                               fatal=True) from exc
+        out.engine_seconds = clock() - started
+        if gap:
+            self.filled.append((self.next_counter, counter))
+        self.next_counter = counter + x.shape[0]
+        self.last_ts = float(ts[-1])
+        self.frames_received += x.shape[0]
+        out.accepted, out.missing = x.shape[0], gap
+        p = Q if self.all_lags else np.ascontiguousarray(Q[:, self.lag])
+        out.published.append(Update(self.stream, self._next_seq(), t0, self.lag, p, ts_all))
+        out.published.extend(self._boundaries(self.policy.feed(t0, Q)))
+        self.last_q = Q[-1].copy()
+        if self.recorder is not None:
+            self.recorder.append(counter, ts, x)
+        return out
+
+    def _boundaries(self, events) -> list[Boundary]:
+        msgs = []
+        for ev in events:
+            msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.frame), ev.frame,
+                           ev.frame * self.dt, ev.p, ev.revision)
+            self.recent.append({"id": msg.id, "seq": msg.seq, "frame": msg.frame, "time": msg.time, "p": msg.p,
+                                "revision": msg.revision})
+            msgs.append(msg)
+        return msgs
+
+    # -- end of stream --------------------------------------------------------------------------------------
+    def close(self, reason: str = "close") -> list:
+        """Final events (frames that never reached lag D) and stream_closed; finishes the recording."""
+        if self.closed:
+            return []
+        self.closed = True
+        last = self.seg.frames_seen - 1
+        msgs = self._boundaries(self.policy.flush(last, self.last_q)) if last >= 0 else []
+        msgs.append(StreamClosed(self.stream, self._next_seq(), self.seg.frames_seen, reason))
+        if self.recorder is not None:
+            self.recorder.finish()
+            self.recorder = None
+        return msgs
+
+    # -- snapshots (Clone pattern) --------------------------------------------------------------------------
+    def snapshot(self) -> SnapshotReply:
+        frame = self.seg.frames_seen - 1 if self.last_q is not None else None
+        return SnapshotReply(self.stream, max(self.seq, 0), self.dims, self.dt, self.lag, frame,
+                             None if self.last_q is None else self.last_q.copy(), list(self.recent),
+                             self.next_counter)
+
+    def summary(self) -> dict:
+        return {"stream": self.stream, "dims": self.dims, "lag": self.lag, "frames": self.seg.frames_seen,
+                "seq": max(self.seq, 0), "next_counter": self.next_counter}
+
+    # -- checkpoints ----------------------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        """Everything needed to continue exactly: engine state, counters, seq, events. Arrays, numbers and
+        strings only (an .npz without pickles holds it)."""
+        import json
+        state = {f"engine.{k}": v for k, v in self.seg.get_state().items()}
+        settings = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.settings.items()}
+        state.update({
+            "stream": self.stream, "settings": json.dumps(settings),
+            "noise_sd_is_array": isinstance(self.settings["noise_sd"], np.ndarray),
+            "next_counter": self.next_counter, "last_ts": self.last_ts, "seq": self.seq,
+            "frames_received": self.frames_received,
+            "last_q": np.zeros(0) if self.last_q is None else self.last_q.copy(),
+            "recent": json.dumps(list(self.recent)),
+            "filled": np.array(list(self.filled), dtype=np.int64).reshape(-1, 2),
+            "policy": json.dumps(self.policy.get_state()),
+        })
+        return state
+
+    @classmethod
+    def from_state(cls, state: dict, limits: Limits, threshold: float = 0.5, keep_recent: int = 256,
+                   recorder=None) -> "StreamSession":
+        import json
+
+        from actseg.service import OnlineSegmenter
+        settings = json.loads(str(state["settings"]))
+        if bool(state["noise_sd_is_array"]):
+            settings["noise_sd"] = np.asarray(settings["noise_sd"], dtype=float)
+        fresh = build_segmenter(settings)
+        engine = {k[len("engine."):]: v for k, v in state.items() if k.startswith("engine.")}
+        seg = OnlineSegmenter.from_state(fresh.model, engine, hazard=settings["hazard"])
+        self = cls(str(state["stream"]), settings, limits, threshold, keep_recent, recorder, segmenter=seg)
+        self.next_counter = int(state["next_counter"])
+        self.last_ts = float(state["last_ts"])
+        self.seq = int(state["seq"])
+        self.frames_received = int(state["frames_received"])
+        last_q = np.asarray(state["last_q"], dtype=float)
+        self.last_q = last_q.copy() if last_q.size else None
+        self.recent.extend(json.loads(str(state["recent"])))
+        self.filled.extend((int(a), int(b)) for a, b in np.asarray(state["filled"]).reshape(-1, 2))
+        self.policy.set_state(json.loads(str(state["policy"])))
+        return self
