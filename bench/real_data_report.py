@@ -2,6 +2,10 @@
 
     .venv/bin/python bench/real_data_report.py            # ~1 min on 2 cores; writes bench/results/real_data_*
 
+Outputs: real_data_report.md (the README table), real_data_report.json (every number, Poisson lines),
+real_data_hit_fp.png (hit rate vs FP/s, Poisson lines; paper Fig. 4 style) and real_data_segmentation.png
+(one trial's traces, posterior predictive trajectory, boundary density and label boundaries; paper Fig. 3 style).
+
 For each trial of /work/shared/data/cmu/subjects13-14/ (13_29, 13_30, 13_31, 14_14, 14_20) we read the shoulder
 and elbow angles (channel preset "arms": rhumerus rx ry rz, rradius rx, and the left ones; 8 channels, radians),
 keep every 4th frame (120 Hz -> 30 Hz, for speed; a decimation, the angles are smooth at that rate), and run
@@ -55,6 +59,8 @@ def evaluate_trial(trial: str, orders, args) -> tuple[list[dict], dict]:
         e = expected_scores(PosteriorBoundaries(res, dt), human, duration, args.window, tol=args.tol,
                             max_samples=args.max_samples, rng=args.seed)
         m = score_point_sets(np.asarray(res.map_boundaries) * dt, human, duration, args.window)
+        if trial == args.figure_trial and order == args.figure_order:
+            segmentation_figure(rec, X, dt, res, human, order, args)
         lam, chance = poisson_at_fp(e.fp_per_s, human, T, dt, args.window)
         rows.append({"trial": trial, "order": order, "T": T, "dt": dt, "duration": duration,
                      "n_human": int(human.size), "expected_boundaries": e.mean_machine,
@@ -68,6 +74,17 @@ def evaluate_trial(trial: str, orders, args) -> tuple[list[dict], dict]:
               f"FP/s={e.fp_per_s:.3f}±{e.fp_per_s_se:.4f} chance={chance:.3f} n={e.n_samples} "
               f"({fit_s:.1f}+{rows[-1]['eval_s']:.1f} s)", file=sys.stderr)
     return rows, {"trial": trial, **line.to_dict()}
+
+
+def segmentation_figure(rec, X, dt, res, human, order, args):
+    from actseg.client.plotting import plot_segmentation
+
+    path = args.out_dir / "real_data_segmentation.png"
+    plot_segmentation(X, dt, rec.channels, res.boundary_prob, map_boundaries=res.map_boundaries,
+                      trajectory=res.predictive_trajectory(X), human_times=human, window=args.window,
+                      start=0.0, end=args.figure_seconds, out=path,
+                      title=f"CMU {args.figure_trial} arms, order {order} binning ({1 / dt:g} Hz) vs action labels")
+    print(f"  wrote {path}", file=sys.stderr)
 
 
 def markdown(rows: list[dict], args) -> str:
@@ -125,6 +142,9 @@ def main(argv=None) -> int:
     p.add_argument("--max-samples", type=int, default=200_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out-dir", type=Path, default=OUT)
+    p.add_argument("--figure-trial", default="14_14", help="trial drawn in real_data_segmentation.png")
+    p.add_argument("--figure-order", type=int, default=3)
+    p.add_argument("--figure-seconds", type=float, default=20.0)
     args = p.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     rows, lines = [], []
@@ -138,7 +158,7 @@ def main(argv=None) -> int:
     (args.out_dir / "real_data_report.json").write_text(json.dumps({"rows": rows, "poisson_lines": lines}, indent=1))
     figure(rows, lines, args.out_dir / "real_data_hit_fp.png", args)
     print(md)
-    print(f"\nwrote {args.out_dir}/real_data_report.md, .json, real_data_hit_fp.png "
+    print(f"\nwrote {args.out_dir}/real_data_report.md, .json, real_data_hit_fp.png, real_data_segmentation.png "
           f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     return 0
 

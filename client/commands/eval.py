@@ -31,13 +31,17 @@ def _fmt(x, digits=3):
     return f"{x:.{digits}f}"
 
 
+def _signed(x) -> str:
+    return "n/a" if x != x else f"{x:+.3f}"
+
+
 def _row_cells(row: dict) -> list[str]:
     se = row["n_samples"] > 1
     hr = _fmt(row["hit_rate"]) + (f"±{row['hit_rate_se']:.3f}" if se else "")
     fp = _fmt(row["fp_per_s"]) + (f"±{row['fp_per_s_se']:.3f}" if se else "")
     n = f"{row['n_samples']}" + ("" if row["converged"] or row["n_samples"] == 1 else " cap")
     return [row["label"], f"{row['mean_machine']:.1f}/{row['mean_human']:.1f}", hr, fp,
-            _fmt(row["poisson_same_fp"]["hit_rate"]), f"{row['above_chance']:+.3f}", n]
+            _fmt(row["poisson_same_fp"]["hit_rate"]), _signed(row["above_chance"]), n]
 
 
 def print_report(report: dict, console=None) -> None:
@@ -75,13 +79,29 @@ def print_report(report: dict, console=None) -> None:
         console.print(f"[yellow]warning:[/yellow] {w}")
 
 
+def _json_safe(obj):
+    """Strict JSON: numpy scalars to Python numbers, NaN/inf (e.g. a hit rate without human boundaries) to null."""
+    import math
+
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def run(args) -> int:
     from actseg.service.evaluation import evaluate, load_human, load_machine
 
     try:
-        machine = load_machine(args.machine, fps=args.fps_override, min_p=args.min_p)
+        machine = load_machine(args.machine, fps=args.fps, min_p=args.min_p)
         human = load_human(args.human, fmt=args.human_format)
-        report = evaluate(machine, human, window=args.window, duration=args.duration, fps=args.fps,
+        report = evaluate(machine, human, window=args.window, duration=args.duration, fps=args.fps or 120.0,
+                          human_fps=args.human_fps,
                           threshold=None if args.threshold <= 0 else args.threshold, anchor=args.anchor,
                           tol=args.tol, max_samples=args.max_samples, seed=args.seed,
                           human_max_segment_s=args.human_max_segment_s or None)
@@ -91,7 +111,7 @@ def run(args) -> int:
     report["human"]["source"] = str(args.human)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(report, f, indent=1, default=float)
+            json.dump(_json_safe(report), f, indent=1, allow_nan=False)
     if not args.quiet:
         print_report(report)
         if args.json:
@@ -108,9 +128,11 @@ def add_parser(subparsers) -> None:
                    help="how to read HUMAN (default: .json key presses, .csv times, integer text labels)")
     p.add_argument("--window", type=float, default=0.25, help="hit window ± seconds (default 0.25)")
     p.add_argument("--json", metavar="OUT", default=None, help="write the full report (with the Poisson line)")
-    p.add_argument("--fps", type=float, default=120.0,
-                   help="frame grid when MACHINE does not carry one (CSV of times; default 120)")
-    p.add_argument("--fps-override", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--fps", type=float, default=None,
+                   help="machine frame rate: the grid of a CSV of times (default 120), the rate of online JSONL "
+                        "that does not reveal it; checked against a segment JSON's dt")
+    p.add_argument("--human-fps", type=float, default=30.0,
+                   help="key presses: grid of the human binning (default 30 Hz)")
     p.add_argument("--duration", type=float, default=None,
                    help="recording length in seconds (needed when neither side carries it)")
     p.add_argument("--min-p", type=float, default=0.0, help="online JSONL: keep boundaries with p >= this")

@@ -56,7 +56,9 @@ def run_segmentation(args) -> int:
         if args.human:
             human = load_human(args.human, fmt=args.human_format)
             if isinstance(human, KeyPresses):
-                hs = HumanSegmentation.fit(human, dt, X.shape[0], threshold=args.threshold or None)
+                dt_h = 1.0 / args.human_fps
+                hs = HumanSegmentation.fit(human, dt_h, int(round(X.shape[0] * dt / dt_h)),
+                                           threshold=args.threshold or None)
                 kwargs.update(human=hs, human_boundary_density=hs.boundary_density(2000, rng=0))
             else:
                 kwargs["human_times"] = human.boundary_times if isinstance(human, LabelAnnotation) else human
@@ -129,6 +131,7 @@ def add_parser(subparsers) -> None:
     s.add_argument("--human", default=None, help="label file, CSV of times, or key-press JSON")
     s.add_argument("--human-format", choices=("auto", "labels", "times", "keypress"), default="auto")
     s.add_argument("--threshold", type=float, default=2.0, help="key presses: burst threshold, events/s")
+    s.add_argument("--human-fps", type=float, default=30.0, help="key presses: grid of the human binning (Hz)")
     s.add_argument("--window", type=float, default=0.25, help="hit window ± s shown around human boundaries")
     s.add_argument("--channels", default=None, help="channel selection (default: the channels SEG names)")
     s.add_argument("--fps", type=float, default=None, help="frame rate override, as given to segment")

@@ -27,8 +27,9 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
     X (T, L) angles in radians (shown in degrees unless ``degrees=False``); boundary_prob (T,) the machine's
     P(boundary at frame | D), shown as a density in boundaries per second (prob / dt); map_boundaries frames;
     trajectory (T, L) the fitted piecewise polynomial; human_times (s): human point-set boundaries, shown with
-    their +-window hit zones; human: a HumanSegmentation (key presses), shown as its key-press rate with the
-    +-1 s.d. band and threshold; human_boundary_density (T,) events/s, e.g. ``human.boundary_density()``.
+    their +-window hit zones; human: a HumanSegmentation (key presses, on its own frame grid), shown as its
+    key-press rate with the +-1 s.d. band and threshold; human_boundary_density: events/s on the human's grid
+    (or the recording's, without ``human``), e.g. ``human.boundary_density()``.
     """
     plt = pyplot()
     style.apply(plt)
@@ -94,9 +95,13 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
             ax.axvspan(b - window, b + window, color=style.HUMAN, alpha=0.15, lw=0,
                        label=f"human boundary ±{window:g} s" if k == 0 else None)
             ax.axvline(b, color=style.HUMAN, lw=1.2)
+    if human is not None:                 # the human binning has its own frame grid
+        th = np.arange(human.T) * human.dt
+        hsl = (th >= t0 - human.dt / 2) & (th <= t1 + human.dt / 2)
     if human_boundary_density is not None:
-        hb = np.asarray(human_boundary_density, dtype=float)[sl]
-        ax.plot(t, hb, drawstyle="steps-mid", color=style.HUMAN, lw=0.8, label="human boundaries (sampled, thresholded)")
+        hb = np.asarray(human_boundary_density, dtype=float)
+        hb, tb = (hb[hsl], th[hsl]) if human is not None else (hb[sl], t)
+        ax.plot(tb, hb, drawstyle="steps-mid", color=style.HUMAN, lw=0.8, label="human boundaries (sampled, thresholded)")
     if map_t is not None and map_t.size:
         top = max(float(dens.max()), 1e-12)
         ax.plot(map_t, np.full(map_t.size, top * 1.08), "v", color=style.MACHINE, ms=3.5, label="MAP boundaries")
@@ -107,11 +112,11 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
     # ---- human segmentation density (key presses) ---------------------------------------------------------------
     if human is not None:
         ax = axes[-1]
-        rate = np.asarray(human.rate)[sl]
-        sd = np.asarray(human.rate_sd)[sl]
-        ax.fill_between(t, np.maximum(rate - sd, 0), rate + sd, color=style.HUMAN, alpha=0.25, lw=0,
+        rate = np.asarray(human.rate)[hsl]
+        sd = np.asarray(human.rate_sd)[hsl]
+        ax.fill_between(th[hsl], np.maximum(rate - sd, 0), rate + sd, color=style.HUMAN, alpha=0.25, lw=0,
                         label="±1 s.d. (posterior)")
-        ax.plot(t, rate, color=style.HUMAN, lw=1.0, label="human segmentation density")
+        ax.plot(th[hsl], rate, color=style.HUMAN, lw=1.0, label="human segmentation density")
         if human.threshold is not None:
             ax.axhline(human.threshold, color="k", lw=0.7, ls=":", label=f"threshold {human.threshold:g} /s")
         ax.set_ylabel("key presses / s\nper observer trial")

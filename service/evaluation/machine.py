@@ -90,7 +90,7 @@ def machine_from_jsonl(text: str, fps: float | None = None, min_p: float = 0.0, 
         rev = int(obj.get("revision", 0))
         if key not in events or rev >= events[key][2]:
             events[key] = (frame, p, rev)
-    if fps is not None:
+    if fps is not None:                     # an explicit rate wins over what the lines suggest
         dt = 1.0 / float(fps)
     if dt is None:
         raise ValueError(f"{source}: cannot tell the frame rate from the JSONL; pass --fps")

@@ -44,8 +44,13 @@ def resolve_duration(machine: MachineOutput, human, duration: float | None) -> t
 def evaluate(machine: MachineOutput, human, *, window: float = 0.25, duration: float | None = None,
              fps: float = 120.0, threshold: float | None = 2.0, anchor: str = "onset", tol: float = 1e-3,
              max_samples: int = 20000, poisson_human_samples: int = 200, rates=None, seed: int = 0,
-             human_max_segment_s: float | None = 10.0) -> dict:
-    """Score ``machine`` against ``human`` (LabelAnnotation, array of times, KeyPresses or HumanSegmentation)."""
+             human_max_segment_s: float | None = 10.0, human_fps: float = 30.0) -> dict:
+    """Score ``machine`` against ``human`` (LabelAnnotation, array of times, KeyPresses or HumanSegmentation).
+
+    Key presses are binned on their own grid of ``human_fps`` frames per second (default 30 Hz: presses are
+    rounded to 33 ms, far below the +-0.25 s window, and the binning is 16 times cheaper than at 120 Hz); the
+    Poisson line always lives on the machine's frame grid (``fps`` when the machine output carries none).
+    """
     rng = np.random.default_rng(seed)
     duration, warnings = resolve_duration(machine, human, duration)
     dt = machine.dt if machine.dt is not None else 1.0 / fps
@@ -58,8 +63,9 @@ def evaluate(machine: MachineOutput, human, *, window: float = 0.25, duration: f
         report["human"] = {"kind": "labels", "n_boundaries": int(human_src.size), "times": human_src.tolist()}
     elif isinstance(human, (KeyPresses, HumanSegmentation)):
         if isinstance(human, KeyPresses):
-            human = HumanSegmentation.fit(human, dt, T, threshold=threshold, anchor=anchor,
-                                          max_segment_s=human_max_segment_s)
+            dt_h = 1.0 / float(human_fps)
+            human = HumanSegmentation.fit(human, dt_h, int(round(duration / dt_h)), threshold=threshold,
+                                          anchor=anchor, max_segment_s=human_max_segment_s)
         human_src = human
         report["human"] = {"kind": "keypress density", **human.summary()}
     else:
