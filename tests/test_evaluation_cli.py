@@ -86,3 +86,17 @@ def test_eval_errors(tmp_path, capsys):
     assert main(["eval", str(machine), "--human", str(human)]) == 1
     assert "--duration" in capsys.readouterr().err
     assert main(["eval", str(tmp_path / "missing.json"), "--human", str(human)]) == 1
+
+
+def test_online_jsonl_with_several_streams(tmp_path):
+    rows = [{"type": "update", "stream": "a", "frame": 599, "lag": 30, "p": 0.1},
+            {"type": "boundary", "stream": "a", "frame": 120, "time": 1.0, "p": 0.9, "id": "a:120"},
+            {"type": "boundary", "stream": "b", "frame": 240, "time": 2.0, "p": 0.9, "id": "b:240"}]
+    path = tmp_path / "two.jsonl"
+    path.write_text("\n".join(json.dumps(r) for r in rows))
+    with pytest.raises(ValueError, match="--stream"):
+        load_machine(path)
+    m = load_machine(path, stream="b")
+    assert m.boundary_times.tolist() == [2.0] and m.T is None and m.dt == pytest.approx(1 / 120)
+    a = load_machine(path, stream="a")
+    assert a.boundary_times.tolist() == [1.0] and a.T == 600 and a.duration == pytest.approx(5.0)

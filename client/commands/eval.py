@@ -98,7 +98,7 @@ def run(args) -> int:
     from actseg.service.evaluation import evaluate, load_human, load_machine
 
     try:
-        machine = load_machine(args.machine, fps=args.fps, min_p=args.min_p)
+        machine = load_machine(args.machine, fps=args.fps, min_p=args.min_p, stream=args.stream)
         human = load_human(args.human, fmt=args.human_format)
         report = evaluate(machine, human, window=args.window, duration=args.duration, fps=args.fps or 120.0,
                           human_fps=args.human_fps,
@@ -136,6 +136,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="recording length in seconds (needed when neither side carries it)")
     p.add_argument("--min-p", type=float, default=0.0, help="online JSONL: keep boundaries with p >= this")
+    p.add_argument("--stream", default=None, help="online JSONL: the stream to evaluate (if it holds several)")
     p.add_argument("--threshold", type=float, default=2.0,
                    help="key presses: burst threshold, events/s per observer trial (default 2; 0 = keep every "
                         "sampled change point)")

@@ -5,7 +5,7 @@
   whole segmentations, boundary frames) the density evaluation uses them.
 * **Online JSONL**: one JSON object per line; lines with ``"type": "boundary"`` carry ``frame``, ``time``, ``p``
   (and optionally ``id``/``revision``: a later revision of the same id replaces the earlier one). Boundaries with
-  ``p >= min_p`` form the point set. Other lines are ignored, except that any ``frame``/``frames`` field extends
+  ``p >= min_p`` form the point set. Lines carry a ``stream``: a file with several streams needs one chosen. Other lines are ignored, except that any ``frame``/``frames`` field extends
   the known length of the stream.
 * **CSV of times**: one boundary time in seconds per line or a ``time`` column (no length: pass a duration).
 """
@@ -59,8 +59,11 @@ def machine_from_segment_json(obj: dict, source: str = "") -> MachineOutput:
                          boundary_prob=prob, samples=samples, source=source, info=info)
 
 
-def machine_from_jsonl(text: str, fps: float | None = None, min_p: float = 0.0, source: str = "") -> MachineOutput:
+def machine_from_jsonl(text: str, fps: float | None = None, min_p: float = 0.0, source: str = "",
+                       stream: str | None = None) -> MachineOutput:
+    """Boundaries of one stream (``stream``; may be omitted when the file holds a single stream)."""
     events: dict = {}
+    streams: set = set()
     max_frame = -1
     dt = None
     for n, line in enumerate(text.splitlines(), 1):
@@ -73,6 +76,10 @@ def machine_from_jsonl(text: str, fps: float | None = None, min_p: float = 0.0, 
             raise ValueError(f"{source} line {n}: not JSON ({exc.msg})") from None
         if not isinstance(obj, dict):
             continue
+        if "stream" in obj:
+            streams.add(obj["stream"])
+            if stream is not None and obj["stream"] != stream:
+                continue
         for key in ("frame", "frames"):
             if isinstance(obj.get(key), (int, float)):
                 max_frame = max(max_frame, int(obj[key]) - (1 if key == "frames" else 0))
@@ -90,6 +97,10 @@ def machine_from_jsonl(text: str, fps: float | None = None, min_p: float = 0.0, 
         rev = int(obj.get("revision", 0))
         if key not in events or rev >= events[key][2]:
             events[key] = (frame, p, rev)
+    if stream is None and len(streams) > 1:
+        raise ValueError(f"{source} holds streams {sorted(streams)}: choose one (--stream)")
+    if stream is not None and stream not in streams:
+        raise ValueError(f"{source} has no stream {stream!r} (streams: {sorted(streams)})")
     if fps is not None:                     # an explicit rate wins over what the lines suggest
         dt = 1.0 / float(fps)
     if dt is None:
@@ -100,7 +111,7 @@ def machine_from_jsonl(text: str, fps: float | None = None, min_p: float = 0.0, 
                          info={"events": len(events), "min_p": min_p})
 
 
-def load_machine(path, fps: float | None = None, min_p: float = 0.0) -> MachineOutput:
+def load_machine(path, fps: float | None = None, min_p: float = 0.0, stream: str | None = None) -> MachineOutput:
     """Read a machine segmentation (format by content: JSON object, JSON lines, or CSV of times)."""
     path = Path(path)
     text = path.read_text()
@@ -115,7 +126,7 @@ def load_machine(path, fps: float | None = None, min_p: float = 0.0) -> MachineO
             if fps is not None and abs(out.dt - 1.0 / fps) > 1e-9 * out.dt:
                 raise ValueError(f"{path}: the segment JSON says dt={out.dt:g} s, not 1/{fps:g}")
             return out
-        return machine_from_jsonl(text, fps=fps, min_p=min_p, source=str(path))
+        return machine_from_jsonl(text, fps=fps, min_p=min_p, source=str(path), stream=stream)
     times = parse_times_csv(text)
     dt = None if fps is None else 1.0 / float(fps)
     return MachineOutput(kind="times", boundary_times=times, dt=dt, source=str(path))
