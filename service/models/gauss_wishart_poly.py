@@ -46,7 +46,6 @@ from .base import ObservationModel, Stats
 from .packed import diag_offset, pack_lower, packed_size
 
 LOG_PI = math.log(math.pi)
-CHUNK = 64                 # hypotheses per cache block in the factor update
 LGAMMA_TABLE_SIZE = 8192   # segments longer than this (68 s at 120 Hz) call lgamma directly
 
 
@@ -219,31 +218,28 @@ def gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out):
             e[l, h] *= w[h]
             v[l, h] = e[l, h] * ck[h]
     # One pass over W's factor: forward solve (old column) for e^T W^-1 e, then the rank-one update of it.
-    # Hypotheses go in chunks so that a chunk's e and v rows stay in L1 cache while the factor streams by.
-    for h0 in range(0, n, CHUNK):
-        h1 = min(n, h0 + CHUNK)
-        for k in range(L):
-            dk = diag_offset(k, L)
-            for h in range(h0, h1):
-                lkk = W[dk, h]
-                inv = 1.0 / lkk
-                y = e[k, h] * inv
-                yk[h] = y
-                quad[h] += y * y
-                vk = v[k, h]
-                r = math.sqrt(lkk * lkk + vk * vk)
-                ck[h] = r * inv
-                ck_inv[h] = lkk / r
-                sk[h] = vk * inv
-                W[dk, h] = r
-            for i in range(k + 1, L):
-                idx = dk + i - k
-                for h in range(h0, h1):
-                    lik = W[idx, h]
-                    e[i, h] -= lik * yk[h]
-                    new = (lik + sk[h] * v[i, h]) * ck_inv[h]
-                    W[idx, h] = new
-                    v[i, h] = ck[h] * v[i, h] - sk[h] * new
+    for k in range(L):
+        dk = diag_offset(k, L)
+        for h in range(n):
+            lkk = W[dk, h]
+            inv = 1.0 / lkk
+            y = e[k, h] * inv
+            yk[h] = y
+            quad[h] += y * y
+            vk = v[k, h]
+            r = math.sqrt(lkk * lkk + vk * vk)
+            ck[h] = r * inv
+            ck_inv[h] = lkk / r
+            sk[h] = vk * inv
+            W[dk, h] = r
+        for i in range(k + 1, L):
+            idx = dk + i - k
+            for h in range(n):
+                lik = W[idx, h]
+                e[i, h] -= lik * yk[h]
+                new = (lik + sk[h] * v[i, h]) * ck_inv[h]
+                W[idx, h] = new
+                v[i, h] = ck[h] * v[i, h] - sk[h] * new
     n_table = lgamma_table.shape[0]
     half_l = 0.5 * L
     for h in range(n):

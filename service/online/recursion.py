@@ -34,17 +34,22 @@ def reweight(logw, runlen, n, logpred, log_h, log_1mh):
     P(r_t | x_0..x_t), runlen advanced, slot n holding run length 0. Returns log p(x_t | x_0..x_{t-1}).
     """
     last = log_h.shape[0] - 1
-    m = -math.inf
-    for j in range(n):
-        r = runlen[j] if runlen[j] < last else last
-        term = logw[j] + log_h[r]
-        if term > m:
-            m = term
-    acc = 0.0
-    for j in range(n):
-        r = runlen[j] if runlen[j] < last else last
-        acc += math.exp(logw[j] + log_h[r] - m)
-    log_change = m + math.log(acc) if n > 0 else 0.0  # frame 0 starts a segment with certainty
+    if n == 0:
+        log_change = 0.0            # frame 0 starts a segment with certainty
+    elif last == 0:
+        log_change = log_h[0]       # constant hazard: sum_j w_j h = h, the weights being normalised
+    else:
+        m = -math.inf
+        for j in range(n):
+            r = runlen[j] if runlen[j] < last else last
+            term = logw[j] + log_h[r]
+            if term > m:
+                m = term
+        acc = 0.0
+        for j in range(n):
+            r = runlen[j] if runlen[j] < last else last
+            acc += math.exp(logw[j] + log_h[r] - m)
+        log_change = m + math.log(acc)
     for j in range(n):
         r = runlen[j] if runlen[j] < last else last
         logw[j] += log_1mh[r] + logpred[j]
@@ -105,9 +110,10 @@ def prune(logw, runlen, n, max_keep, log_threshold, moves):
             n_moves += 1
         n -= 1
     if dropped > 0.0:
-        log_z = _logsumexp(logw, n)
+        # the survivors held 1 - dropped of the (normalised) mass
+        log_keep = math.log1p(-dropped) if dropped < 0.5 else _logsumexp(logw, n)
         for k in range(n):
-            logw[k] -= log_z
+            logw[k] -= log_keep
     return n, n_moves, dropped
 
 
