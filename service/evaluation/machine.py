@@ -5,8 +5,9 @@
   whole segmentations, boundary frames) the density evaluation uses them.
 * **Online JSONL**: one JSON object per line; lines with ``"type": "boundary"`` carry ``frame``, ``time``, ``p``
   (and optionally ``id``/``revision``: a later revision of the same id replaces the earlier one). Boundaries with
-  ``p >= min_p`` form the point set. Lines carry a ``stream``: a file with several streams needs one chosen. Other lines are ignored, except that any ``frame``/``frames`` field extends
-  the known length of the stream.
+  ``p >= min_p`` form the point set. Lines carry a ``stream``: a file with several streams needs one chosen. Other lines are ignored, except that their ``frame``/``frames`` fields give the
+  length of the stream (update lines, one per frame; ``stream_closed``); a file of boundary lines alone needs
+  the duration from elsewhere.
 * **CSV of times**: one boundary time in seconds per line or a ``time`` column (no length: pass a duration).
 """
 from __future__ import annotations
@@ -80,8 +81,8 @@ def machine_from_jsonl(text: str, fps: float | None = None, min_p: float = 0.0, 
             streams.add(obj["stream"])
             if stream is not None and obj["stream"] != stream:
                 continue
-        for key in ("frame", "frames"):
-            if isinstance(obj.get(key), (int, float)):
+        for key in ("frame", "frames"):     # updates (one per frame) and stream_closed tell the length;
+            if obj.get("type") != "boundary" and isinstance(obj.get(key), (int, float)):   # boundaries do not
                 max_frame = max(max_frame, int(obj[key]) - (1 if key == "frames" else 0))
         if isinstance(obj.get("dt"), (int, float)) and obj["dt"] > 0:
             dt = float(obj["dt"])
