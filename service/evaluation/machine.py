@@ -5,9 +5,9 @@
   whole segmentations, boundary frames) the density evaluation uses them.
 * **Online JSONL**: one JSON object per line; lines with ``"type": "boundary"`` carry ``frame``, ``time``, ``p``
   (and optionally ``id``/``revision``: a later revision of the same id replaces the earlier one). Boundaries with
-  ``p >= min_p`` form the point set. Lines carry a ``stream``: a file with several streams needs one chosen. Other lines are ignored, except that their ``frame``/``frames`` fields give the
-  length of the stream (update lines, one per frame; ``stream_closed``); a file of boundary lines alone needs
-  the duration from elsewhere.
+  ``p >= min_p`` form the point set. Lines carry a ``stream``: a file with several streams needs one chosen.
+  Other lines are ignored, except that their ``frame``/``frames`` fields give the length of the stream (update
+  lines, one per frame; ``stream_closed``); a file of boundary lines alone needs the duration from elsewhere.
 * **CSV of times**: one boundary time in seconds per line or a ``time`` column (no length: pass a duration).
 """
 from __future__ import annotations
