@@ -11,19 +11,16 @@ pytest.importorskip("matplotlib")
 
 
 def _recording_and_segmentation(tmp_path):
-    from actseg.client.commands.segment import segment_recording
-    from actseg.service import GaussWishartPoly
-
+    """6 s of two piecewise-linear channels at 30 Hz (breaks at 2 s and 4 s), segmented by `actseg segment`."""
     rng = np.random.default_rng(0)
     dt, T = 1 / 30, 180
     t = np.arange(T) * dt
     X = np.stack([np.where(t < 2, 0.3 * t, 0.6 - 0.5 * (t - 2)), np.where(t < 4, 0.2, -0.3 + 0.1 * t)], axis=1)
     X = X + rng.normal(0, 0.01, X.shape)
     np.savez(tmp_path / "rec.npz", X=X, dt=dt)
-    model = GaussWishartPoly(dims=2, order=1, dt=dt, noise_sd=0.01)
-    seg = segment_recording(X, dt, model, "binning", max_segment_len=T, max_boundaries=10, hazard=0.01)
-    (tmp_path / "seg.json").write_text(json.dumps(seg))
-    return seg
+    assert main(["segment", str(tmp_path / "rec.npz"), "--order", "1", "--noise-sd", "0.01", "--max-boundaries",
+                 "10", "--max-segment-s", "6", "--json", str(tmp_path / "seg.json"), "--quiet"]) == 0
+    return json.loads((tmp_path / "seg.json").read_text())
 
 
 def _is_png(path):
