@@ -55,7 +55,7 @@ def machine_from_segment_json(obj: dict, source: str = "") -> MachineOutput:
         samples = [np.sort(np.asarray(s, dtype=np.int64)) for s in obj["samples"]]
         samples = [s[s > 0] * dt for s in samples]
     info = {k: obj[k] for k in ("method", "model", "map_M", "max_boundaries", "hazard", "log_evidence",
-                                "channels", "source") if k in obj}
+                                "channels", "source", "posterior_M") if k in obj}
     return MachineOutput(kind="segment", boundary_times=np.sort(map_frames[map_frames > 0]) * dt, dt=dt, T=T,
                          boundary_prob=prob, samples=samples, source=source, info=info)
 

@@ -68,15 +68,22 @@ def evaluate(machine: MachineOutput, human, *, window: float = 0.25, duration: f
                                           anchor=anchor, max_segment_s=human_max_segment_s)
         human_src = human
         report["human"] = {"kind": "keypress density", **human.summary()}
+        pm = getattr(human.result, "posterior_M", None)
+        if pm is not None and pm[-1] > 1e-3:
+            warnings.append(f"human binning: P(M = M_max | D) = {pm[-1]:.3g}; the boundary cap may bind")
     else:
         human_src = as_sorted_times(human)
         report["human"] = {"kind": "times", "n_boundaries": int(human_src.size), "times": human_src.tolist()}
     human_is_density = hasattr(human_src, "sample_times")
     poisson_human = (human_src.sample_times(poisson_human_samples, rng) if human_is_density else human_src)
 
+    pm = machine.info.get("posterior_M")
+    if pm and pm[-1] > 1e-3:
+        warnings.append(f"machine binning: P(M = M_max | D) = {pm[-1]:.3g}; raise --max-boundaries of segment")
     report["machine"] = {"kind": machine.kind, "source": machine.source, "n_point": int(machine.boundary_times.size),
                          "expected_boundaries": machine.expected_boundaries,
-                         "n_samples": None if machine.samples is None else len(machine.samples), **machine.info}
+                         "n_samples": None if machine.samples is None else len(machine.samples),
+                         **{k: v for k, v in machine.info.items() if k != "posterior_M"}}
 
     def with_chance(row: dict, machine_rate: float) -> dict:
         hr_rate, fp_rate = poisson_at_rate(machine_rate, poisson_human, T, dt, window)
