@@ -1,0 +1,144 @@
+"""`actseg replay INPUT`: play a recorded session through the daemon (--to) or the same engine in-process (--local).
+
+    actseg replay session.npz --to tcp://127.0.0.1:5555 --speed 1.0     # real time (default)
+    actseg replay session.npz --to tcp://127.0.0.1:5555 --speed max     # as fast as the daemon takes it
+    actseg replay 86_01.amc --channels arms --local --jsonl out.jsonl   # no daemon: JSON lines of the results
+
+INPUT is a session recorded by `actseg serve --record-dir` (replayed with its original counters and timestamps),
+an .npz with X (T x L) and dt, or any format actseg.client.readers understands. With --local the output lines are
+exactly those `actseg watch --jsonl` writes for a replay through a daemon with built-in defaults.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def _speed(text: str):
+    if text == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed is a positive factor or 'max', not {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("--speed must be positive")
+    return value
+
+
+def _fail(message: str) -> int:
+    print(f"actseg replay: {message}", file=sys.stderr)
+    return 1
+
+
+def run(args) -> int:
+    from actseg.client.model_options import model_settings
+    from actseg.client.replay_input import default_stream_name, load_replay_input
+
+    if (args.to is None) == (not args.local):
+        return _fail("give either --to ENDPOINT or --local")
+    if args.local and not args.jsonl:
+        return _fail("--local needs --jsonl OUT (use - for stdout)")
+    if args.batch < 1:
+        return _fail("--batch must be >= 1")
+    try:
+        inp = load_replay_input(args.input, channels=args.channels, fps=args.fps)
+    except (OSError, ValueError, KeyError) as exc:
+        return _fail(str(exc))
+    if inp.X.shape[0] == 0:
+        return _fail(f"{args.input}: no frames")
+    stream = args.stream or default_stream_name(args.input)
+    settings = model_settings(args)
+    if inp.settings:   # a recorded session: unless overridden, replay with the settings it was recorded with
+        for key, value in settings.items():
+            if value is None and inp.settings.get(key) is not None:
+                settings[key] = inp.settings[key]
+        if isinstance(settings.get("noise_sd"), list):
+            import numpy as np
+            settings["noise_sd"] = np.asarray(settings["noise_sd"], dtype=float)
+    if args.local:
+        return _run_local(args, inp, stream, settings)
+    return _run_remote(args, inp, stream, settings)
+
+
+def _run_local(args, inp, stream, settings) -> int:
+    from actseg.client.jsonl import JsonlWriter
+    from actseg.client.local_replay import replay_local
+    from actseg.service.daemon.session import SessionError
+
+    writer = JsonlWriter(args.jsonl)
+    t0 = time.perf_counter()
+    lines = 0
+    try:
+        for msg in replay_local(inp, stream, settings, args.batch, args.all_lags):
+            lines += writer.write(msg)
+    except SessionError as exc:
+        return _fail(exc.message)
+    finally:
+        writer.close()
+    if not args.quiet:
+        print(f"actseg replay: {inp.X.shape[0]} frames of {inp.source} in {time.perf_counter() - t0:.2f} s "
+              f"(local), {lines} lines -> {args.jsonl}", file=sys.stderr)
+    return 0
+
+
+def _run_remote(args, inp, stream, settings) -> int:
+    from actseg.client.errors import DaemonError, DaemonTimeout
+    from actseg.client.replay_input import batches
+    from actseg.client.rig import RigPublisher
+
+    speed = args.speed
+    rel = inp.timestamps - inp.timestamps[0]
+    sent = 0
+    t0 = time.perf_counter()
+    with RigPublisher(args.to, timeout=args.timeout) as rig:
+        try:
+            opened = rig.open(stream, inp.dims, inp.dt, inp.channels, all_lags=args.all_lags,
+                              first_counter=inp.first_counter, **settings)
+            if opened.resumed:
+                return _fail(f"stream {stream} is already open on the daemon (next counter {opened.next_counter})"
+                             "; choose another --stream")
+            start = time.monotonic()
+            for counter, ts, X, i0, i1 in batches(inp, args.batch):
+                if speed is not None:
+                    due = start + rel[i1 - 1] / speed
+                    delay = due - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                rig.send_batch(stream, X, ts)
+                sent += X.shape[0]
+            closed = rig.close_stream(stream)
+        except (DaemonError, DaemonTimeout) as exc:
+            return _fail(str(exc))
+    if not args.quiet:
+        elapsed = time.perf_counter() - t0
+        print(f"actseg replay: {sent} frames of {inp.source} -> {args.to} stream {stream} in {elapsed:.2f} s "
+              f"({sent / max(elapsed, 1e-9):.0f} frames/s); daemon absorbed {closed.frames}", file=sys.stderr)
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    from actseg.client.model_options import add_model_options
+
+    p = subparsers.add_parser("replay", help="replay a recorded session through the daemon or locally",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("input", metavar="INPUT", help="recorded session (.npz) or capture file")
+    where = p.add_argument_group("destination")
+    where.add_argument("--to", metavar="ENDPOINT", default=None, help="the daemon's ingest endpoint")
+    where.add_argument("--local", action="store_true", help="run the engine in-process instead (needs --jsonl)")
+    where.add_argument("--jsonl", metavar="OUT", default=None, help="with --local: write JSON lines here (- = stdout)")
+    p.add_argument("--stream", metavar="NAME", default=None, help="stream id (default: the input's file name)")
+    p.add_argument("--speed", type=_speed, default=1.0, metavar="FACTOR|max",
+                   help="1.0 = real time (default), 2 = twice as fast, max = as fast as possible")
+    p.add_argument("--batch", type=int, default=1, metavar="N",
+                   help="frames per message (default 1; a local replay gives the same sequence numbers only with "
+                        "the same --batch)")
+    p.add_argument("--all-lags", action="store_true", help="ask for q_t(0..D) in every update, not only q_t(D)")
+    p.add_argument("--channels", metavar="SPEC", default=None,
+                   help="channel selection: names, globs or presets (see actseg channels)")
+    p.add_argument("--fps", type=float, default=None, help="frame-rate override")
+    p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the daemon (default 30)")
+    p.add_argument("--quiet", action="store_true", help="no summary on stderr")
+    add_model_options(p)
+    p.set_defaults(func=run)

@@ -1,0 +1,113 @@
+"""`actseg watch --from ENDPOINT`: follow the daemon's published boundaries.
+
+    actseg watch --from tcp://127.0.0.1:5556                         # live table (in a terminal)
+    actseg watch --from tcp://127.0.0.1:5556 --stream rig-1 --jsonl out.jsonl --until-closed
+
+JSON lines (--jsonl OUT, or stdout when it is not a terminal):
+    {"type": "update", "stream": s, "seq": n, "frame": t, "lag": D, "p": q_t(D)}
+    {"type": "boundary", "stream": s, "frame": b, "time": seconds, "p": p, "seq": n, "id": "s:b"}
+Lost messages (sequence gaps) are reported on stderr. With --control the view first catches up from a snapshot
+of each named stream. "actseg watch: subscribed" on stderr means the subscription is live.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def run(args) -> int:
+    from actseg.client.jsonl import JsonlWriter
+    from actseg.client.subscriber import SequenceGap, Subscriber
+    from actseg.protocol import StreamClosed, StreamOpened
+
+    jsonl_path = args.jsonl or (None if sys.stdout.isatty() else "-")
+    live = sys.stdout.isatty() and jsonl_path != "-"
+    writer = JsonlWriter(jsonl_path) if jsonl_path else None
+    sub = Subscriber(args.from_, args.stream, control=args.control, report_gaps=True)
+    open_streams = set()
+    view = live_ctx = None
+    if live:
+        from rich.console import Console
+        from rich.live import Live
+        from actseg.client.live_view import LiveView
+        view = LiveView()
+        live_ctx = Live(view.render(f"actseg watch {args.from_}"), console=Console(), refresh_per_second=8)
+        live_ctx.start()
+    last_flush = last_message = time.monotonic()
+    code = 0
+    try:
+        if sub.wait_ready(args.ready_timeout):
+            print(f"actseg watch: subscribed to {args.from_}", file=sys.stderr, flush=True)
+        else:
+            print(f"actseg watch: no daemon heartbeat from {args.from_} yet; still listening", file=sys.stderr,
+                  flush=True)
+        if args.control and args.stream:
+            from actseg.client.errors import DaemonError, DaemonTimeout
+            for stream in args.stream:
+                try:
+                    snap = sub.catch_up(stream)
+                    open_streams.add(stream)
+                    print(f"actseg watch: caught up with {stream} at seq {snap.seq} (frame {snap.frame})",
+                          file=sys.stderr, flush=True)
+                except DaemonError:
+                    pass   # not open yet: its stream_opened will come
+                except DaemonTimeout as exc:
+                    print(f"actseg watch: {exc}", file=sys.stderr, flush=True)
+        while True:
+            msg = sub.recv(timeout=0.1)
+            now = time.monotonic()
+            if msg is not None:
+                last_message = now
+                if isinstance(msg, SequenceGap):
+                    print(f"actseg watch: {msg.stream}: lost {msg.lost} messages (seq {msg.expected}.."
+                          f"{msg.received - 1})", file=sys.stderr, flush=True)
+                elif writer is not None:
+                    writer.write(msg)
+                if view is not None:
+                    view.apply(msg)
+                if isinstance(msg, StreamOpened):
+                    open_streams.add(msg.stream)
+                elif isinstance(msg, StreamClosed):
+                    open_streams.discard(msg.stream)
+                    if args.until_closed and not open_streams:
+                        break
+            elif args.idle_timeout and now - last_message > args.idle_timeout:
+                print(f"actseg watch: nothing for {args.idle_timeout:g} s; giving up", file=sys.stderr)
+                code = 1
+                break
+            if now - last_flush > 0.25:
+                last_flush = now
+                if writer is not None:
+                    writer.flush()
+                if live_ctx is not None:
+                    live_ctx.update(view.render(f"actseg watch {args.from_}"))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if live_ctx is not None:
+            live_ctx.update(view.render(f"actseg watch {args.from_}"))
+            live_ctx.stop()
+        if writer is not None:
+            writer.close()
+        sub.close()
+    return code
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("watch", help="follow live boundary probabilities and events", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--from", dest="from_", metavar="ENDPOINT", default="tcp://127.0.0.1:5556",
+                   help="the daemon's publish endpoint (default tcp://127.0.0.1:5556)")
+    p.add_argument("--stream", metavar="NAME", action="append", default=None,
+                   help="only this stream (repeatable; default: all)")
+    p.add_argument("--jsonl", metavar="OUT", default=None, help="write JSON lines here (- = stdout)")
+    p.add_argument("--until-closed", action="store_true",
+                   help="exit once the watched streams are closed (every stream seen open has closed)")
+    p.add_argument("--control", metavar="ENDPOINT", default=None,
+                   help="the daemon's control endpoint: catch up on --stream from a snapshot first")
+    p.add_argument("--ready-timeout", type=float, default=5.0,
+                   help="seconds to wait for the first daemon heartbeat (default 5)")
+    p.add_argument("--idle-timeout", type=float, default=None,
+                   help="exit with status 1 after this many seconds without any message")
+    p.set_defaults(func=run)

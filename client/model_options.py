@@ -1,0 +1,42 @@
+"""The model options of `actseg replay` (the same names and meanings as `actseg segment`'s):
+--order --noise-sd --coef-var --nu --hazard --lag --max-hypotheses.
+
+Left out, a setting is sent as nil and the daemon's [model] defaults apply (built in: order 3, noise_sd 0.05,
+coef_var 160, nu = L + 2, hazard 1/120, lag 30, max_hypotheses 256); `--local` uses the built-in defaults.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+
+def _noise_sd(text: str):
+    """One number for every channel, or one per channel separated by commas."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number or a comma-separated list of numbers: {text!r}") from None
+    if any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError("noise s.d. values must be positive")
+    return values[0] if len(values) == 1 else np.array(values)
+
+
+def add_model_options(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("model (left out: the daemon's defaults; with --local the built-in ones)")
+    g.add_argument("--order", type=int, default=None, help="polynomial order K of each segment (default 3)")
+    g.add_argument("--noise-sd", type=_noise_sd, default=None, metavar="SD[,SD...]",
+                   help="expected noise s.d. in data units (radians), one value or one per channel (default 0.05)")
+    g.add_argument("--coef-var", type=float, default=None,
+                   help="prior coefficient variance relative to the noise, B = I/coef_var (default 160)")
+    g.add_argument("--nu", type=float, default=None, help="Wishart degrees of freedom (default L + 2)")
+    g.add_argument("--hazard", type=float, default=None,
+                   help="P(a segment ends after a frame) (default 1/120: 1 s mean at 120 Hz)")
+    g.add_argument("--lag", type=int, default=None, help="published boundary probabilities q_t(D) at lag D (default 30)")
+    g.add_argument("--max-hypotheses", type=int, default=None,
+                   help="run-length hypotheses kept per stream (default 256)")
+
+
+def model_settings(args) -> dict:
+    return {"order": args.order, "noise_sd": args.noise_sd, "coef_var": args.coef_var, "nu": args.nu,
+            "hazard": args.hazard, "lag": args.lag, "max_hypotheses": args.max_hypotheses}
