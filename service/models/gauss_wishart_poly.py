@@ -172,8 +172,7 @@ def gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out):
     c = np.empty(n)
     e = np.empty((L, n))
     v = np.empty((L, n))
-    quad = np.zeros(n)
-    yk = np.empty(n)
+    ratio = np.empty(n)
     ck = np.empty(n)
     ck_inv = np.empty(n)
     sk = np.empty(n)
@@ -217,29 +216,43 @@ def gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out):
         for h in range(n):
             e[l, h] *= w[h]
             v[l, h] = e[l, h] * ck[h]
-    # One pass over W's factor: forward solve (old column) for e^T W^-1 e, then the rank-one update of it.
+    # The rank-one Cholesky update of W's factor, one column at a time (Givens form). It also yields the
+    # quadratic form: |W'|/|W| = prod_k (r_k / l_kk)^2 = 1 + e^T W^-1 e / c (matrix determinant lemma), so
+    # no separate forward solve is needed. Rows go in pairs so the column's rotation is loaded once for two.
+    for h in range(n):
+        ratio[h] = 1.0
     for k in range(L):
         dk = diag_offset(k, L)
         for h in range(n):
             lkk = W[dk, h]
-            inv = 1.0 / lkk
-            y = e[k, h] * inv
-            yk[h] = y
-            quad[h] += y * y
             vk = v[k, h]
             r = math.sqrt(lkk * lkk + vk * vk)
+            inv = 1.0 / lkk
             ck[h] = r * inv
             ck_inv[h] = lkk / r
             sk[h] = vk * inv
+            ratio[h] *= ck[h] * ck[h]
             W[dk, h] = r
-        for i in range(k + 1, L):
-            idx = dk + i - k
+        i = k + 1
+        while i + 1 < L:
+            a = dk + i - k
             for h in range(n):
-                lik = W[idx, h]
-                e[i, h] -= lik * yk[h]
-                new = (lik + sk[h] * v[i, h]) * ck_inv[h]
-                W[idx, h] = new
-                v[i, h] = ck[h] * v[i, h] - sk[h] * new
+                s_ = sk[h]
+                ci_ = ck_inv[h]
+                c_ = ck[h]
+                new0 = (W[a, h] + s_ * v[i, h]) * ci_
+                new1 = (W[a + 1, h] + s_ * v[i + 1, h]) * ci_
+                W[a, h] = new0
+                W[a + 1, h] = new1
+                v[i, h] = c_ * v[i, h] - s_ * new0
+                v[i + 1, h] = c_ * v[i + 1, h] - s_ * new1
+            i += 2
+        if i < L:
+            a = dk + i - k
+            for h in range(n):
+                new0 = (W[a, h] + sk[h] * v[i, h]) * ck_inv[h]
+                W[a, h] = new0
+                v[i, h] = ck[h] * v[i, h] - sk[h] * new0
     n_table = lgamma_table.shape[0]
     half_l = 0.5 * L
     for h in range(n):
@@ -249,10 +262,10 @@ def gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out):
             gam = lgamma_table[k_obs]
         else:
             gam = math.lgamma(0.5 * (nh + 1.0)) - math.lgamma(0.5 * (nh - L + 1.0))
-        grow = math.log1p(quad[h] / c[h])
+        grow = math.log(ratio[h])   # = log1p(e^T W^-1 e / c), exactly 0 for a missing frame
         lp = gam - half_l * (LOG_PI + math.log(c[h])) - 0.5 * logdetW[h] - 0.5 * (nh + 1.0) * grow
         out[h] = lp * w[h]
-        logdetW[h] += grow   # grow == 0 exactly for a missing frame (quad == 0)
+        logdetW[h] += grow
         nobs[h] += w[h]
     # B_hat += tau tau^T (rank-one Cholesky update; tau scaled by 0 for a missing frame) and Y += tau x^T.
     for s in range(S):
