@@ -24,9 +24,11 @@ from actseg.client.rig_core import RigCore
 DEFAULT_TIMEOUT = 10.0
 
 
-def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter):
+def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
+              granularity):
     return dict(order=order, noise_sd=noise_sd, coef_var=coef_var, nu=nu, hazard=hazard, lag=lag,
-                max_hypotheses=max_hypotheses, all_lags=all_lags, first_counter=first_counter)
+                max_hypotheses=max_hypotheses, all_lags=all_lags, first_counter=first_counter, profile=profile,
+                granularity=granularity)
 
 
 def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None) -> None:
@@ -76,10 +78,11 @@ class RigPublisher:
     # -- API -----------------------------------------------------------------------------------------------
     def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None, coef_var=None,
              nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False, first_counter=0,
-             timeout: float | None = None):
+             profile=None, granularity=None, timeout: float | None = None):
         """Open (or resume) a stream; returns the daemon's `opened` (next_counter, resumed, seq)."""
         data = self.core.open_message(stream, dims, dt, channels, **_settings(
-            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter))
+            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
+            granularity))
         self.core.register_open(stream, dims, first_counter)
         self.core.take_answer("open", stream)
         self.sock.send(data)
@@ -201,9 +204,10 @@ class AsyncRigPublisher:
 
     async def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None,
                    coef_var=None, nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False,
-                   first_counter=0, timeout: float | None = None):
+                   first_counter=0, profile=None, granularity=None, timeout: float | None = None):
         data = self.core.open_message(stream, dims, dt, channels, **_settings(
-            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter))
+            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
+            granularity))
         self.core.register_open(stream, dims, first_counter)
         self.core.take_answer("open", stream)
         await self._send(data)

@@ -40,6 +40,24 @@ def decode(data: bytes | bytearray | memoryview, allowed: Mapping[str, type[Mess
         raise ProtocolError(ErrorCode.MALFORMED, f"undecodable message ({type(exc).__name__})") from None
 
 
+def peek_reference(data) -> tuple[str | None, str | None, int | None]:
+    """Best effort, for error replies: the `type`, `stream` and `counter` of a message that failed to decode
+    (each None unless present and well-formed), so the sender can tell which of its messages was refused."""
+    try:
+        if len(data) > limits.MAX_MESSAGE_BYTES:
+            return None, None, None
+        obj = _unpack(data)
+    except Exception:
+        return None, None, None
+    if type(obj) is not dict:
+        return None, None, None
+    kind, stream, counter = obj.get("type"), obj.get("stream"), obj.get("counter")
+    kind = kind if type(kind) is str and limits.NAME_RE.fullmatch(kind) else None
+    stream = stream if type(stream) is str and limits.STREAM_ID_RE.fullmatch(stream) else None
+    counter = counter if type(counter) is int and 0 <= counter <= limits.MAX_COUNTER else None
+    return kind, stream, counter
+
+
 def _decode(data, allowed) -> Message:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise ProtocolError(ErrorCode.MALFORMED, f"expected bytes, got {type(data).__name__}")

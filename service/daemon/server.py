@@ -26,7 +26,7 @@ import zmq.asyncio
 from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, DaemonHeartbeat, ErrorCode,
                              ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
                              SnapshotRequest, StatusReply, StatusRequest, StreamsReply, encode)
-from actseg.protocol.codec import decode
+from actseg.protocol.codec import decode, peek_reference
 from actseg.service.daemon.config import DaemonConfig
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
@@ -250,9 +250,12 @@ class Daemon:
             msg = decode(payload, INGEST)
         except ProtocolError as exc:
             self.metrics.decode_errors.labels(exc.code.name).inc()
+            ref_type, stream, counter = peek_reference(payload)
             self._ratelog.warning(("decode", exc.code), "refused an undecodable message",
-                                  code=exc.code.name, error=exc.message, bytes=len(payload))
-            self._error(raw, envelope, exc.code, exc.message)
+                                  code=exc.code.name, error=exc.message, bytes=len(payload), stream=stream)
+            if ref_type == "frames":
+                self.metrics.frames_dropped.labels("invalid").inc()
+            self._error(raw, envelope, exc.code, exc.message, ref_type, stream, counter)
             return
         self.metrics.messages_in.labels(msg.TYPE).inc()
         if isinstance(msg, Frames):
