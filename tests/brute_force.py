@@ -24,10 +24,10 @@ def renewal_log_prior(boundaries, T: int, hazard) -> float:
     for s in range(1, T):
         h = hazard(r)
         if s in bset:
-            lp += math.log(h)
+            lp += math.log(h) if h > 0 else -math.inf   # impossible under a minimum duration
             r = 0
         else:
-            lp += math.log1p(-h)
+            lp += math.log1p(-h) if h < 1 else -math.inf
             r += 1
     return lp
 
@@ -52,6 +52,7 @@ def filtering_posterior(model, X, hazard, lag):
         logs = np.array(logs)
         log_z = np.logaddexp.reduce(logs)
         w = np.exp(logs - log_z)
+        w[~np.isfinite(logs)] = 0.0
         run = np.zeros(T)
         q = np.zeros(lag + 1)
         for wi, b in zip(w, bsets):

@@ -75,3 +75,37 @@ def test_partially_observed_frame_is_treated_as_missing():
     a = OnlineSegmenter(model, lag=5, max_hypotheses=None, on_nan="missing").run(X)
     b = OnlineSegmenter(model, lag=5, max_hypotheses=None, on_nan="missing").run(Y)
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("mean,shape,min_frames,lag", [(4.0, 3.0, 2, 11), (3.0, 1.0, 1, 5), (5.0, 8.0, 3, 0)])
+def test_duration_dependent_hazard_equals_enumeration(mean, shape, min_frames, lag, compiled):
+    """The generalised lag recursion (conditioning on the hazard where the earlier segment ends)."""
+    from actseg.service.hazards import NegativeBinomialHazard
+    hz = NegativeBinomialHazard(mean_frames=mean, shape=shape, min_frames=min_frames)
+    assert hz.table_size > 1
+    rng = np.random.default_rng(int(mean * 10 + shape))
+    X = piecewise(rng, 12, 2, 5)
+    model = GaussWishartPoly(dims=2, order=1, dt=0.1, noise_sd=0.3)
+    seg = OnlineSegmenter(model, hazard=hz, lag=lag, max_hypotheses=None)
+    seg.use_compiled = compiled
+    reference = filtering_posterior(model, X, lambda r: float(hz.hazard(np.array([r]))[0]), lag)
+    for t, (run, q, log_z) in enumerate(reference):
+        u = seg.update(X[t])
+        got_run = np.zeros(t + 1)
+        got_run[: u.run_length_probs.shape[0]] = u.run_length_probs
+        np.testing.assert_allclose(got_run, run, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(u.lag_probs, q, atol=1e-9, rtol=0)
+        assert abs(u.log_evidence - log_z) < 1e-9 * max(1.0, abs(log_z))
+
+
+def test_negative_binomial_hazard_has_the_stated_mean_and_minimum():
+    from actseg.service.hazards import NegativeBinomialHazard
+    hz = NegativeBinomialHazard(mean_frames=60.0, shape=3.0, min_frames=12)
+    r = np.arange(5000)
+    h = hz.hazard(r)
+    survive = np.concatenate([[1.0], np.cumprod(1 - h)[:-1]])
+    pmf = survive * h                      # P(N = r + 1)
+    assert np.all(h[:11] == 0) and h[11] > 0
+    assert pmf.sum() == pytest.approx(1.0, abs=1e-9)
+    assert (pmf * (r + 1)).sum() == pytest.approx(60.0, rel=1e-6)

@@ -370,7 +370,7 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, W0, logdetW0, B0, Y0, dt, nu, lg
                         Y[s_, l, dst] = Y[s_, l, src]
                 nobs[dst] = nobs[src]
             totals[1] += dropped
-        lag_step(logw, runlen, n, t0 + i, ring, Q[i])
+        lag_step(logw, runlen, n, t0 + i, log_h, ring, Q[i])
         if missing:
             totals[2] += 1.0
     return n, T

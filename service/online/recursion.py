@@ -45,11 +45,14 @@ def reweight(logw, runlen, n, logpred, log_h, log_1mh):
             term = logw[j] + log_h[r]
             if term > m:
                 m = term
-        acc = 0.0
-        for j in range(n):
-            r = runlen[j] if runlen[j] < last else last
-            acc += math.exp(logw[j] + log_h[r] - m)
-        log_change = m + math.log(acc)
+        if m == -math.inf:
+            log_change = -math.inf  # e.g. every running segment is shorter than a minimum duration
+        else:
+            acc = 0.0
+            for j in range(n):
+                r = runlen[j] if runlen[j] < last else last
+                acc += math.exp(logw[j] + log_h[r] - m)
+            log_change = m + math.log(acc)
     for j in range(n):
         r = runlen[j] if runlen[j] < last else last
         logw[j] += log_1mh[r] + logpred[j]
@@ -118,14 +121,20 @@ def prune(logw, runlen, n, max_keep, log_threshold, moves):
 
 
 @njit(cache=True)
-def lag_step(logw, runlen, n, t, ring, out):
+def lag_step(logw, runlen, n, t, log_h, ring, out):
     """Bounded-lag boundary probabilities q_t(d) = P(frame t-d starts a segment | x_0..x_t), d = 0..D.
 
-    For a constant hazard, given a boundary at c the past before c is independent of the data from c on, so
-      q_t(d) = P(r_t = d) + sum_{r<d} P(r_t = r) q_{t-r-1}(d-r-1),
-    with q_s(d) = 0 for d > s. ``ring`` (D x (D+1)) keeps q of the last D frames (row s mod D). O(D^2) a frame.
+    Given a boundary at c the past before c is independent of the data from c on (the renewal property), so
+    with the run length r_t = r < d,  P(boundary at t-d | r_t = r, x_0..x_t) = u_s(d-r-1),  s = t-r-1, where
+        u_s(d') = P(frame s-d' starts a segment | x_0..x_s, frame s+1 starts a segment).
+    Hence  q_t(d) = P(r_t = d) + sum_{r<d} P(r_t = r) u_{t-r-1}(d-r-1),
+    and u_t obeys the same recursion with P(r_t = r) replaced by P(r_t = r) H(r) / sum_r' P(r_t = r') H(r')
+    (H the hazard by run length). For a constant hazard u_t = q_t: the recursion of MODEL.md.
+    ``ring`` (D x (D+1)) keeps u of the last D frames (row s mod D). O(D^2) a frame, plus O(n) for a
+    duration-dependent hazard.
     """
     D = out.shape[0] - 1
+    last = log_h.shape[0] - 1
     pr = np.zeros(D + 1)
     for j in range(n):
         r = runlen[j]
@@ -139,7 +148,28 @@ def lag_step(logw, runlen, n, t, ring, out):
         for r in range(d):
             acc += pr[r] * ring[(t - r - 1) % D, d - r - 1]
         out[d] = acc
-    if D > 0:
-        row = t % D
+    if D == 0:
+        return
+    row = t % D
+    if last == 0:
         for d in range(D + 1):
             ring[row, d] = out[d]
+        return
+    # duration-dependent hazard: weights P(r_t = r) H(r), normalised over every hypothesis
+    z = 0.0
+    for j in range(n):
+        r = runlen[j] if runlen[j] < last else last
+        z += math.exp(logw[j] + log_h[r])
+    ph = np.zeros(D + 1)
+    if z > 0.0:
+        for r in range(D + 1):
+            rr = r if r < last else last
+            ph[r] = pr[r] * math.exp(log_h[rr]) / z
+    u = np.zeros(D + 1)   # computed aside: with r = D-1 the recursion reads the row it replaces
+    for d in range(top + 1):
+        acc = ph[d]
+        for r in range(d):
+            acc += ph[r] * ring[(t - r - 1) % D, d - r - 1]
+        u[d] = acc
+    for d in range(D + 1):
+        ring[row, d] = u[d]

@@ -48,7 +48,8 @@ class OnlineSegmenter:
     ----------
     model           an ObservationModel (e.g. GaussWishartPoly)
     hazard          P(a segment ends after any given frame): a number (constant hazard, default 1/120 per
-                    frame: 1 s mean segments at 120 Hz) or a Hazard
+                    frame: 1 s mean segments at 120 Hz) or a Hazard (e.g. NegativeBinomialHazard: a minimum
+                    and a typical duration); the bounded-lag output is exact for either
     lag             D: every update reports q_t(0..D)
     max_hypotheses  keep at most this many run-length hypotheses (drop the least probable); None = exact
     prune_threshold also drop hypotheses whose posterior probability falls below this (never the most probable)
@@ -67,8 +68,6 @@ class OnlineSegmenter:
             raise ValueError(f"prune_threshold must be in [0, 1), got {prune_threshold}")
         self.model = model
         self.hazard = as_hazard(hazard)
-        if not self.hazard.is_constant:
-            raise NotImplementedError("bounded-lag output needs a constant hazard")
         self.lag = int(lag)
         self.max_hypotheses = max_hypotheses
         self.prune_threshold = prune_threshold
@@ -179,7 +178,7 @@ class OnlineSegmenter:
                 model.copy_slot(stats, int(self._moves[k, 0]), int(self._moves[k, 1]))
             self.pruned_mass += dropped
         self.n = n
-        lag_step(self._logw, self._runlen, n, self.t, self._ring, q_out)
+        lag_step(self._logw, self._runlen, n, self.t, self._log_h, self._ring, q_out)
         self.t += 1
         self.missing_frames += missing
         return missing
