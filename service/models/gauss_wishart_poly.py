@@ -47,6 +47,7 @@ from .packed import diag_offset, pack_lower, packed_size
 
 LOG_PI = math.log(math.pi)
 LGAMMA_TABLE_SIZE = 8192   # segments longer than this (68 s at 120 Hz) call lgamma directly
+REGULAR_TABLE_SIZE = 2048  # fully observed segments up to this many frames use tabulated gains
 
 
 class GaussWishartPoly(ObservationModel):
@@ -89,6 +90,12 @@ class GaussWishartPoly(ObservationModel):
         # frame would cost as much as the rest of a small model's update.
         n_obs = np.arange(LGAMMA_TABLE_SIZE)
         self._lgamma_table = gammaln((self.nu + n_obs + 1) / 2) - gammaln((self.nu + n_obs - L + 1) / 2)
+        # A hypothesis that has seen every frame of its segment has B_hat = B + sum_{j<n} tau_j tau_j^T, a
+        # function of n alone: tabulate the gain g_n = B_hat_n^-1 tau_n, c_n = 1 + tau_n^T g_n, log c_n and the
+        # factor of B_hat_n, so such hypotheses skip the S x S work. Hypotheses with a missing frame (or longer
+        # than the table) keep their own factor, taken from the table at the moment they leave it.
+        self._reg_chol, self._reg_g, self._reg_c, self._reg_logc = regular_tables(
+            self._B0, self.S, self.dt, REGULAR_TABLE_SIZE)
 
     # ---- statistics -----------------------------------------------------------------------------------
     def new_stats(self, capacity: int) -> Stats:
@@ -99,6 +106,7 @@ class GaussWishartPoly(ObservationModel):
             "B": np.repeat(self._B0[:, None], H, axis=1),
             "Y": np.repeat(self._Y0[:, :, None], H, axis=2),
             "n": np.zeros(H),
+            "own_B": np.zeros(H),   # 1.0: B holds this hypothesis' own factor; 0.0: it is read from the table
         }
 
     def reset(self, stats: Stats, slot: int) -> None:
@@ -107,20 +115,24 @@ class GaussWishartPoly(ObservationModel):
         stats["B"][:, slot] = self._B0
         stats["Y"][:, :, slot] = self._Y0
         stats["n"][slot] = 0.0
+        stats["own_B"][slot] = 0.0
 
     def step(self, stats: Stats, n: int, frames: np.ndarray, rel: np.ndarray, out: np.ndarray) -> None:
-        args = (stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], n)
+        args = (stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], stats["own_B"], n)
+        tables = (self._lgamma_table, self._reg_chol, self._reg_g, self._reg_c, self._reg_logc)
         if frames.ndim == 2:
-            gw_step_per_slot(*args, frames, rel, self.dt, self.nu, self._lgamma_table, out)
+            gw_step_per_slot(*args, frames, rel, self.dt, self.nu, *tables, out)
         elif np.isnan(frames[0]):
-            out[:n] = 0.0   # a missing frame: no likelihood term, statistics unchanged
+            out[:n] = 0.0   # a missing frame: no likelihood term; the hypotheses leave the gain table
+            gw_leave_table(stats["B"], stats["n"], stats["own_B"], n, self._reg_chol)
         else:
-            gw_step_shared(*args, frames, rel, self.dt, self.nu, self._lgamma_table, out)
+            gw_step_shared(*args, frames, rel, self.dt, self.nu, *tables, out)
 
     def filter_block(self, stats: Stats, X: np.ndarray, f, Q: np.ndarray, totals: np.ndarray) -> tuple[int, int]:
         """Compiled fast path of OnlineSegmenter for this model (see gw_filter_block); f: the filter arrays."""
-        return gw_filter_block(X, stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], self._W0,
-                               self._logdetW0, self._B0, self._Y0, self.dt, self.nu, self._lgamma_table,
+        return gw_filter_block(X, stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], stats["own_B"],
+                               self._W0, self._logdetW0, self._B0, self._Y0, self.dt, self.nu, self._lgamma_table,
+                               self._reg_chol, self._reg_g, self._reg_c, self._reg_logc,
                                f.logw, f.runlen, f.rel, f.logpred, f.moves, f.ring, f.n, f.t, f.log_h, f.log_1mh,
                                f.max_keep, f.log_threshold, Q, totals)
 
@@ -158,52 +170,69 @@ class GaussWishartPoly(ObservationModel):
 # over hypotheses. Of fastmath only "contract" (fused multiply-add) is allowed: no reassociation, and NaN
 # tests (missing frames) keep working.
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out):
+def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table, reg_chol, reg_g, reg_c,
+            reg_logc, out):
     """Score and absorb one frame into hypotheses 0..n-1 (see the module docstring for the maths).
 
     xs[:, h] is slot h's frame, w[h] 1.0 if it is observed, 0.0 if missing (then xs[:, h] must be 0).
-    Every loop nest runs over hypotheses innermost (unit stride in the slot axis) without branches, so it
-    vectorises. A missing frame enters with weight 0: zero prediction error leaves W exactly unchanged.
+    Every loop nest over all hypotheses runs with the slot innermost (unit stride) and without branches, so
+    it vectorises. A missing frame enters with weight 0: zero prediction error leaves W exactly unchanged.
+    The S x S work is done only for hypotheses outside the gain table (see GaussWishartPoly.__init__).
     """
     S = Y.shape[0]
     L = Y.shape[1]
+    n_reg = reg_g.shape[0]
     tau = np.empty((S, n))
     g = np.empty((S, n))
     c = np.empty(n)
+    logc = np.empty(n)
     e = np.empty((L, n))
     v = np.empty((L, n))
     ratio = np.empty(n)
     ck = np.empty(n)
     ck_inv = np.empty(n)
     sk = np.empty(n)
+    own = np.empty(n, dtype=np.int64)
+    n_own = 0
 
     for h in range(n):
         tau[0, h] = 1.0
-        g[0, h] = 1.0
     for s in range(1, S):
         for h in range(n):
             tau[s, h] = tau[s - 1, h] * (rel[h] * dt)
-            g[s, h] = tau[s, h]
-    # g = B_hat^-1 tau: forward solve with the packed factor, then the back solve with its transpose.
-    for k in range(S):
-        dk = diag_offset(k, S)
-        for h in range(n):
-            g[k, h] /= Bc[dk, h]
-        for i in range(k + 1, S):
-            for h in range(n):
-                g[i, h] -= Bc[dk + i - k, h] * g[k, h]
-    for k in range(S - 1, -1, -1):
-        dk = diag_offset(k, S)
-        for i in range(k + 1, S):
-            for h in range(n):
-                g[k, h] -= Bc[dk + i - k, h] * g[i, h]
-        for h in range(n):
-            g[k, h] /= Bc[dk, h]
     for h in range(n):
-        c[h] = 1.0
-    for s in range(S):
-        for h in range(n):
-            c[h] += tau[s, h] * g[s, h]
+        j = rel[h] if rel[h] < n_reg else n_reg - 1
+        for s in range(S):
+            g[s, h] = reg_g[j, s]
+        c[h] = reg_c[j]
+        logc[h] = reg_logc[j]
+        if own_B[h] != 0.0 or rel[h] >= n_reg:
+            own[n_own] = h
+            n_own += 1
+    # Hypotheses with their own factor: g = B_hat^-1 tau by a forward and a back solve with it.
+    for a in range(n_own):
+        h = own[a]
+        if own_B[h] == 0.0:   # leaving the table now (the segment has grown past it)
+            for p in range(Bc.shape[0]):
+                Bc[p, h] = reg_chol[int(nobs[h]), p]
+            own_B[h] = 1.0
+        for s in range(S):
+            g[s, h] = tau[s, h]
+        for k in range(S):
+            dk = diag_offset(k, S)
+            g[k, h] /= Bc[dk, h]
+            for i in range(k + 1, S):
+                g[i, h] -= Bc[dk + i - k, h] * g[k, h]
+        for k in range(S - 1, -1, -1):
+            dk = diag_offset(k, S)
+            for i in range(k + 1, S):
+                g[k, h] -= Bc[dk + i - k, h] * g[i, h]
+            g[k, h] /= Bc[dk, h]
+        acc = 1.0
+        for s in range(S):
+            acc += tau[s, h] * g[s, h]
+        c[h] = acc
+        logc[h] = math.log(acc)
     for h in range(n):
         ck[h] = w[h] / math.sqrt(c[h])
     # Prediction error e = x - Y^T g (zero for a missing frame), and v = e / sqrt(c).
@@ -263,38 +292,86 @@ def gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out):
         else:
             gam = math.lgamma(0.5 * (nh + 1.0)) - math.lgamma(0.5 * (nh - L + 1.0))
         grow = math.log(ratio[h])   # = log1p(e^T W^-1 e / c), exactly 0 for a missing frame
-        lp = gam - half_l * (LOG_PI + math.log(c[h])) - 0.5 * logdetW[h] - 0.5 * (nh + 1.0) * grow
+        lp = gam - half_l * (LOG_PI + logc[h]) - 0.5 * logdetW[h] - 0.5 * (nh + 1.0) * grow
         out[h] = lp * w[h]
         logdetW[h] += grow
         nobs[h] += w[h]
-    # B_hat += tau tau^T (rank-one Cholesky update; tau scaled by 0 for a missing frame) and Y += tau x^T.
+    # Y += tau x^T for every hypothesis; B_hat += tau tau^T (a rank-one update of the factor) only for those
+    # with their own factor. A hypothesis in the table that misses a frame takes its factor from the table.
     for s in range(S):
         for l in range(L):
             for h in range(n):
                 Y[s, l, h] += tau[s, h] * xs[l, h]
-    for s in range(S):
-        for h in range(n):
-            tau[s, h] *= w[h]
+    for h in range(n):
+        if w[h] == 0.0 and own_B[h] == 0.0:
+            for p in range(Bc.shape[0]):
+                Bc[p, h] = reg_chol[int(nobs[h]), p]
+            own_B[h] = 1.0
+    for a in range(n_own):
+        h = own[a]
+        if w[h] == 0.0:
+            continue
+        _chol_rank_one(Bc, h, tau[:, h])
+
+
+@njit(cache=True, error_model="numpy")
+def _chol_rank_one(F, h, x):
+    """F[:, h] (packed lower factor of M) becomes the factor of M + x x^T; x is consumed."""
+    S = x.shape[0]
     for k in range(S):
         dk = diag_offset(k, S)
-        for h in range(n):
-            lkk = Bc[dk, h]
-            vk = tau[k, h]
-            r = math.sqrt(lkk * lkk + vk * vk)
-            ck[h] = r / lkk
-            ck_inv[h] = lkk / r
-            sk[h] = vk / lkk
-            Bc[dk, h] = r
+        lkk = F[dk, h]
+        r = math.sqrt(lkk * lkk + x[k] * x[k])
+        c_ = r / lkk
+        s_ = x[k] / lkk
+        F[dk, h] = r
         for i in range(k + 1, S):
-            idx = dk + i - k
-            for h in range(n):
-                new = (Bc[idx, h] + sk[h] * tau[i, h]) * ck_inv[h]
-                Bc[idx, h] = new
-                tau[i, h] = ck[h] * tau[i, h] - sk[h] * new
+            new = (F[dk + i - k, h] + s_ * x[i]) / c_
+            F[dk + i - k, h] = new
+            x[i] = c_ * x[i] - s_ * new
+
+
+def regular_tables(B0, S, dt, size):
+    """Factor of B_hat_n (n = 0..size), gain g_n, c_n and log c_n for fully observed segments."""
+    F = np.empty((B0.shape[0], 1))
+    F[:, 0] = B0
+    chol = np.empty((size + 1, B0.shape[0]))
+    g = np.empty((size, S))
+    c = np.empty(size)
+    for j in range(size):
+        chol[j] = F[:, 0]
+        tau = (j * dt) ** np.arange(S)
+        L = _unpack(F[:, 0], S)
+        gj = np.linalg.solve(L.T, np.linalg.solve(L, tau))
+        g[j] = gj
+        c[j] = 1.0 + tau @ gj
+        _chol_rank_one(F, 0, tau.copy())
+    chol[size] = F[:, 0]
+    return chol, g, c, np.log(c)
+
+
+def _unpack(p, size):
+    M = np.zeros((size, size))
+    pos = 0
+    for k in range(size):
+        M[k:, k] = p[pos:pos + size - k]
+        pos += size - k
+    return M
 
 
 @njit(cache=True)
-def gw_step_shared(W, logdetW, Bc, Y, nobs, n, x, rel, dt, nu, lgamma_table, out):
+def gw_leave_table(Bc, nobs, own_B, n, reg_chol):
+    """A frame every hypothesis misses: those reading the gain table take their own factor from it."""
+    for h in range(n):
+        if own_B[h] == 0.0:
+            for p in range(Bc.shape[0]):
+                Bc[p, h] = reg_chol[int(nobs[h]), p]
+            own_B[h] = 1.0
+
+
+@njit(cache=True)
+def gw_step_shared(W, logdetW, Bc, Y, nobs, own_B, n, x, rel, dt, nu, lgamma_table, reg_chol, reg_g, reg_c,
+                   reg_logc, out):
     """The online case: the same observed frame x (L,) for slots 0..n-1."""
     L = x.shape[0]
     xs = np.empty((L, n))
@@ -302,11 +379,13 @@ def gw_step_shared(W, logdetW, Bc, Y, nobs, n, x, rel, dt, nu, lgamma_table, out
         xl = x[l]
         for h in range(n):
             xs[l, h] = xl
-    gw_core(W, logdetW, Bc, Y, nobs, n, xs, np.ones(n), rel, dt, nu, lgamma_table, out)
+    gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, np.ones(n), rel, dt, nu, lgamma_table, reg_chol, reg_g, reg_c,
+            reg_logc, out)
 
 
 @njit(cache=True)
-def gw_step_per_slot(W, logdetW, Bc, Y, nobs, n, frames, rel, dt, nu, lgamma_table, out):
+def gw_step_per_slot(W, logdetW, Bc, Y, nobs, own_B, n, frames, rel, dt, nu, lgamma_table, reg_chol, reg_g,
+                     reg_c, reg_logc, out):
     """Segment tables: slot h gets frames[h]; rows with NaN are missing."""
     L = frames.shape[1]
     xs = np.zeros((L, n))
@@ -316,11 +395,13 @@ def gw_step_per_slot(W, logdetW, Bc, Y, nobs, n, frames, rel, dt, nu, lgamma_tab
             w[h] = 1.0
             for l in range(L):
                 xs[l, h] = frames[h, l]
-    gw_core(W, logdetW, Bc, Y, nobs, n, xs, w, rel, dt, nu, lgamma_table, out)
+    gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table, reg_chol, reg_g, reg_c, reg_logc,
+            out)
 
 
 @njit(cache=True)
-def gw_filter_block(X, W, logdetW, Bc, Y, nobs, W0, logdetW0, B0, Y0, dt, nu, lgamma_table,
+def gw_filter_block(X, W, logdetW, Bc, Y, nobs, own_B, W0, logdetW0, B0, Y0, dt, nu, lgamma_table,
+                    reg_chol, reg_g, reg_c, reg_logc,
                     logw, runlen, rel, logpred, moves, ring, n, t0, log_h, log_1mh, max_keep, log_threshold,
                     Q, totals):
     """The whole online filter step for a block of frames, compiled in one piece (no Python per frame).
@@ -344,6 +425,7 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, W0, logdetW0, B0, Y0, dt, nu, lg
             for l in range(Y0.shape[1]):
                 Y[s_, l, n] = Y0[s_, l]
         nobs[n] = 0.0
+        own_B[n] = 0.0
         for j in range(n):
             rel[j] = runlen[j] + 1
         rel[n] = 0
@@ -351,8 +433,10 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, W0, logdetW0, B0, Y0, dt, nu, lg
         if missing:
             for j in range(n + 1):
                 logpred[j] = 0.0
+            gw_leave_table(Bc, nobs, own_B, n + 1, reg_chol)
         else:
-            gw_step_shared(W, logdetW, Bc, Y, nobs, n + 1, x, rel, dt, nu, lgamma_table, logpred)
+            gw_step_shared(W, logdetW, Bc, Y, nobs, own_B, n + 1, x, rel, dt, nu, lgamma_table, reg_chol, reg_g,
+                           reg_c, reg_logc, logpred)
         totals[0] += reweight(logw, runlen, n, logpred, log_h, log_1mh)
         n += 1
         if n > max_keep or log_threshold > -math.inf:
@@ -369,6 +453,7 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, W0, logdetW0, B0, Y0, dt, nu, lg
                     for l in range(Y.shape[1]):
                         Y[s_, l, dst] = Y[s_, l, src]
                 nobs[dst] = nobs[src]
+                own_B[dst] = own_B[src]
             totals[1] += dropped
         lag_step(logw, runlen, n, t0 + i, log_h, ring, Q[i])
         if missing:
