@@ -83,12 +83,19 @@ class RigPublisher:
         data = self.core.open_message(stream, dims, dt, channels, **_settings(
             order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
             granularity))
+        known = stream in self.core.streams     # a re-open (resume) must not lose what we hold on failure
         self.core.register_open(stream, dims, first_counter)
         self.core.take_answer("open", stream)
         self.sock.send(data)
-        answer = self._wait(lambda: self.core.take_answer("open", stream), "answer to open", timeout)
+        try:
+            answer = self._wait(lambda: self.core.take_answer("open", stream), "answer to open", timeout)
+        except DaemonTimeout:
+            if not known:
+                self.core.streams.pop(stream, None)
+            raise
         if isinstance(answer, DaemonError):
-            self.core.streams.pop(stream, None)
+            if not known:
+                self.core.streams.pop(stream, None)
             raise answer
         self.core.after_open(stream, answer)
         return answer
@@ -208,12 +215,19 @@ class AsyncRigPublisher:
         data = self.core.open_message(stream, dims, dt, channels, **_settings(
             order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
             granularity))
+        known = stream in self.core.streams
         self.core.register_open(stream, dims, first_counter)
         self.core.take_answer("open", stream)
         await self._send(data)
-        answer = await self._wait(lambda: self.core.take_answer("open", stream), "answer to open", timeout)
+        try:
+            answer = await self._wait(lambda: self.core.take_answer("open", stream), "answer to open", timeout)
+        except DaemonTimeout:
+            if not known:
+                self.core.streams.pop(stream, None)
+            raise
         if isinstance(answer, DaemonError):
-            self.core.streams.pop(stream, None)
+            if not known:
+                self.core.streams.pop(stream, None)
             raise answer
         self.core.after_open(stream, answer)
         return answer

@@ -249,20 +249,24 @@ class Update(Message):
             raise ProtocolError(ErrorCode.BAD_ARRAY, f"all-lags p has {self.p.shape[1]} columns for lag={self.lag}")
 
 
-EVENT_ID = Str(max_len=96, pattern=re.compile(r"[A-Za-z0-9_.\-]{1,64}:[0-9]{1,19}"))
+# "<stream>:<event key>"; the key is the boundary frame for the threshold policy, an event number for policies
+# whose events move between revisions.
+EVENT_ID = Str(max_len=97, pattern=re.compile(r"[A-Za-z0-9_.\-]{1,64}:[A-Za-z0-9_.\-]{1,32}"))
 
 
 @dataclass(slots=True, eq=False)
 class Boundary(Message):
     """A boundary event: frame `frame` (at `time` = frame*dt seconds) starts a segment with probability p.
 
-    `id` is "<stream>:<frame>", stable across re-sends and revisions; a later message with the same id and a
-    higher `revision` replaces an earlier one.
+    `id` is "<stream>:<key>", stable across re-sends and revisions; a later message with the same id and a
+    higher `revision` replaces an earlier one. `final`: no further revision will follow; `confirmed`: the event
+    stands (a final, unconfirmed publication retracts an earlier provisional one).
     """
     TYPE: ClassVar[str] = "boundary"
     FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("id", EVENT_ID),
                                Field("frame", COUNTER), Field("time", Float(0.0)), Field("p", Float(0.0, 1.0)),
-                               Field("revision", Int(0, 2**31 - 1)))
+                               Field("revision", Int(0, 2**31 - 1)), Field("final", Bool(), False, True),
+                               Field("confirmed", Bool(), False, True))
     stream: str
     seq: int
     id: str
@@ -270,6 +274,8 @@ class Boundary(Message):
     time: float
     p: float
     revision: int = 0
+    final: bool = True
+    confirmed: bool = True
 
 
 @dataclass(slots=True, eq=False)
@@ -343,7 +349,8 @@ class StreamsReply(Message):
 
 EVENT_RECORD = Record(fields=(Field("id", EVENT_ID), Field("seq", SEQ), Field("frame", COUNTER),
                               Field("time", Float(0.0)), Field("p", Float(0.0, 1.0)),
-                              Field("revision", Int(0, 2**31 - 1))))
+                              Field("revision", Int(0, 2**31 - 1)), Field("final", Bool(), False, True),
+                              Field("confirmed", Bool(), False, True)))
 
 
 @dataclass(slots=True, eq=False)

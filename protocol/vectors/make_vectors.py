@@ -52,6 +52,7 @@ def valid_messages():
     yield "update_all_lags", Update("rig-1", 3, 3, 2, np.array([[1.0, 0.0, 0.0], [0.25, 0.5, 0.0]]),
                                     np.array([0.025, 0.03333]))
     yield "boundary", Boundary("rig-1", 4, "rig-1:96", 96, 0.8, 0.875, 0)
+    yield "boundary_revised", Boundary("rig-1", 7, "rig-1:3", 97, 0.8083333333333333, 0.4375, 2, True, False)
     yield "stream_closed", StreamClosed("rig-1", 5, 240, "close")
     yield "daemon_heartbeat", DaemonHeartbeat(1718000000.5, 12.25, 3)
     yield "status", StatusRequest()
@@ -62,7 +63,7 @@ def valid_messages():
                                           "next_counter": 240}])
     yield "snapshot_reply", SnapshotReply("rig-1", 5, 3, 1 / 120, 2, 239, np.array([0.0625, 0.125, 0.25]),
                                           [{"id": "rig-1:96", "seq": 4, "frame": 96, "time": 0.8, "p": 0.875,
-                                            "revision": 0}], 240)
+                                            "revision": 0, "final": True, "confirmed": True}], 240)
     yield "snapshot_reply_empty", SnapshotReply("rig-1", 0, 3, 1 / 120, 2)
 
 

@@ -20,6 +20,8 @@ class BoundaryEvent:
     frame: int
     p: float
     revision: int = 0
+    final: bool = True       # this policy never revises
+    confirmed: bool = True
 
 
 def event_id(stream: str, frame: int) -> str:

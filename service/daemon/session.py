@@ -205,9 +205,9 @@ class StreamSession:
         msgs = []
         for ev in events:
             msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.frame), ev.frame,
-                           ev.frame * self.dt, ev.p, ev.revision)
+                           ev.frame * self.dt, ev.p, ev.revision, ev.final, ev.confirmed)
             self.recent.append({"id": msg.id, "seq": msg.seq, "frame": msg.frame, "time": msg.time, "p": msg.p,
-                                "revision": msg.revision})
+                                "revision": msg.revision, "final": msg.final, "confirmed": msg.confirmed})
             msgs.append(msg)
         return msgs
 

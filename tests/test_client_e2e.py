@@ -1,0 +1,117 @@
+"""End to end with real processes on loopback: `actseg serve`, `actseg watch`, `actseg replay`.
+
+A replay through the daemon, as `actseg watch --jsonl` records it, equals `actseg replay --local` line for line
+(every probability bit for bit); the daemon's --record-dir archive of a live session with lost frames replays
+locally to exactly what was published live.
+"""
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from actseg.client.daemon_process import DaemonProcess
+from actseg.client.rig import RigPublisher
+
+AMC = Path(__file__).resolve().parent / "data" / "cmu" / "86_01_excerpt.amc"
+CLI = [sys.executable, "-m", "actseg.client.cli"]
+MODEL = ["--lag", "20", "--max-hypotheses", "64"]
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    rec = tmp_path_factory.mktemp("recordings")
+    with DaemonProcess({"heartbeat": {"interval": 0.1}}, args=["--record-dir", str(rec)], metrics=False) as d:
+        d.record_dir = rec
+        yield d
+
+
+def start_watch(daemon, stream, out: Path):
+    proc = subprocess.Popen([*CLI, "watch", "--from", daemon.publish, "--stream", stream, "--jsonl", str(out),
+                             "--until-closed", "--idle-timeout", "60"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()           # "subscribed" once a daemon heartbeat arrived
+    assert "subscribed" in line, line
+    return proc
+
+
+def finish(proc, timeout=60):
+    _out, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err
+    return err
+
+
+def run(args, timeout=120):
+    res = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout)
+    assert res.returncode == 0, res.stderr
+    return res
+
+
+def read_lines(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_replay_through_daemon_equals_local(daemon, tmp_path):
+    watched, local = tmp_path / "watch.jsonl", tmp_path / "local.jsonl"
+    watch = start_watch(daemon, "amc", watched)
+    run(["replay", str(AMC), "--channels", "arms", "--to", daemon.ingest, "--stream", "amc", "--speed", "max",
+         "--batch", "5", *MODEL])
+    finish(watch)
+    run(["replay", str(AMC), "--channels", "arms", "--local", "--jsonl", str(local), "--stream", "amc",
+         "--batch", "5", *MODEL])
+    assert watched.read_bytes() == local.read_bytes()
+    lines = read_lines(local)
+    updates = [x for x in lines if x["type"] == "update"]
+    assert [x["frame"] for x in updates] == list(range(360)) and {x["lag"] for x in updates} == {20}
+    assert all(set(x) == {"type", "stream", "seq", "frame", "lag", "p"} for x in updates)
+    assert all({"type", "stream", "frame", "time", "p"} <= set(x) for x in lines if x["type"] == "boundary")
+
+    # The same engine, called directly: the service adds nothing to the numbers.
+    from actseg.client.readers import load_recording
+    from actseg.service import GaussWishartPoly, OnlineSegmenter
+    rec = load_recording(AMC, channels="arms")
+    Q = OnlineSegmenter(GaussWishartPoly(dims=8, order=3, dt=rec.dt), lag=20, max_hypotheses=64).run(rec.X)
+    assert [x["p"] for x in updates] == Q[:, 20].tolist()
+
+    # The daemon archived the session; replaying the archive locally gives the same lines again.
+    (archive,) = [p for p in daemon.record_dir.glob("amc-*.npz")]
+    again = tmp_path / "again.jsonl"
+    run(["replay", str(archive), "--local", "--jsonl", str(again), "--stream", "amc", "--batch", "5"])
+    assert again.read_bytes() == local.read_bytes()
+
+
+def test_live_session_with_lost_frames_replays_exactly(daemon, tmp_path):
+    rng = np.random.default_rng(5)
+    X = np.cumsum(rng.normal(scale=0.03, size=(200, 4)), axis=0)
+    X[100:] += 1.0
+    X[60, 2] = np.nan                                    # an occluded marker: a partially observed frame
+    sent = [i for i in range(200) if not 30 <= i < 37 and i != 150]   # frames the rig lost on the way
+    watched = tmp_path / "live.jsonl"
+    watch = start_watch(daemon, "live", watched)
+    with RigPublisher(daemon.ingest) as rig:
+        rig.open("live", 4, 1 / 120, lag=12, max_hypotheses=32)
+        for i in sent:
+            rig.core.streams["live"].next_counter = i    # the rig's own counter for the frame it did capture
+            rig.send("live", X[i], ts=1000.0 + i / 120)
+        rig.close_stream("live")
+    finish(watch)
+    (archive,) = [p for p in daemon.record_dir.glob("live-*.npz")]
+    with np.load(archive) as z:
+        assert z["counters"].tolist() == sent and z["X"].shape == (len(sent), 4)
+        assert np.array_equal(z["X"], X[sent], equal_nan=True) and z["timestamps"][0] == 1000.0
+    replayed = tmp_path / "replayed.jsonl"
+    run(["replay", str(archive), "--local", "--jsonl", str(replayed), "--stream", "live"])
+    assert replayed.read_bytes() == watched.read_bytes()
+    assert len([1 for x in read_lines(watched) if x["type"] == "update"]) == 200
+
+
+def test_real_time_pacing(daemon, tmp_path):
+    path = tmp_path / "short.npz"
+    np.savez(path, X=np.zeros((30, 2)), dt=1 / 60)           # 0.5 s of frames
+    t0 = time.monotonic()
+    run(["replay", str(path), "--to", daemon.ingest, "--stream", "paced", "--speed", "1.0", "--max-hypotheses", "4"])
+    elapsed = time.monotonic() - t0
+    assert elapsed >= 29 / 60
