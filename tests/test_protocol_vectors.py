@@ -47,3 +47,17 @@ def test_committed_vectors_equal_generator_output(tmp_path):
 def test_every_message_type_has_a_vector():
     from actseg.protocol import ALL
     assert {e["type"] for e in INDEX["valid"]} == set(ALL)
+
+
+def test_spec_documents_every_message_field_and_error_code():
+    from actseg.protocol import ALL, ErrorCode
+    from actseg.protocol.messages import EVENT_RECORD, STREAM_SUMMARY
+    spec = (VECTORS.parent / "SPEC.md").read_text()
+    for type_name, cls in ALL.items():
+        assert f"`{type_name}`" in spec, type_name
+        for f in cls.FIELDS:
+            assert f"`{f.name}`" in spec or f" {f.name}," in spec or f"{f.name}}}" in spec, (type_name, f.name)
+    for f in EVENT_RECORD.fields + STREAM_SUMMARY.fields:
+        assert f.name in spec
+    for code in ErrorCode:
+        assert f"| {int(code)} | `{code.name}` |" in spec, code
