@@ -43,7 +43,7 @@ from scipy.special import gammaln, multigammaln
 
 from ..online.recursion import lag_step, prune, reweight
 from .base import ObservationModel, Stats
-from .packed import diag_offset, pack_lower, packed_size
+from .packed import diag_offset, pack_lower, unpack_lower
 
 LOG_PI = math.log(math.pi)
 LGAMMA_TABLE_SIZE = 8192   # segments longer than this (68 s at 120 Hz) call lgamma directly
@@ -186,7 +186,6 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
     g = np.empty((S, n))
     c = np.empty(n)
     logc = np.empty(n)
-    e = np.empty((L, n))
     v = np.empty((L, n))
     ratio = np.empty(n)
     ck = np.empty(n)
@@ -235,16 +234,15 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
         logc[h] = math.log(acc)
     for h in range(n):
         ck[h] = w[h] / math.sqrt(c[h])
-    # Prediction error e = x - Y^T g (zero for a missing frame), and v = e / sqrt(c).
+    # v = (x - Y^T g) * w / sqrt(c): the prediction error scaled for the rank-one update (0 if missing).
     for l in range(L):
         for h in range(n):
-            e[l, h] = xs[l, h]
+            v[l, h] = xs[l, h]
         for s in range(S):
             for h in range(n):
-                e[l, h] -= Y[s, l, h] * g[s, h]
+                v[l, h] -= Y[s, l, h] * g[s, h]
         for h in range(n):
-            e[l, h] *= w[h]
-            v[l, h] = e[l, h] * ck[h]
+            v[l, h] *= ck[h]
     # The rank-one Cholesky update of W's factor, one column at a time (Givens form). It also yields the
     # quadratic form: |W'|/|W| = prod_k (r_k / l_kk)^2 = 1 + e^T W^-1 e / c (matrix determinant lemma), so
     # no separate forward solve is needed. Rows go in pairs so the column's rotation is loaded once for two.
@@ -341,22 +339,13 @@ def regular_tables(B0, S, dt, size):
     for j in range(size):
         chol[j] = F[:, 0]
         tau = (j * dt) ** np.arange(S)
-        L = _unpack(F[:, 0], S)
-        gj = np.linalg.solve(L.T, np.linalg.solve(L, tau))
+        factor = unpack_lower(F[:, 0], S)
+        gj = np.linalg.solve(factor.T, np.linalg.solve(factor, tau))
         g[j] = gj
         c[j] = 1.0 + tau @ gj
         _chol_rank_one(F, 0, tau.copy())
     chol[size] = F[:, 0]
     return chol, g, c, np.log(c)
-
-
-def _unpack(p, size):
-    M = np.zeros((size, size))
-    pos = 0
-    for k in range(size):
-        M[k:, k] = p[pos:pos + size - k]
-        pos += size - k
-    return M
 
 
 @njit(cache=True)
