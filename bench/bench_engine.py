@@ -167,8 +167,8 @@ def warm_up_traced(model, H, X, block=120):
     return seg, int(peak)
 
 
-def time_run(model, state, X) -> tuple[float, float, int]:
-    """One timed run() on a fresh copy of the filter state: (wall seconds, CPU seconds, hypotheses after)."""
+def time_run(model, state, X) -> tuple[float, float, OnlineSegmenter]:
+    """One timed run() on a fresh copy of the filter state: (wall seconds, CPU seconds, the segmenter after)."""
     seg = OnlineSegmenter.from_state(model, state, hazard=HAZARD)
     gc.collect()
     gc.disable()
@@ -178,7 +178,7 @@ def time_run(model, state, X) -> tuple[float, float, int]:
         w1, c1 = time.perf_counter(), time.process_time()
     finally:
         gc.enable()
-    return w1 - w0, c1 - c0, seg.n
+    return w1 - w0, c1 - c0, seg
 
 
 def time_update(model, state, X) -> float:
@@ -220,9 +220,11 @@ def bench_cell(L, K, H, stream: SyntheticStream, seconds: float, repeats: int, m
     X = stream.frames(warm + frames)[warm:]
     walls, cpus = [], []
     for _ in range(repeats):
-        w, c, cell.hypotheses_end = time_run(model, state, X)
+        w, c, after = time_run(model, state, X)
         walls.append(w)
         cpus.append(c)
+    cell.hypotheses_end = after.n
+    cell.final_posterior = after.run_length_probs()    # not a field: stays out of the JSON
     cell.frames, cell.repeats = frames, repeats
     cell.wall_s, cell.cpu_s, cell.median_wall_s = min(walls), min(cpus), float(np.median(walls))
     if with_update:
@@ -242,6 +244,15 @@ class PeerRow:
     fps_wall: float
     fps_cpu: float
     note: str = ""
+    posterior_diff: float = math.nan   # max |P(r_t = k)| difference from actseg K=0 exact at the last frame
+
+
+def posterior_difference(p: np.ndarray, q: np.ndarray) -> float:
+    """Largest difference between two run-length posteriors (missing run lengths count as probability 0)."""
+    n = max(p.shape[0], q.shape[0])
+    a, b = np.zeros(n), np.zeros(n)
+    a[:p.shape[0]], b[:q.shape[0]] = p, q
+    return float(np.max(np.abs(a - b))) if np.all(np.isfinite(a)) else math.nan
 
 
 def run_peers(python: Path, dims, frames: int, streams: dict, time_limit: float, log) -> list[PeerRow]:
@@ -254,8 +265,11 @@ def run_peers(python: Path, dims, frames: int, streams: dict, time_limit: float,
             path = Path(tmp) / f"X{L}.npz"
             np.savez(path, X=stream.frames(need))
             # actseg on exactly these frames: the peers' order-0 model, bounded and exact, and the project's K=3
+            exact = None
             for K, H in ((0, PEER_H), (0, None), (3, PEER_H)):
                 c = bench_cell(L, K, H, stream, 0.0, 5, 0, 0, warmup=PEER_WARMUP, frames=frames)
+                if (K, H) == (0, None):
+                    exact = c.final_posterior
                 label = f"K={K}, " + ("exact" if H is None else f"H={H}")
                 hyp = f"{c.hypotheses_end} (unbounded)" if H is None else f"{c.hypotheses_end} (max {H})"
                 rows.append(PeerRow(L, "actseg", version, f"GaussWishartPoly {label}", hyp, frames, c.fps_wall,
@@ -263,7 +277,9 @@ def run_peers(python: Path, dims, frames: int, streams: dict, time_limit: float,
             for peer in PEERS:
                 cmd = [str(python), str(PEERS_DIR / "run_peer.py"), peer, "--data", str(path),
                        "--warmup", str(PEER_WARMUP), "--frames", str(frames), "--max-run", str(PEER_H),
-                       "--hazard", repr(HAZARD), "--time-limit", repr(time_limit)]
+                       "--hazard", repr(HAZARD), "--time-limit", repr(time_limit),
+                       "--posterior-out", str(Path(tmp) / "posterior.npy")]
+                (Path(tmp) / "posterior.npy").unlink(missing_ok=True)
                 log(f"  peer {peer}, L={L} ...")
                 try:
                     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=time_limit * 3 + 120,
@@ -283,8 +299,11 @@ def run_peers(python: Path, dims, frames: int, streams: dict, time_limit: float,
                     notes.append(r["problem"])
                 hyp = (f"{r['hypotheses_end']} (max {PEER_H})" if r["bounded"]
                        else f"{r['hypotheses_end']} (unbounded)")
+                diff = math.nan
+                if r.get("posterior_saved") and not r["truncated"] and exact is not None:
+                    diff = posterior_difference(np.load(Path(tmp) / "posterior.npy"), exact)
                 rows.append(PeerRow(L, peer, r["version"], r["model"], hyp, r["frames"], r["fps_wall"],
-                                    r["fps_cpu"], "; ".join(notes)))
+                                    r["fps_cpu"], "; ".join(notes), diff))
     return rows
 
 
@@ -370,16 +389,18 @@ def targets_summary(cells: list[Cell]) -> str:
 
 def peers_table(rows: list[PeerRow]) -> str:
     lines = ["| L | implementation | model | hypotheses at end | frames timed | frames/s (wall) | "
-             "frames/s (CPU) | actseg K=0,H=256 is x faster (CPU) | note |",
-             "|---:|:---|:---|---:|---:|---:|---:|---:|:---|"]
+             "frames/s (CPU) | actseg K=0,H=256 is x faster (CPU) | max abs diff P(r_t) vs actseg K=0 exact | note |",
+             "|---:|:---|:---|---:|---:|---:|---:|---:|---:|:---|"]
     ref = {r.L: r.fps_cpu for r in rows if r.name == "actseg" and r.model.endswith(f"K=0, H={PEER_H}")}
     for r in rows:
         speed = ""
         if r.name != "actseg" and math.isfinite(r.fps_cpu) and r.fps_cpu > 0 and r.L in ref:
             speed = f"{ref[r.L] / r.fps_cpu:,.0f}"
         name = r.name if r.name == "actseg" else f"{r.name} {r.version}"
+        agree = "" if r.name == "actseg" else ("n/a" if not math.isfinite(r.posterior_diff)
+                                               else f"{r.posterior_diff:.1e}")
         lines.append(f"| {r.L} | {name} | {r.model} | {r.hypotheses} | {r.frames:,} | {_fmt_int(r.fps_wall)} | "
-                     f"{_fmt_int(r.fps_cpu)} | {speed} | {r.note} |")
+                     f"{_fmt_int(r.fps_cpu)} | {speed} | {agree} | {r.note} |")
     return "\n".join(lines)
 
 
@@ -398,6 +419,11 @@ Model differences (read the adapters in bench/peers/ for the exact settings):
   linear-space recursion (exp of log densities, which overflows for large L or small noise).
 - `multivariate-bocd` (torch): a Gaussian plug-in predictive (not Student-t) and a hard reset to one hypothesis
   whenever P(r=0) > P(longest run), so it holds few hypotheses; it stores every frame (unbounded memory).
+- "max abs diff P(r_t)": the peer's run-length posterior after the last timed frame against actseg K=0 exact
+  on the same frames (the peers' r = k + 1 is actseg's r_t = k: they count the run before x_t joins it). Small
+  means the same model and prior, i.e. a like-for-like speed comparison; differences come from `changepoint`'s
+  0.1 % truncation and from float32 and the run-length cap in `bayesian-changepoint`. `multivariate-bocd`'s
+  vector covers only the runs since its last reset: n/a.
 - `bocd` (PyPI, 0.1.2) is univariate only (scalar Normal-Gamma), so it is not run.
 - The peers are slow, so they time a few hundred frames after the same 256-frame warm-up, one run each (the
   unbounded ones grow by one hypothesis a frame during that window)."""

@@ -54,6 +54,11 @@ class Peer:
     def hypotheses(self) -> int:
         return int(self._det.run_length_posterior.numel())
 
+    def run_length_posterior(self):
+        """P(r_t = k | x_0..x_t) in actseg's convention: its entry k + 1 (entry 0 is the run not yet started)."""
+        r = self._det.run_length_posterior.double().numpy()[1:]
+        return r / r.sum()
+
     def check(self):
         if self._bad_at is not None:
             return False, f"posterior not finite from frame {self._bad_at} (float32 linear-space densities)"

@@ -44,6 +44,12 @@ class Peer:
     def hypotheses(self) -> int:
         return len(self._last)
 
+    def run_length_posterior(self):
+        """P(r_t = k | x_0..x_t) in actseg's convention (r_t = 0: frame t starts a segment). Its entry 0 is the mass
+        of a run that has not seen x_t yet (Adams & MacKay's order), so actseg's r_t = k is its entry k + 1."""
+        r = np.asarray(self._last, dtype=float)[1:]
+        return r / r.sum()
+
     def check(self):
         r = np.asarray(self._last)
         if not np.all(np.isfinite(r)):

@@ -49,6 +49,10 @@ class Peer:
         log_r = self._det._log_R[-1]       # the current run-length vector (no public accessor)
         return int(log_r.numel())
 
+    def run_length_posterior(self):
+        """Not comparable: after each hard reset its vector covers only the runs since that reset."""
+        return None
+
     def check(self):
         if self._last is None:
             return True, ""

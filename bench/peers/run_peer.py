@@ -45,6 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--hazard", type=float, default=1 / 120)
     ap.add_argument("--noise-sd", type=float, default=0.05, help="prior noise s.d. (actseg's noise_sd)")
     ap.add_argument("--coef-var", type=float, default=160.0, help="prior mean variance / noise variance")
+    ap.add_argument("--posterior-out", help="save the final run-length posterior (actseg's convention) as .npy")
     ap.add_argument("--time-limit", type=float, default=60.0,
                     help="stop timing after this many seconds (the frames done so far count)")
     args = ap.parse_args(argv)
@@ -70,12 +71,15 @@ def main(argv=None) -> int:
             break
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     ok, problem = peer.check()
+    posterior = peer.run_length_posterior()
+    if args.posterior_out and posterior is not None:
+        np.save(args.posterior_out, posterior)
     out = {
         "peer": args.peer, "version": adapter.version(), "L": L, "warmup": args.warmup, "frames": done,
         "wall_s": wall, "cpu_s": cpu, "fps_wall": done / wall if wall > 0 else math.inf,
         "fps_cpu": done / cpu if cpu > 0 else math.inf, "hypotheses_end": peer.hypotheses(),
         "bounded": peer.bounded, "model": adapter.MODEL, "finite": ok, "problem": problem,
-        "truncated": done < args.frames,
+        "truncated": done < args.frames, "posterior_saved": bool(args.posterior_out and posterior is not None),
     }
     print(json.dumps(out))
     return 0
