@@ -560,9 +560,22 @@ def main(argv=None) -> int:
                                                  "repeats": args.repeats, "seconds": args.seconds},
                    "cells": [dict(asdict(c), fps_wall=c.fps_wall, fps_cpu=c.fps_cpu) for c in results],
                    "peers": [asdict(r) for r in peer_rows]}
-        out.with_suffix(".json").write_text(json.dumps(payload, indent=1, default=float) + "\n")
+        out.with_suffix(".json").write_text(json.dumps(_strict(payload), indent=1) + "\n")
         log(f"wrote {out.relative_to(REPO) if out.is_relative_to(REPO) else out} (+ .json)")
     return 0
+
+
+def _strict(obj):
+    """JSON without NaN/inf (not valid JSON): they become null; tuples become lists."""
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
 
 
 def _print(md: str) -> None:
