@@ -1,0 +1,171 @@
+"""Type-II maximum likelihood for the movement-level model: the prior scales that maximise the exact evidence.
+
+    res = calibrate_movements(X, dt)            # X (T, L) joint angles, dt seconds per frame
+    res.profile                                 # a Profile: order, noise_sd per channel, coef_var, ...
+    res.surface                                 # the coarse evidence grid, res.refined: per-order optima
+
+What is tuned: the Wishart noise scale of every channel (noise_sd, V = diag(1/(nu sd^2))), the coefficient
+variance coef_var (B = I / coef_var), and the polynomial order, all by the renewal prior's log evidence
+(actseg.service.calibration.evidence, which explains why that evidence); optionally the hazard too.
+
+How, within a bounded number of evaluations (each one segment table + one forward pass):
+1. coarse log grid, per candidate order: one noise scale shared by all channels x coef_var
+   (NOISE_GRID x COEF_VAR_GRID, half-decade / decade steps: 7 x 6 = 42 evaluations per order);
+2. local refinement of the `refine_orders` best orders from their best grid point: L-BFGS-B on
+   (log noise_sd per channel, log coef_var[, logit hazard]) with finite-difference gradients, box-bounded,
+   at most `max_refine_evals` evaluations each;
+3. the order with the highest refined evidence wins (ties in favour of the lower order).
+The evidence is smooth and unimodal along every axis we have looked at on real data (the printed surface
+shows it), so the grid's half-decade cell plus a local optimiser is enough; the grid also stops the optimiser
+from starting on the flat far side of a scale.
+
+Speed: ~40 ms per evaluation for 40 s of 8 channels at 30 Hz with max_segment_s = 4 s; a full calibration of
+orders 0..4 (~210 grid + 2 x <=150 refinement evaluations) takes ~15 s. Longer or faster recordings cost
+proportionally more (T * Lmax): `analysis_fps` decimates first (see profile.py for why the profile then
+belongs to that rate), `max_seconds` calibrates on the first part only.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .evidence import RenewalEvidence
+from .profile import Profile
+
+DEFAULT_ORDERS = (0, 1, 2, 3, 4)
+NOISE_GRID = tuple(float(v) for v in np.round(10.0 ** np.arange(-3.0, 0.01, 0.5), 6))   # 0.001 .. 1 rad
+COEF_VAR_GRID = (10.0, 1e2, 1e3, 1e4, 1e5, 1e6)
+LOG_SD_BOUNDS = (math.log(1e-5), math.log(10.0))
+LOG_CV_BOUNDS = (math.log(1e-2), math.log(1e9))
+MOVEMENT_MEAN_SEGMENT_S = 1.0     # the hazard the movement evidence is computed under (dt / 1 s per frame)
+MOVEMENT_MAX_SEGMENT_S = 4.0      # offline band: a movement segment longer than 4 s has ~no posterior mass
+
+
+@dataclass
+class OrderFit:
+    order: int
+    noise_sd: np.ndarray
+    coef_var: float
+    hazard: float
+    log_evidence: float
+    grid_log_evidence: float
+    evaluations: int
+    refined: bool
+
+    def to_dict(self) -> dict:
+        return {"order": self.order, "noise_sd": [float(v) for v in self.noise_sd], "coef_var": float(self.coef_var),
+                "hazard": float(self.hazard), "log_evidence": float(self.log_evidence),
+                "grid_log_evidence": float(self.grid_log_evidence), "evaluations": int(self.evaluations),
+                "refined": bool(self.refined)}
+
+
+@dataclass
+class CalibrationResult:
+    profile: Profile
+    fits: list[OrderFit]                    # one per candidate order
+    surface: dict                           # orders, noise_grid, coef_var_grid, log_evidence[o][i][j]
+    evaluations: int
+    seconds: float
+    T: int
+    dt: float
+    decimation: int = 1
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def best(self) -> OrderFit:
+        return max(self.fits, key=lambda f: (f.log_evidence, -f.order))
+
+    def evidence_dict(self) -> dict:
+        """The evidence surface and per-order optima, as stored in the profile's [evidence] table."""
+        return {"objective": "renewal log evidence (banded), nats", "T": self.T, "dt": self.dt,
+                "orders": [f.order for f in self.fits],
+                "order_log_evidence": [f.log_evidence for f in self.fits],
+                "order_grid_log_evidence": [f.grid_log_evidence for f in self.fits],
+                "order_coef_var": [f.coef_var for f in self.fits],
+                "order_noise_sd": [[float(v) for v in f.noise_sd] for f in self.fits],
+                "grid": self.surface, **self.extra}
+
+
+def decimate(X: np.ndarray, dt: float, analysis_fps: float | None) -> tuple[np.ndarray, float, int]:
+    """Every k-th frame, k = round(fps / analysis_fps) (>= 1): mocap angles are smooth far below 30 Hz, so plain
+    subsampling loses nothing a +-250 ms boundary comparison could see."""
+    if analysis_fps is None or analysis_fps <= 0:
+        return X, dt, 1
+    k = max(1, int(round(1.0 / (dt * analysis_fps))))
+    return X[::k], dt * k, k
+
+
+def calibrate_movements(X: np.ndarray, dt: float, *, orders=DEFAULT_ORDERS, mean_segment_s: float = MOVEMENT_MEAN_SEGMENT_S,
+                        max_segment_s: float = MOVEMENT_MAX_SEGMENT_S, fit_hazard: bool = False,
+                        per_channel: bool = True, refine_orders: int = 2, max_refine_evals: int = 150,
+                        noise_grid=NOISE_GRID, coef_var_grid=COEF_VAR_GRID, nu: float | None = None,
+                        velocity_prec: float = 1.0, channels=(), progress=lambda text: None) -> CalibrationResult:
+    """Evidence-maximising movement-level settings for X (T, L) at frame interval dt (see the module doc)."""
+    X = np.asarray(X, dtype=float)
+    T, L = X.shape
+    if T < 2:
+        raise ValueError("calibration needs at least 2 frames")
+    t0 = time.perf_counter()
+    ev = RenewalEvidence(X, dt, max_segment_len=max(1, int(round(max_segment_s / dt))), nu=nu,
+                         velocity_prec=velocity_prec)
+    h0 = min(0.5, dt / mean_segment_s)
+    orders = sorted({int(o) for o in orders})
+    grid = np.full((len(orders), len(noise_grid), len(coef_var_grid)), -np.inf)
+    for a, order in enumerate(orders):
+        progress(f"evidence grid, order {order}")
+        for i, sd in enumerate(noise_grid):
+            for j, cv in enumerate(coef_var_grid):
+                grid[a, i, j] = ev(order, sd, cv, h0)
+    fits = []
+    for a, order in enumerate(orders):
+        i, j = np.unravel_index(np.argmax(grid[a]), grid[a].shape)
+        fits.append(OrderFit(order, np.full(L, noise_grid[i]), float(coef_var_grid[j]), h0, float(grid[a, i, j]),
+                             float(grid[a, i, j]), 0, False))
+    ranked = sorted(range(len(orders)), key=lambda a: -fits[a].grid_log_evidence)[:max(0, refine_orders)]
+    for a in ranked:
+        progress(f"refining order {orders[a]}")
+        fits[a] = _refine(ev, fits[a], fit_hazard, per_channel, max_refine_evals, T)
+    surface = {"orders": orders, "noise_grid": list(noise_grid), "coef_var_grid": list(coef_var_grid),
+               "hazard": h0, "log_evidence": grid.tolist()}
+    best = max(fits, key=lambda f: (f.log_evidence, -f.order))
+    profile = Profile(granularity="movements", order=best.order, noise_sd=[float(v) for v in best.noise_sd],
+                      coef_var=float(best.coef_var), nu=nu, velocity_prec=float(velocity_prec), fps=1.0 / dt,
+                      mean_segment_s=float(dt / best.hazard), max_segment_s=float(max_segment_s),
+                      channels=list(channels))
+    return CalibrationResult(profile, fits, surface, ev.evaluations, time.perf_counter() - t0, T, dt)
+
+
+def _refine(ev: RenewalEvidence, fit: OrderFit, fit_hazard: bool, per_channel: bool, max_evals: int,
+            T: int) -> OrderFit:
+    L = ev.dims
+    n_sd = L if per_channel else 1
+    before = ev.evaluations
+
+    def unpack(z):
+        sd = np.exp(z[:n_sd]) if per_channel else np.full(L, math.exp(z[0]))
+        cv = math.exp(z[n_sd])
+        h = 1.0 / (1.0 + math.exp(-z[n_sd + 1])) if fit_hazard else fit.hazard
+        return sd, cv, h
+
+    def objective(z):
+        sd, cv, h = unpack(z)
+        value = ev(fit.order, sd, cv, h)
+        return 1e30 if not math.isfinite(value) else -value / T      # per frame: well-scaled for L-BFGS-B
+
+    z0 = list(np.log(fit.noise_sd[:n_sd])) + [math.log(fit.coef_var)]
+    bounds = [LOG_SD_BOUNDS] * n_sd + [LOG_CV_BOUNDS]
+    if fit_hazard:
+        z0.append(math.log(fit.hazard / (1 - fit.hazard)))
+        bounds.append((math.log(1e-4), math.log(1.0)))           # hazard in (1e-4, 0.5)
+    res = minimize(objective, np.array(z0), method="L-BFGS-B", bounds=bounds,
+                   options={"maxfun": int(max_evals), "eps": 1e-4, "ftol": 1e-10, "gtol": 1e-7})
+    sd, cv, h = unpack(res.x)
+    value = ev(fit.order, sd, cv, h)
+    if not value >= fit.log_evidence:          # never worse than the grid point
+        return OrderFit(fit.order, fit.noise_sd, fit.coef_var, fit.hazard, fit.log_evidence, fit.grid_log_evidence,
+                        ev.evaluations - before, True)
+    return OrderFit(fit.order, sd, cv, h, value, fit.grid_log_evidence, ev.evaluations - before, True)
