@@ -22,6 +22,7 @@ from actseg.client.errors import DaemonError, DaemonTimeout
 from actseg.client.rig_core import RigCore
 
 DEFAULT_TIMEOUT = 10.0
+POKE_INTERVAL = 0.2     # seconds between ack requests while waiting for acknowledgements
 
 
 def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
@@ -61,14 +62,20 @@ class RigPublisher:
                 return
             self.core.on_reply(payload)
 
-    def _wait(self, ready, what: str, timeout: float | None):
-        """Process replies until ready() returns something truthy; DaemonTimeout after `timeout` seconds."""
+    def _wait(self, ready, what: str, timeout: float | None, poke: str | None = None):
+        """Process replies until ready() returns something truthy; DaemonTimeout after `timeout` seconds.
+        With `poke` (a stream), a heartbeat asks the daemon for an ack now and every POKE_INTERVAL (the daemon
+        throttles acks, so a rig that waits for one asks)."""
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        next_poke = time.monotonic()
         while True:
             self._drain()
             result = ready()
             if result:
                 return result
+            if poke is not None and time.monotonic() >= next_poke:
+                self.sock.send(self.core.heartbeat_message(poke))
+                next_poke = time.monotonic() + POKE_INTERVAL
             left = deadline - time.monotonic()
             if left <= 0:
                 raise DaemonTimeout(f"no {what} from the daemon at {self.endpoint} within "
@@ -110,7 +117,7 @@ class RigPublisher:
         self.core.raise_pending()
         if self.core.needs_room(stream):
             self._wait(lambda: not self.core.needs_room(stream) or self.core.pending_errors, "acknowledgement",
-                       None)
+                       None, poke=stream)
             self.core.raise_pending()
         data, counter, _ts, _X = self.core.frames_message(stream, X, ts)
         self.sock.send(data, copy=len(data) > 65536)
@@ -124,7 +131,8 @@ class RigPublisher:
         """Wait until every frame sent on `stream` is acknowledged (or a refusal is raised)."""
         if self.core.streams[stream].frames_sent == 0:
             return
-        self._wait(lambda: self.core.all_acked(stream) or self.core.pending_errors, "acknowledgement", timeout)
+        self._wait(lambda: self.core.all_acked(stream) or self.core.pending_errors, "acknowledgement", timeout,
+                   poke=stream)
         self.core.raise_pending()
 
     def resend_unacked(self, stream: str, from_counter: int | None = None) -> int:
@@ -191,13 +199,17 @@ class AsyncRigPublisher:
                 return
             self.core.on_reply(payload)
 
-    async def _wait(self, ready, what: str, timeout: float | None):
+    async def _wait(self, ready, what: str, timeout: float | None, poke: str | None = None):
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        next_poke = time.monotonic()
         while True:
             self._drain()
             result = ready()
             if result:
                 return result
+            if poke is not None and time.monotonic() >= next_poke:
+                await self._send(self.core.heartbeat_message(poke))
+                next_poke = time.monotonic() + POKE_INTERVAL
             left = deadline - time.monotonic()
             if left <= 0:
                 raise DaemonTimeout(f"no {what} from the daemon at {self.endpoint}")
@@ -240,7 +252,7 @@ class AsyncRigPublisher:
         self.core.raise_pending()
         if self.core.needs_room(stream):
             await self._wait(lambda: not self.core.needs_room(stream) or self.core.pending_errors,
-                             "acknowledgement", None)
+                             "acknowledgement", None, poke=stream)
             self.core.raise_pending()
         data, counter, _ts, _X = self.core.frames_message(stream, X, ts)
         await self._send(data)
@@ -254,7 +266,7 @@ class AsyncRigPublisher:
         if self.core.streams[stream].frames_sent == 0:
             return
         await self._wait(lambda: self.core.all_acked(stream) or self.core.pending_errors, "acknowledgement",
-                         timeout)
+                         timeout, poke=stream)
         self.core.raise_pending()
 
     async def resend_unacked(self, stream: str, from_counter: int | None = None) -> int:

@@ -169,6 +169,15 @@ def encode(msg: Message, validate: bool = True) -> bytes:
 _packb = msgpack.Packer(use_bin_type=True, use_single_float=False, autoreset=True).pack
 
 
+def encode_update(stream: str, seq: int, frame: int, lag: int, p: np.ndarray, ts: np.ndarray) -> bytes:
+    """Canonical bytes of an `update` message, equal to encode(Update(...)), for the daemon's hot path.
+
+    The caller guarantees p float64 C-contiguous (n,) or (n, lag+1) and ts float64 (n,)."""
+    return _packb({"v": limits.SCHEMA_VERSION, "type": "update", "stream": stream, "seq": seq, "frame": frame,
+                   "lag": lag, "p": {"dtype": "<f8", "shape": list(p.shape), "data": p.tobytes()},
+                   "ts": {"dtype": "<f8", "shape": [ts.shape[0]], "data": ts.tobytes()}})
+
+
 def encode_frames(stream: str, counter: int, ts: np.ndarray, x: np.ndarray) -> bytes:
     """Canonical bytes of a `frames` message, equal to encode(Frames(...)), for the rig's hot path.
 

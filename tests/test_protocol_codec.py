@@ -144,3 +144,10 @@ def test_error_message_to_exception():
     from actseg.protocol import ErrorMessage
     exc = ErrorMessage(202, "wrong dims", "frames", "a", 7).to_exception()
     assert exc.code == ErrorCode.DIMS_MISMATCH and exc.counter == 7 and "wrong dims" in str(exc)
+
+
+def test_fast_update_encoder_equals_canonical_encoder():
+    from actseg.protocol.codec import encode_update
+    for p in (np.array([0.5]), np.linspace(0, 1, 12).reshape(3, 4)):
+        ts = np.array([1.0, np.nan, 2.0])[:p.shape[0]]
+        assert encode_update("s", 1, 2, 3, p, ts) == encode(Update("s", 1, 2, 3, p, ts))

@@ -43,6 +43,7 @@ class Limits:
     stream_idle_timeout: float = 60.0  # seconds without frames or heartbeats before a stream is closed (0: never)
     max_gap_frames: int = 1200       # a counter jump up to this many frames is filled with missing frames
     ingest_hwm: int = 10_000         # ROUTER receive high-water mark (beyond it TCP pushes back on the rig)
+    ack_interval: float = 0.05       # seconds between acks of one stream (a heartbeat asks for one at once)
 
 
 @dataclass(frozen=True)
@@ -140,6 +141,7 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (1 <= lim.max_hypotheses <= wire.MAX_HYPOTHESES, f"limits.max_hypotheses in 1..{wire.MAX_HYPOTHESES}"),
         (lim.publish_hwm >= 0 and lim.ingest_hwm >= 0, "limits.publish_hwm and ingest_hwm >= 0"),
         (lim.stream_idle_timeout >= 0, "limits.stream_idle_timeout >= 0"),
+        (0 <= lim.ack_interval <= 10, "limits.ack_interval in 0..10 s"),
         (0 <= lim.max_gap_frames <= 10 ** 7, "limits.max_gap_frames in 0..10^7"),
         (0 <= m.order <= wire.MAX_ORDER, f"model.order in 0..{wire.MAX_ORDER}"),
         (m.noise_sd > 0 and m.coef_var > 0, "model.noise_sd and model.coef_var > 0"),

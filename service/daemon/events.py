@@ -37,13 +37,18 @@ class ThresholdAtLag:
 
     def feed(self, first_frame: int, Q: np.ndarray) -> list[BoundaryEvent]:
         """Q[i] = q_t(0..D) for t = first_frame + i; returns the events these frames decide."""
-        D = self.lag
+        D, n = self.lag, Q.shape[0]
+        if n == 0:
+            return []
+        base = first_frame - D
+        self.decided_through = max(self.decided_through, base + n - 1)
+        if n <= 16:   # the live case (one frame per message): plain floats beat numpy's per-call overhead
+            thr = self.threshold
+            return [BoundaryEvent(base + i, p) for i, p in enumerate(Q[:, D].tolist())
+                    if p >= thr and base + i >= 1]
         col = Q[:, D]
-        frames = np.arange(first_frame - D, first_frame - D + Q.shape[0])
-        hits = np.flatnonzero((col >= self.threshold) & (frames >= 1))
-        if Q.shape[0]:
-            self.decided_through = max(self.decided_through, int(frames[-1]))
-        return [BoundaryEvent(int(frames[i]), float(col[i])) for i in hits]
+        hits = np.flatnonzero(col >= self.threshold)
+        return [BoundaryEvent(base + int(i), float(col[i])) for i in hits if base + int(i) >= 1]
 
     def flush(self, last_frame: int, last_q: np.ndarray | None) -> list[BoundaryEvent]:
         """Decide the frames after decided_through with the final probabilities q_{last}(last - b)."""

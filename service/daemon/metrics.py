@@ -38,6 +38,20 @@ class Metrics:
         self.loop_lag = Gauge("actseg_event_loop_lag_seconds", "Last measured event-loop scheduling delay",
                               registry=r)
         self._server = None
+        self._children: dict = {}
+
+    def _child(self, metric, label: str):
+        key = (id(metric), label)
+        child = self._children.get(key)
+        if child is None:   # labels() costs a lock and a dict lookup per call; the hot path caches children
+            child = self._children[key] = metric.labels(label)
+        return child
+
+    def published_by_type(self, kind: str):
+        return self._child(self.published, kind)
+
+    def messages_in_by_type(self, kind: str):
+        return self._child(self.messages_in, kind)
 
     def serve(self, bind: str, port: int):
         """Start the HTTP endpoint; returns the bound port (useful with port 0 in tests)."""

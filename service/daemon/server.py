@@ -25,8 +25,8 @@ import zmq.asyncio
 
 from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, DaemonHeartbeat, ErrorCode,
                              ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
-                             SnapshotRequest, StatusReply, StatusRequest, StreamsReply, encode)
-from actseg.protocol.codec import decode, peek_reference
+                             SnapshotRequest, StatusReply, StatusRequest, StreamsReply, Update, encode)
+from actseg.protocol.codec import decode, encode_update, peek_reference
 from actseg.service.daemon.config import DaemonConfig
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
@@ -34,6 +34,10 @@ from actseg.service.daemon.sdnotify import SystemdNotifier
 from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings, same_settings
 
 log = logging.getLogger("actseg.daemon")
+# "ready" (with the bound endpoints) and "stopped" are logged whatever the configured level: supervisors and
+# tests read the endpoints from that line.
+lifecycle = logging.getLogger("actseg.daemon.lifecycle")
+lifecycle.setLevel(logging.INFO)
 
 VERSION = "actseg 0.1.0 protocol 1"
 DRAIN_BUDGET = 512            # messages per wake-up before yielding to the other tasks
@@ -133,7 +137,7 @@ class Daemon:
         tasks = [asyncio.create_task(coro, name=name) for name, coro in (
             ("ingest", self._ingest_loop()), ("publish", self._publish_loop()),
             ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()))]
-        log.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
+        lifecycle.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
                                  "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir})
         self.notifier.ready(f"serving on {self.endpoints['ingest']}")
         stop = asyncio.create_task(self._stop_requested.wait())
@@ -148,6 +152,9 @@ class Daemon:
         if self._stop_requested is not None and not self._stop_requested.is_set():
             log.info("stop requested")
             self._stop_requested.set()
+            wake = getattr(self, "_ingest_wake", None)
+            if wake is not None:
+                wake.set()
 
     async def _shutdown(self, tasks) -> None:
         """Stop intake, process what is already queued (up to drain_timeout), close streams, flush, exit."""
@@ -175,18 +182,23 @@ class Daemon:
         self.ctx.term()
         self.metrics.close()
         self.notifier.close()
-        log.info("stopped", extra={"frames_in": self.frames_in})
+        lifecycle.info("stopped", extra={"frames_in": self.frames_in})
 
     # ------------------------------------------------------------------------------------------ publishing
     def _publish(self, msgs, t_received: float | None) -> None:
         for msg in msgs:
-            self._outbox.append((msg.stream.encode(), encode(msg, validate=False), msg.TYPE, t_received))
+            if type(msg) is Update:
+                data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts)
+            else:
+                data = encode(msg, validate=False)
+            self._outbox.append((msg.stream.encode(), data, msg.TYPE, t_received))
         if msgs:
             self._outbox_ready.set()
 
     async def _publish_loop(self) -> None:
         raw = zmq.Socket.shadow(self.pub.underlying)
-        outbox, latency, published = self._outbox, self.metrics.publish_latency, self.metrics.published
+        outbox, latency = self._outbox, self.metrics.publish_latency
+        published = self.metrics.published_by_type
         while True:
             await self._outbox_ready.wait()
             self._outbox_ready.clear()
@@ -197,18 +209,32 @@ class Daemon:
                 except zmq.Again:      # PUB drops at the high-water mark instead; kept for safety
                     self.metrics.frames_dropped.labels("publish_hwm").inc()
                     continue
-                published.labels(kind).inc()
+                published(kind).inc()
                 if t_received is not None:
                     latency.observe(time.perf_counter() - t_received)
 
     # ------------------------------------------------------------------------------------------ ingest
     async def _ingest_loop(self) -> None:
+        """Wake on the socket's ZMQ_FD (a persistent reader: zmq.asyncio's poll() would register and remove a
+        reader and a timer per wake-up, the main cost at one message per wake), then drain until EAGAIN.
+
+        ZMQ_FD is edge-triggered and our own sends (acks, errors) can consume its edge, so after every drain
+        ZMQ_EVENTS is checked: if input is still pending the loop drains again without waiting."""
         raw = self._ingest_raw
-        while self._intake_open:
-            if not await self.ingest.poll(timeout=250, flags=zmq.POLLIN):
-                continue
-            self._drain_ingest(raw)
-            await asyncio.sleep(0)      # let the publisher send what this drain produced
+        loop = asyncio.get_running_loop()
+        wake = self._ingest_wake = asyncio.Event()
+        fd = raw.getsockopt(zmq.FD)
+        loop.add_reader(fd, wake.set)
+        try:
+            while self._intake_open:
+                if not raw.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                    await wake.wait()
+                    wake.clear()
+                    continue
+                self._drain_ingest(raw)
+                await asyncio.sleep(0)      # let the publisher send what this drain produced
+        finally:
+            loop.remove_reader(fd)
 
     def _drain_ingest(self, raw: zmq.Socket, deadline: float | None = None) -> int:
         """Receive and handle every queued ingest message (up to the budget); returns how many."""
@@ -227,8 +253,12 @@ class Daemon:
             self._handle_ingest(frames[:-1], frames[-1], t_received, acks)
             if t_received > stop_at or (deadline is not None and time.monotonic() > deadline):
                 break
+        # Acks are throttled per stream (ack_interval); a rig that needs one now (flush, close) asks with a heartbeat.
+        now = time.monotonic()
+        interval = self.cfg.limits.ack_interval
         for (envelope, stream), session in acks.items():
-            if session.next_counter > session.first_counter:
+            if session.next_counter > session.first_counter and now - session.last_ack >= interval:
+                session.last_ack = now
                 self._reply(raw, list(envelope), Ack(stream, session.next_counter - 1, False))
         return handled
 
@@ -257,7 +287,7 @@ class Daemon:
                 self.metrics.frames_dropped.labels("invalid").inc()
             self._error(raw, envelope, exc.code, exc.message, ref_type, stream, counter)
             return
-        self.metrics.messages_in.labels(msg.TYPE).inc()
+        self.metrics.messages_in_by_type(msg.TYPE).inc()
         if isinstance(msg, Frames):
             self._on_frames(raw, envelope, msg, t_received, acks)
         elif isinstance(msg, Open):

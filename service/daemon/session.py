@@ -63,15 +63,45 @@ def same_settings(a: dict, b: dict) -> bool:
     return True
 
 
+_MODEL_CACHE: "OrderedDict" = None
+MODEL_CACHE_SIZE = 32
+
+
+def _model(settings: dict):
+    """The observation model for these settings, shared between streams that use the same ones.
+
+    Building a GaussWishartPoly tabulates per-length factors (a noticeable fraction of a second at L = 30), and
+    the daemon would block every stream for that long on each open; a model is immutable once built (the
+    per-hypothesis statistics live in each segmenter), so streams with equal settings can share one.
+    """
+    global _MODEL_CACHE
+    from collections import OrderedDict
+
+    from actseg.service import GaussWishartPoly
+    if _MODEL_CACHE is None:
+        _MODEL_CACHE = OrderedDict()
+    noise = settings["noise_sd"]
+    noise_key = tuple(np.asarray(noise, dtype=float).tolist()) if isinstance(noise, np.ndarray) else float(noise)
+    key = (settings["dims"], settings["order"], float(settings["dt"]), float(settings["coef_var"]),
+           None if settings["nu"] is None else float(settings["nu"]), noise_key)
+    model = _MODEL_CACHE.get(key)
+    if model is None:
+        model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=settings["dt"],
+                                 coef_var=settings["coef_var"], nu=settings["nu"],
+                                 noise_sd=np.asarray(noise, dtype=float) if isinstance(noise, np.ndarray) else noise)
+        _MODEL_CACHE[key] = model
+        while len(_MODEL_CACHE) > MODEL_CACHE_SIZE:
+            _MODEL_CACHE.popitem(last=False)
+    else:
+        _MODEL_CACHE.move_to_end(key)
+    return model
+
+
 def build_segmenter(settings: dict):
     """The engine for resolved settings (the BRIEF's API). NaN rows are missing frames, never an error."""
-    from actseg.service import GaussWishartPoly, OnlineSegmenter
+    from actseg.service import OnlineSegmenter
 
-    noise = settings["noise_sd"]
-    model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=settings["dt"],
-                             coef_var=settings["coef_var"], nu=settings["nu"],
-                             noise_sd=np.asarray(noise, dtype=float) if isinstance(noise, np.ndarray) else noise)
-    return OnlineSegmenter(model, hazard=settings["hazard"], lag=settings["lag"],
+    return OnlineSegmenter(_model(settings), hazard=settings["hazard"], lag=settings["lag"],
                            max_hypotheses=settings["max_hypotheses"], on_nan="missing")
 
 
@@ -109,6 +139,7 @@ class StreamSession:
         self.recorder = recorder
         self.frames_received = 0
         self.closed = False
+        self.last_ack = -math.inf                # monotonic time of the last ack sent (the daemon throttles acks)
 
     # -- sequence numbers -----------------------------------------------------------------------------------
     def _next_seq(self) -> int:
@@ -264,9 +295,8 @@ class StreamSession:
         settings = json.loads(str(state["settings"]))
         if bool(state["noise_sd_is_array"]):
             settings["noise_sd"] = np.asarray(settings["noise_sd"], dtype=float)
-        fresh = build_segmenter(settings)
         engine = {k[len("engine."):]: v for k, v in state.items() if k.startswith("engine.")}
-        seg = OnlineSegmenter.from_state(fresh.model, engine, hazard=settings["hazard"])
+        seg = OnlineSegmenter.from_state(_model(settings), engine, hazard=settings["hazard"])
         self = cls(str(state["stream"]), settings, limits, threshold, keep_recent, recorder, segmenter=seg)
         self.next_counter = int(state["next_counter"])
         self.last_ts = float(state["last_ts"])
