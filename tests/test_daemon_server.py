@@ -272,3 +272,18 @@ def test_bind_failure_is_a_json_error_and_exit_1():
             second.start()
         assert second.proc.wait(10) == 1
         assert all(json.loads(line) for line in second.lines if line.strip())
+
+
+def test_all_lags_on_request(daemon):
+    X = motion(T=60, seed=3)
+    with subscribe(daemon, ["lags"]) as sub, RigPublisher(daemon.ingest) as rig:
+        rig.open("lags", DIMS, DT, lag=LAG, max_hypotheses=R, all_lags=True)
+        rig.send_batch("lags", X[:25], np.arange(25) * DT)
+        rig.send_batch("lags", X[25:], np.arange(25, 60) * DT)
+        rig.close_stream("lags")
+        msgs = collect(sub, "lags")
+    assert msgs[0].all_lags
+    P = np.vstack([m.p for m in msgs if isinstance(m, Update)])
+    full = OnlineSegmenter(GaussWishartPoly(dims=DIMS, order=3, dt=DT), hazard=1 / 120, lag=LAG,
+                           max_hypotheses=R).run(X)
+    assert P.shape == (60, LAG + 1) and np.array_equal(P, full)
