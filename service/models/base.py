@@ -90,7 +90,10 @@ class ObservationModel(ABC):
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.dims:
             raise ValueError(f"expected frames of shape (T, {self.dims}), got {X.shape}")
-        if not allow_missing and not np.isfinite(X).all():
+        finite = bool(np.isfinite(X).all())
+        if finite:                      # the common case, in one pass
+            return np.ascontiguousarray(X)
+        if not allow_missing:
             raise ValueError("frames contain NaN or inf")
         if np.isinf(X).any():
             raise ValueError("frames contain inf (NaN marks a missing frame; inf is never valid)")

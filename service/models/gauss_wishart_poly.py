@@ -129,7 +129,7 @@ class GaussWishartPoly(ObservationModel):
             gw_step_shared(*args, frames, rel, self.dt, self.nu, *tables, out)
 
     def filter_block(self, stats: Stats, X: np.ndarray, f, Q: np.ndarray, totals: np.ndarray) -> tuple[int, int]:
-        """Compiled fast path of OnlineSegmenter for this model (see gw_filter_block); f: the filter arrays."""
+        """Compiled fast path of OnlineSegmenter for this model (see gw_filter_block); f: its FilterArrays."""
         return gw_filter_block(X, stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], stats["own_B"],
                                self._W0, self._logdetW0, self._B0, self._Y0, self.dt, self.nu, self._lgamma_table,
                                self._reg_chol, self._reg_g, self._reg_c, self._reg_logc,
@@ -234,13 +234,16 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
         logc[h] = math.log(acc)
     for h in range(n):
         ck[h] = w[h] / math.sqrt(c[h])
-    # v = (x - Y^T g) * w / sqrt(c): the prediction error scaled for the rank-one update (0 if missing).
+    # v = (x - Y^T g) * w / sqrt(c): the prediction error scaled for the rank-one update (0 if missing);
+    # Y += tau x^T in the same pass (after its old value has been used).
     for l in range(L):
         for h in range(n):
             v[l, h] = xs[l, h]
         for s in range(S):
             for h in range(n):
-                v[l, h] -= Y[s, l, h] * g[s, h]
+                y_old = Y[s, l, h]
+                v[l, h] -= y_old * g[s, h]
+                Y[s, l, h] = y_old + tau[s, h] * xs[l, h]
         for h in range(n):
             v[l, h] *= ck[h]
     # The rank-one Cholesky update of W's factor, one column at a time (Givens form). It also yields the
@@ -294,12 +297,8 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
         out[h] = lp * w[h]
         logdetW[h] += grow
         nobs[h] += w[h]
-    # Y += tau x^T for every hypothesis; B_hat += tau tau^T (a rank-one update of the factor) only for those
-    # with their own factor. A hypothesis in the table that misses a frame takes its factor from the table.
-    for s in range(S):
-        for l in range(L):
-            for h in range(n):
-                Y[s, l, h] += tau[s, h] * xs[l, h]
+    # B_hat += tau tau^T (a rank-one update of the factor) only for hypotheses with their own factor.
+    # A hypothesis in the table that misses a frame takes its factor from the table.
     for h in range(n):
         if w[h] == 0.0 and own_B[h] == 0.0:
             for p in range(Bc.shape[0]):
@@ -330,22 +329,20 @@ def _chol_rank_one(F, h, x):
 
 
 def regular_tables(B0, S, dt, size):
-    """Factor of B_hat_n (n = 0..size), gain g_n, c_n and log c_n for fully observed segments."""
-    F = np.empty((B0.shape[0], 1))
-    F[:, 0] = B0
-    chol = np.empty((size + 1, B0.shape[0]))
-    g = np.empty((size, S))
-    c = np.empty(size)
-    for j in range(size):
-        chol[j] = F[:, 0]
-        tau = (j * dt) ** np.arange(S)
-        factor = unpack_lower(F[:, 0], S)
-        gj = np.linalg.solve(factor.T, np.linalg.solve(factor, tau))
-        g[j] = gj
-        c[j] = 1.0 + tau @ gj
-        _chol_rank_one(F, 0, tau.copy())
-    chol[size] = F[:, 0]
-    return chol, g, c, np.log(c)
+    """Factor of B_hat_n (n = 0..size), gain g_n, c_n and log c_n for fully observed segments (batched)."""
+    B = unpack_lower(B0, S)
+    B = B @ B.T
+    tau = (np.arange(size + 1)[:, None] * dt) ** np.arange(S)[None, :]          # (size+1) x S
+    outer = tau[:, :, None] * tau[:, None, :]
+    B_hat = B + np.concatenate([np.zeros((1, S, S)), np.cumsum(outer[:-1], axis=0)])   # B_hat_n, n = 0..size
+    chol = np.linalg.cholesky(B_hat)
+    z = np.linalg.solve(chol[:-1], tau[:-1, :, None])
+    g = np.linalg.solve(np.swapaxes(chol[:-1], 1, 2), z)[:, :, 0]
+    c = 1.0 + np.einsum("ns,ns->n", tau[:-1], g)
+    rows, cols = np.tril_indices(S)
+    order = np.lexsort((rows, cols))                       # column-major packing, as in packed.py
+    packed = chol[:, rows[order], cols[order]]
+    return np.ascontiguousarray(packed), np.ascontiguousarray(g), c, np.log(c)
 
 
 @njit(cache=True)

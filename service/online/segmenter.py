@@ -10,7 +10,7 @@ hypothesis (exact; memory grows linearly with the stream).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,26 +19,56 @@ from ..models.base import ObservationModel
 from .recursion import lag_step, prune, reweight
 
 
-@dataclass(frozen=True)
+class FilterArrays(NamedTuple):
+    """What a model's compiled ``filter_block(stats, X, arrays, Q, totals)`` works on (see gw_filter_block)."""
+    logw: np.ndarray
+    runlen: np.ndarray
+    rel: np.ndarray
+    logpred: np.ndarray
+    moves: np.ndarray
+    ring: np.ndarray
+    n: int
+    t: int
+    log_h: np.ndarray
+    log_1mh: np.ndarray
+    max_keep: int
+    log_threshold: float
+
+
 class BoundaryUpdate:
     """What one frame tells us.
 
     frame            index t of the frame just absorbed (0-based)
     lag_probs        q_t(d) for d = 0..D: P(frame t-d starts a segment | x_0..x_t); 0 where t-d < 0
     run_length_probs P(r_t = r | x_0..x_t) for r = 0..max kept run length (r_t = frames since the running
-                     segment began; r_t = 0: frame t starts a segment)
+                     segment began; r_t = 0: frame t starts a segment); built on first access
     log_evidence     log p(x_0..x_t) (exact with max_hypotheses=None)
     missing          the frame was missing (NaN): the time axis advanced, no likelihood term
     """
-    frame: int
-    lag_probs: np.ndarray
-    run_length_probs: np.ndarray = field(repr=False)
-    log_evidence: float
-    missing: bool = False
+    __slots__ = ("frame", "lag_probs", "log_evidence", "missing", "_runlen", "_logw", "_dense")
+
+    def __init__(self, frame: int, lag_probs: np.ndarray, runlen: np.ndarray, logw: np.ndarray,
+                 log_evidence: float, missing: bool = False):
+        self.frame = frame
+        self.lag_probs = lag_probs
+        self.log_evidence = log_evidence
+        self.missing = missing
+        self._runlen, self._logw, self._dense = runlen, logw, None
+
+    @property
+    def run_length_probs(self) -> np.ndarray:
+        if self._dense is None:
+            out = np.zeros(int(self._runlen.max()) + 1 if self._runlen.size else 0)
+            out[self._runlen] = np.exp(self._logw)
+            self._dense = out
+        return self._dense
 
     @property
     def lag(self) -> int:
         return self.lag_probs.shape[0] - 1
+
+    def __repr__(self) -> str:
+        return f"BoundaryUpdate(frame={self.frame}, lag_probs={self.lag_probs!r}, log_evidence={self.log_evidence})"
 
 
 class OnlineSegmenter:
@@ -93,13 +123,16 @@ class OnlineSegmenter:
     def update(self, x) -> BoundaryUpdate:
         x = self._check_frame(x)
         q = self._absorb(x[None, :])[0]
-        return BoundaryUpdate(self.frames_seen - 1, q, self.run_length_probs(), self.log_evidence,
-                              bool(np.isnan(x[0])))
+        n = self.n
+        return BoundaryUpdate(self.t - 1, q, self._runlen[:n].copy(), self._logw[:n].copy(), self.log_evidence,
+                              bool(x[0] != x[0]))
 
     def update_missing(self) -> BoundaryUpdate:
         """A frame known to be missing (e.g. a frame-counter gap): time advances, no likelihood term."""
         q = self._absorb(np.full((1, self.model.dims), np.nan))[0]
-        return BoundaryUpdate(self.frames_seen - 1, q, self.run_length_probs(), self.log_evidence, True)
+        n = self.n
+        return BoundaryUpdate(self.t - 1, q, self._runlen[:n].copy(), self._logw[:n].copy(), self.log_evidence,
+                              True)
 
     def run(self, X) -> np.ndarray:
         """Absorb a block of frames (T, L); returns Q (T, D+1) with Q[i] = q_t(0..D) for t = first + i.
@@ -121,7 +154,9 @@ class OnlineSegmenter:
         while done < X.shape[0]:
             if self.n + 1 > self._logw.shape[0]:
                 self._grow(2 * self._logw.shape[0])
-            self.n, k = fused(self._stats, X[done:], self, Q[done:], totals)
+            arrays = FilterArrays(self._logw, self._runlen, self._rel, self._logpred, self._moves, self._ring,
+                                  self.n, self.t, self._log_h, self._log_1mh, self.max_keep, self._log_threshold)
+            self.n, k = fused(self._stats, X[done:], arrays, Q[done:], totals)
             self.t += k
             done += k
         self.log_evidence = float(totals[0])
@@ -141,17 +176,6 @@ class OnlineSegmenter:
     @property
     def frames_seen(self) -> int:
         return self.t
-
-    # arrays the compiled filter_block of a model works on
-    logw = property(lambda self: self._logw)
-    runlen = property(lambda self: self._runlen)
-    rel = property(lambda self: self._rel)
-    logpred = property(lambda self: self._logpred)
-    moves = property(lambda self: self._moves)
-    ring = property(lambda self: self._ring)
-    log_h = property(lambda self: self._log_h)
-    log_1mh = property(lambda self: self._log_1mh)
-    log_threshold = property(lambda self: self._log_threshold)
 
     @property
     def max_keep(self) -> int:
@@ -206,6 +230,8 @@ class OnlineSegmenter:
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.model.dims:
             raise ValueError(f"block has shape {X.shape}, expected (T, {self.model.dims})")
+        if np.isfinite(X).all():        # the common case, in one pass
+            return np.ascontiguousarray(X)
         if np.isinf(X).any():
             bad = np.argwhere(np.isinf(X))[0]
             raise ValueError(f"frame {bad[0]} channel {bad[1]} is inf")
