@@ -287,3 +287,43 @@ def test_publish_lsl_pushes_probabilities_and_events_into_lsl(daemon, arms):
         assert stamp == ts[e["frame"]] and e["stream"] == stream and e["id"] == f"{stream}:{e['frame']}"
         assert e["time"] == pytest.approx(e["frame"] * dt)
     assert events[-1] == {"type": "stream_closed", "stream": stream, "frames": T, "reason": "close"}
+
+
+# ------------------------------------------------------------------------------- both ways, one bridge
+def test_one_bridge_both_ways_and_sigterm_closes_cleanly(daemon, arms):
+    """The lab setup: capture outlet -> bridge -> daemon -> the same bridge -> result outlets next to the
+    capture, results stamped with the capture's own (time-corrected) timestamps; SIGTERM ends it cleanly."""
+    import signal
+
+    X, dt, names = arms
+    T = X.shape[0]
+    name = f"actseg-test-both-{UNIQUE}"
+    outlet = pylsl.StreamOutlet(_info(name, count=8, srate=1 / dt, labels=names))
+    with Bridge(["--name", name, "--to", daemon.ingest, "--publish-lsl", "--from", daemon.publish,
+                 "--lsl-prefix", name, "--lag", str(LAG), "--order", "3", "--lsl-config", str(LSL_CFG)]) as bridge:
+        bridge.wait_line("publishing stream")
+        inlets = {}
+        for suffix in ("boundary-prob", "boundaries"):
+            hits = pylsl.resolve_byprop("name", f"{name}-{suffix}", 1, 20.0)
+            assert hits, bridge.text()
+            inlets[suffix] = pylsl.StreamInlet(hits[0], recover=False)
+            inlets[suffix].open_stream(5.0)
+        assert outlet.wait_for_consumers(10)
+        ts = pylsl.local_clock() + np.arange(T) * dt
+        for i in range(0, T, 24):
+            outlet.push_chunk(X[i:i + 24], ts[i:i + 24].tolist())
+            time.sleep(0.005)
+        q_values, q_stamps = _pull_all(inlets["boundary-prob"], lambda n: n >= T - LAG)
+        bridge.proc.send_signal(signal.SIGTERM)
+        markers, marker_stamps = _pull_all(inlets["boundaries"], lambda n: False, timeout=10.0)
+        assert bridge.finish() == 0, bridge.text()
+    assert "SIGTERM: stopping" in bridge.text() and f"absorbed {T} in stream {name}" in bridge.text()
+
+    want_q, want_events = local_messages(X, dt, names, ts, name)
+    np.testing.assert_array_equal(np.array(q_values)[:, 0], want_q[LAG:])
+    assert np.abs(np.array(q_stamps) - ts[:T - LAG]).max() < 1e-3     # capture time + time correction
+    events = [(json.loads(v[0]), s) for v, s in zip(markers, marker_stamps)]
+    boundaries = [(e, s) for e, s in events if e["type"] == "boundary"]
+    assert [e["frame"] for e, _s in boundaries] == [b.frame for b in want_events] == [154]
+    assert abs(boundaries[0][1] - ts[154]) < 1e-3
+    assert events[-1][0]["type"] == "stream_closed" and events[-1][0]["frames"] == T
