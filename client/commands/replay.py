@@ -50,6 +50,11 @@ def run(args) -> int:
         return _fail(f"{args.input}: no frames")
     stream = args.stream or default_stream_name(args.input)
     settings = model_settings(args)
+    if args.profile is not None or args.granularity is not None:
+        try:
+            inp, settings = _apply_profile(args, inp, settings)
+        except ValueError as exc:
+            return _fail(str(exc))
     if inp.settings:   # a recorded session: unless overridden, replay with the settings it was recorded with
         for key, value in settings.items():
             if value is None and inp.settings.get(key) is not None:
@@ -60,6 +65,44 @@ def run(args) -> int:
     if args.local:
         return _run_local(args, inp, stream, settings)
     return _run_remote(args, inp, stream, settings)
+
+
+def _apply_profile(args, inp, settings):
+    """--profile / --granularity: the profile's settings fill every option not given explicitly; an input at an
+    integer multiple of the profile's rate is decimated to it (not a recorded session: its counters stay as
+    archived). --granularity without --profile calibrates on the input first (as `actseg segment --auto`)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from actseg.service.calibration import calibrate, find_profile
+
+    if args.profile is not None:
+        profile = find_profile(args.profile)
+        if args.granularity is not None and profile.granularity != args.granularity:
+            raise ValueError(f"the profile is for {profile.granularity}, not {args.granularity}")
+    else:
+        if not args.quiet:
+            print(f"actseg replay: calibrating ({args.granularity}) on {inp.source}", file=sys.stderr)
+        profile = calibrate(inp.X, inp.dt, granularity=args.granularity, channels=list(inp.channels),
+                            source=inp.source).profile
+    k, message = profile.check_rate(inp.dt)
+    if k > 1 and inp.settings is None:
+        X = np.ascontiguousarray(inp.X[::k])
+        inp = replace(inp, X=X, dt=inp.dt * k, counters=np.arange(X.shape[0], dtype=np.int64) + inp.first_counter,
+                      timestamps=inp.timestamps[::k])
+    elif message:
+        message = f"{message} (a recorded session is replayed as archived)" if k > 1 else message
+    if message and not args.quiet:
+        print(f"actseg replay: note: {message}", file=sys.stderr)
+    if profile.velocity_prec != 1.0 and not args.quiet:
+        print("actseg replay: warning: the protocol has no velocity_prec setting yet; the profile's zero-velocity "
+              "prior is not applied", file=sys.stderr)
+    from_profile = profile.settings(inp.dims, inp.dt)
+    for key in settings:
+        if settings[key] is None and from_profile.get(key) is not None:
+            settings[key] = from_profile[key]
+    return inp, settings
 
 
 def _run_local(args, inp, stream, settings) -> int:
@@ -141,4 +184,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the daemon (default 30)")
     p.add_argument("--quiet", action="store_true", help="no summary on stderr")
     add_model_options(p)
+    g = p.add_argument_group("profiles (see actseg calibrate)")
+    g.add_argument("--profile", metavar="FILE|NAME", default=None,
+                   help="take the model settings from a profile (options given explicitly still win)")
+    g.add_argument("--granularity", choices=("movements", "activities"), default=None,
+                   help="without --profile: calibrate a profile of this level on the input first")
     p.set_defaults(func=run)

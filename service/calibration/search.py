@@ -162,7 +162,9 @@ def _refine(ev: RenewalEvidence, fit: OrderFit, fit_hazard: bool, per_channel: b
         z0.append(math.log(fit.hazard / (1 - fit.hazard)))
         bounds.append((math.log(1e-4), math.log(1.0)))           # hazard in (1e-4, 0.5)
     res = minimize(objective, np.array(z0), method="L-BFGS-B", bounds=bounds,
-                   options={"maxfun": int(max_evals), "eps": 1e-4, "ftol": 1e-10, "gtol": 1e-7})
+                   # L-BFGS-B checks maxfun between iterations (a gradient costs len(z0) + 1 evaluations)
+                   options={"maxfun": max(1, int(max_evals) - len(z0) - 1), "eps": 1e-4, "ftol": 1e-10,
+                            "gtol": 1e-7})
     sd, cv, h = unpack(res.x)
     value = ev(fit.order, sd, cv, h)
     if not value >= fit.log_evidence:          # never worse than the grid point
