@@ -327,3 +327,20 @@ def test_one_bridge_both_ways_and_sigterm_closes_cleanly(daemon, arms):
     assert [e["frame"] for e, _s in boundaries] == [b.frame for b in want_events] == [154]
     assert abs(boundaries[0][1] - ts[154]) < 1e-3
     assert events[-1][0]["type"] == "stream_closed" and events[-1][0]["frames"] == T
+
+
+def test_cli_refuses_incomplete_arguments(capsys, tmp_path):
+    from actseg.client.bridges.lsl_setup import LslUnavailable, import_pylsl
+    from actseg.client.cli import main
+
+    assert main(["bridge", "lsl"]) == 2
+    assert "--name NAME" in capsys.readouterr().err
+    assert main(["bridge", "lsl", "--name", "x"]) == 2
+    assert "--to ENDPOINT" in capsys.readouterr().err
+    assert main(["bridge", "lsl", "--publish-lsl"]) == 2
+    assert "--stream ID" in capsys.readouterr().err
+    assert main(["bridge", "lsl", "--publish-lsl", "--stream", "no:colons"]) == 2
+    with pytest.raises(LslUnavailable, match="no such file"):
+        import_pylsl(tmp_path / "missing.cfg")
+    assert os.environ["LSLAPICFG"] == str(LSL_CFG)      # an existing configuration is left alone
+    assert import_pylsl() is pylsl and os.environ["LSLAPICFG"] == str(LSL_CFG)

@@ -53,8 +53,10 @@ class PlainDisplay:
         frame = (r.frames_published - 1) if r is not None else -1
         q = float(r.q_lag[frame]) if r is not None and frame >= 0 else float("nan")
         n_b = len(r.boundaries) if r is not None else 0
+        where = (f"daemon at frame {frame}, q_t(D) = {q:.3f}, {n_b} boundaries so far" if frame >= 0
+                 else "waiting for the daemon's first update")
         self.note(f"replayed {sent * self.dt:5.1f} s of {self.total * self.dt:.1f} s ({sent}/{self.total} frames); "
-                  f"daemon at frame {frame}, q_t(D) = {q:.3f}, {n_b} boundaries so far")
+                  f"{where}")
 
 
 class RichDisplay(PlainDisplay):
