@@ -62,7 +62,7 @@ def plot_demo(out, X, dt: float, channels, prob, boundaries, *, threshold: float
         ax.plot([], [], color=BOUNDARY, lw=0.9, label="boundary event (none)")
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("boundary\nprobability")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel("time from the start of the excerpt (s)")
     ax.set_xlim(0, T * dt)
     ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), handlelength=1.5)
     if title:
