@@ -10,5 +10,5 @@ for root in ROOTS:
     packages.append(f"actseg.{root}")
     packages += [f"actseg.{root}.{sub}" for sub in find_packages(root)]
 
-setup(packages=packages, package_dir=package_dir, package_data={"actseg.protocol": ["vectors/*", "*.md"]},
+setup(packages=packages, package_dir=package_dir, package_data={"actseg.protocol": ["vectors/*", "*.md"], "actseg.client.demo": ["data/*.npz", "data/*.md"]},
       include_package_data=True)
