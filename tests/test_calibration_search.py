@@ -56,9 +56,14 @@ def test_calibration_recovers_noise_scale_and_order(true_order):
     np.testing.assert_allclose(res.profile.noise_sd, TRUE_SD, rtol=0.15)
     best = res.best
     assert best.refined and best.log_evidence >= best.grid_log_evidence
-    assert res.evaluations <= 5 * 12 + 2 * (60 + 5)
-    # the surface is the coarse grid: orders x noise x coef_var
-    assert np.asarray(res.surface["log_evidence"]).shape == (5, 4, 3)
+    # the surface is the coarse grid, orders x noise x coef_var, extended past any edge holding a maximum
+    grid = np.asarray(res.surface["log_evidence"])
+    n_sd, n_cv = len(res.surface["noise_grid"]), len(res.surface["coef_var_grid"])
+    assert grid.shape == (5, n_sd, n_cv) and n_sd >= 4 and n_cv >= 3
+    for a in range(5):
+        i, j = np.unravel_index(np.argmax(grid[a]), grid[a].shape)
+        assert 0 < i < n_sd - 1 and 0 < j < n_cv - 1
+    assert res.evaluations <= grid.size + 2 * (60 + 5)
 
 
 def test_calibrate_decimates_and_records_provenance():

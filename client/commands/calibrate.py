@@ -53,8 +53,8 @@ def print_calibration(res, console=None) -> None:
                   + (f" (decimated by {res.decimation})" if res.decimation > 1 else "")
                   + f", {res.evaluations} evidence evaluations in {res.seconds:.1f} s")
     if prof.granularity == "movements":
-        t = Table(box=box.SIMPLE_HEAD, pad_edge=False, title="log evidence by order (renewal prior, nats)",
-                  title_justify="left")
+        console.print("log evidence by order (renewal prior, nats; * = chosen):")
+        t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
         for col in ("order", "log evidence", "grid best", "noise_sd [rad]", "coef_var", "refined", "evals"):
             t.add_column(col, justify="right", no_wrap=True)
         for r in summary_rows(res):
@@ -65,9 +65,9 @@ def print_calibration(res, console=None) -> None:
         console.print(t)
         g = res.surface
         a = g["orders"].index(prof.order)
-        t = Table(box=box.SIMPLE_HEAD, pad_edge=False, title_justify="left",
-                  title=f"evidence grid, order {prof.order} (rows: shared noise_sd; columns: coef_var; "
-                        "relative to the grid's best)")
+        console.print(f"evidence grid, order {prof.order}: rows noise_sd (all channels), columns coef_var; "
+                      "nats relative to the grid's best:")
+        t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
         t.add_column("noise_sd", justify="right")
         for cv in g["coef_var_grid"]:
             t.add_column(f"{cv:.0e}", justify="right")
@@ -79,8 +79,8 @@ def print_calibration(res, console=None) -> None:
         console.print(t)
     else:
         g = res.surface
-        t = Table(box=box.SIMPLE_HEAD, pad_edge=False, title_justify="left",
-                  title="activity recipe: evidence by noise factor (noise_sd = factor x channel s.d.; not a fit)")
+        console.print("activity recipe (not a fit): log evidence by noise factor, noise_sd = factor x channel s.d.:")
+        t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
         t.add_column("factor", justify="right")
         t.add_column("log evidence", justify="right")
         for f, v in zip(g["noise_factors"], g["log_evidence"]):

@@ -31,7 +31,9 @@ def calibrate(X: np.ndarray, dt: float, *, granularity: str = "movements",
               analysis_fps: float | None = DEFAULT_ANALYSIS_FPS, max_seconds: float | None = None,
               orders=DEFAULT_ORDERS, fit_hazard: bool = False, velocity_prec: float = 1.0, nu: float | None = None,
               refine_orders: int = 2, max_refine_evals: int = 150, channels=(), source: str | None = None,
-              progress=lambda text: None) -> CalibrationResult:
+              progress=lambda text: None, **search_options) -> CalibrationResult:
+    """A Profile for X (T, L) at frame interval dt; ``search_options`` go to ``calibrate_movements``
+    (max_segment_s, mean_segment_s, noise_grid, coef_var_grid, per_channel)."""
     if granularity not in GRANULARITIES:
         raise ValueError(f"granularity must be one of {', '.join(GRANULARITIES)}, not {granularity!r}")
     X = np.asarray(X, dtype=float)
@@ -48,7 +50,7 @@ def calibrate(X: np.ndarray, dt: float, *, granularity: str = "movements",
     if granularity == "movements":
         res = calibrate_movements(Xa, dta, orders=orders, fit_hazard=fit_hazard, velocity_prec=velocity_prec, nu=nu,
                                   refine_orders=refine_orders, max_refine_evals=max_refine_evals,
-                                  channels=channels, progress=progress)
+                                  channels=channels, progress=progress, **search_options)
     else:
         res = _calibrate_activities(Xa, dta, nu=nu, channels=channels, progress=progress)
     res.decimation = k

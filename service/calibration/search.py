@@ -10,7 +10,8 @@ variance coef_var (B = I / coef_var), and the polynomial order, all by the renew
 
 How, within a bounded number of evaluations (each one segment table + one forward pass):
 1. coarse log grid, per candidate order: one noise scale shared by all channels x coef_var
-   (NOISE_GRID x COEF_VAR_GRID, half-decade / decade steps: 7 x 6 = 42 evaluations per order);
+   (NOISE_GRID x COEF_VAR_GRID, half-decade / decade steps: 7 x 6 = 42 evaluations per order), extended by a
+   step past any edge that holds an order's maximum;
 2. local refinement of the `refine_orders` best orders from their best grid point: L-BFGS-B on
    (log noise_sd per channel, log coef_var[, logit hazard]) with finite-difference gradients, box-bounded,
    at most `max_refine_evals` evaluations each;
@@ -114,12 +115,7 @@ def calibrate_movements(X: np.ndarray, dt: float, *, orders=DEFAULT_ORDERS, mean
                          velocity_prec=velocity_prec)
     h0 = min(0.5, dt / mean_segment_s)
     orders = sorted({int(o) for o in orders})
-    grid = np.full((len(orders), len(noise_grid), len(coef_var_grid)), -np.inf)
-    for a, order in enumerate(orders):
-        progress(f"evidence grid, order {order}")
-        for i, sd in enumerate(noise_grid):
-            for j, cv in enumerate(coef_var_grid):
-                grid[a, i, j] = ev(order, sd, cv, h0)
+    noise_grid, coef_var_grid, grid = _grid(ev, orders, list(noise_grid), list(coef_var_grid), h0, progress)
     fits = []
     for a, order in enumerate(orders):
         i, j = np.unravel_index(np.argmax(grid[a]), grid[a].shape)
@@ -137,6 +133,34 @@ def calibrate_movements(X: np.ndarray, dt: float, *, orders=DEFAULT_ORDERS, mean
                       mean_segment_s=float(dt / best.hazard), max_segment_s=float(max_segment_s),
                       channels=list(channels))
     return CalibrationResult(profile, fits, surface, ev.evaluations, time.perf_counter() - t0, T, dt)
+
+
+def _grid(ev, orders, noise_grid, cv_grid, h0, progress, max_extensions: int = 6):
+    """The coarse grid, extended by one step (the neighbouring grid spacing, in log scale) past any edge that
+    holds an order's maximum, so that the refinement never starts against the grid's wall: e.g. at 120 Hz the
+    noise optimum (~0.0008 rad on CMU arms) lies below the default grid's 0.001."""
+    lo_sd, hi_sd = (math.exp(b) for b in LOG_SD_BOUNDS)
+    lo_cv, hi_cv = (math.exp(b) for b in LOG_CV_BOUNDS)
+    for _ in range(max_extensions + 1):
+        grid = np.array([[[ev(o, sd, cv, h0) for cv in cv_grid] for sd in noise_grid] for o in orders])
+        grew = False
+        for a in range(len(orders)):
+            i, j = np.unravel_index(np.argmax(grid[a]), grid[a].shape)
+            if i == 0 and len(noise_grid) > 1 and noise_grid[0] ** 2 / noise_grid[1] >= lo_sd:
+                noise_grid.insert(0, noise_grid[0] ** 2 / noise_grid[1]); grew = True
+            elif i == len(noise_grid) - 1 and len(noise_grid) > 1 and noise_grid[-1] ** 2 / noise_grid[-2] <= hi_sd:
+                noise_grid.append(noise_grid[-1] ** 2 / noise_grid[-2]); grew = True
+            if j == 0 and len(cv_grid) > 1 and cv_grid[0] ** 2 / cv_grid[1] >= lo_cv:
+                cv_grid.insert(0, cv_grid[0] ** 2 / cv_grid[1]); grew = True
+            elif j == len(cv_grid) - 1 and len(cv_grid) > 1 and cv_grid[-1] ** 2 / cv_grid[-2] <= hi_cv:
+                cv_grid.append(cv_grid[-1] ** 2 / cv_grid[-2]); grew = True
+            if grew:
+                break
+        if not grew:
+            break
+        progress(f"evidence grid: extending to noise {noise_grid[0]:.2g}..{noise_grid[-1]:.2g}, "
+                 f"coef_var {cv_grid[0]:.2g}..{cv_grid[-1]:.2g}")
+    return noise_grid, cv_grid, grid
 
 
 def _refine(ev: RenewalEvidence, fit: OrderFit, fit_hazard: bool, per_channel: bool, max_evals: int,

@@ -33,9 +33,11 @@ import numpy as np
 
 from .segmenter import BoundaryUpdate, OnlineSegmenter
 
-# The online calibration budget (calibrate()'s options): one order, fewer refinement steps, movement segments of
-# at most 2 s. Offline `actseg calibrate` chooses the order too.
-ONLINE_CALIBRATION = {"orders": (3,), "refine_orders": 1, "max_refine_evals": 60}
+# The online calibration budget (calibrate()'s options): one order, a 4 x 4 grid (it extends itself past an edge
+# holding the maximum), <= 40 refinement evaluations, movement segments of at most 2 s. Offline `actseg calibrate`
+# also chooses the order and uses the full grid.
+ONLINE_CALIBRATION = {"orders": (3,), "refine_orders": 1, "max_refine_evals": 40, "max_segment_s": 2.0,
+                      "noise_grid": (0.001, 0.00316, 0.01, 0.0316), "coef_var_grid": (1e3, 1e4, 1e5, 1e6)}
 MIN_CALIBRATION_FRAMES = 10
 
 
