@@ -73,10 +73,12 @@ def test_names_search_path_and_presets(tmp_path, monkeypatch):
     assert s["profile"] == "lab" and s["order"] == 3
     assert load_profile(str(tmp_path / "lab.toml"))["coef_var"] == pytest.approx(69744.4561932)
     mov = load_profile("movements")
-    assert mov["hazard"] is None and mov["fps"] is None and mov["granularity"] == "movements"
+    assert mov["fps"] == 30.0 and mov["hazard"] == pytest.approx(1 / 30) and mov["granularity"] == "movements"
+    assert preset("movements").check_rate(1 / 120)[0] == 4
     act = find_profile("activities")
-    assert act.order == 0 and act.hazard(1 / 120) == pytest.approx(1 / 600)
-    assert preset("movements").check_rate(1 / 120) == (1, None)
+    assert act.order == 0 and act.hazard(1 / 120) == pytest.approx(1 / 600) and act.fps is None
+    assert load_profile("activities")["hazard"] is None            # rate-free: dt / mean_segment_s per stream
+    assert act.check_rate(1 / 120) == (1, None)
     with pytest.raises(ProfileError, match="not found"):
         load_profile("nonexistent-profile")
     with pytest.raises(ProfileError, match="no such"):

@@ -96,3 +96,20 @@ def test_bad_input():
         calibrate(np.zeros((1, 3)), DT)
     with pytest.raises(ValueError):
         calibrate(np.zeros((10, 3)), DT, granularity="gestures")
+
+
+def test_zero_velocity_prior_moves_boundaries_to_still_moments():
+    """A sinusoid (0.7 Hz, 10 s): cubic segments without the prior start where the speed is highest; with the
+    velocity coefficient's precision x100 they start at the turning points (measured ratios 1.39 and 0.14)."""
+    from actseg.service.offline import RenewalSmoother
+
+    t = np.arange(300) * DT
+    X = np.sin(2 * np.pi * 0.7 * t + 0.3)[:, None] + np.random.default_rng(0).normal(0, 0.01, (300, 1))
+    speed = np.abs(np.cos(2 * np.pi * 0.7 * t + 0.3))
+    ratio = {}
+    for f in (1.0, 100.0):
+        res = RenewalSmoother(make_model(1, DT, 3, 0.01, 1e4, None, f), hazard=DT, max_segment_len=120).fit(X)
+        p = res.boundary_prob
+        ratio[f] = float(p @ speed / p.sum() / speed.mean())
+        assert 12 < p.sum() < 16                                     # ~2 segments per 1.43 s cycle either way
+    assert ratio[1.0] > 1.3 and ratio[100.0] < 0.2

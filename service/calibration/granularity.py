@@ -28,9 +28,12 @@ ACTIVITY_MEAN_SEGMENT_S = 5.0
 ACTIVITY_MAX_SEGMENT_S = 20.0     # the longest labelled exercise in CMU 13/14 is 10.8 s
 ACTIVITY_COEF_VAR = 1e4           # order 0: the prior on the mean is N(0, coef_var * noise cov): flat here
 
-# A rate-free movement preset (no data to calibrate on, e.g. a daemon stream named "movements"): the median of
-# the evidence optima over the five CMU trials at 30 Hz, order 3 (bench/results/granularity_report.json).
-MOVEMENT_PRESET = {"order": 3, "noise_sd": 0.0035, "coef_var": 1e5, "mean_segment_s": 1.0, "max_segment_s": 4.0}
+# The movement preset (no data to calibrate on, e.g. a stream that names "movements"): the evidence's choice on
+# the five CMU 13/14 arm recordings at 30 Hz - order 4 on every trial, median noise_sd 0.0037 rad, median
+# coef_var 1.2e5 (bench/results/granularity_report.json). Noise scales are per-frame quantities, so the preset
+# belongs to 30 Hz like a calibrated profile (segment/replay decimate to it).
+MOVEMENT_PRESET = {"order": 4, "noise_sd": 0.0037, "coef_var": 1.2e5, "fps": 30.0, "mean_segment_s": 1.0,
+                   "max_segment_s": 4.0}
 # Without data the activity level cannot learn its covariance; 0.4 rad is the median per-channel s.d. of the
 # CMU 13/14 arm angles.
 ACTIVITY_PRESET_NOISE_SD = 0.4
@@ -55,7 +58,8 @@ def activities_profile(X: np.ndarray, dt: float, *, noise_factor: float = ACTIVI
 
 
 def preset(granularity: str) -> Profile:
-    """A built-in profile with no data behind it (rate-free: the hazard follows the stream's frame rate)."""
+    """A built-in profile with no data behind it: "movements" (at 30 Hz) or "activities" (rate-free: order 0 with
+    a fixed broad noise scale; the hazard follows the stream's frame rate)."""
     if granularity == "movements":
         return Profile(granularity="movements", name="movements", **MOVEMENT_PRESET)
     if granularity == "activities":
