@@ -32,8 +32,10 @@ def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_la
                 granularity=granularity)
 
 
-def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None) -> None:
+def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None, timeout: float) -> None:
     sock.setsockopt(zmq.LINGER, linger_ms)
+    # a send blocks only while the queue to the daemon is full (it is down or overloaded): not forever
+    sock.setsockopt(zmq.SNDTIMEO, max(1, int(timeout * 1000)))
     sock.setsockopt(zmq.SNDHWM, sndhwm)
     sock.setsockopt(zmq.RCVHWM, 0)      # replies are small; never drop an ack or an error
     if identity:
@@ -50,10 +52,31 @@ class RigPublisher:
         self._own_ctx = context is None
         self.ctx = context or zmq.Context()
         self.sock = self.ctx.socket(zmq.DEALER)
-        _configure(self.sock, linger_ms, sndhwm, identity)
+        _configure(self.sock, linger_ms, sndhwm, identity, timeout)
         self.sock.connect(endpoint)
 
     # -- I/O helpers ---------------------------------------------------------------------------------------
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.send(data, copy=len(data) > 65536)
+        except zmq.Again:
+            raise DaemonTimeout(f"the daemon at {self.endpoint} takes no more messages (down or overloaded) "
+                                f"for {self.timeout:g} s") from None
+
+    def _resume(self, stream: str) -> None:
+        """The daemon restarted from a checkpoint (RESUME_REQUIRED): re-open the stream and re-send what it
+        lacks from our unacknowledged frames."""
+        if self.core.take_resume(stream) is None:
+            return
+        st = self.core.streams[stream]
+        self.core.take_answer("open", stream)
+        self._send(st.open_bytes)
+        answer = self._wait(lambda: self.core.take_answer("open", stream), "answer to a resuming open", None)
+        if isinstance(answer, DaemonError):
+            raise answer
+        st.opened = answer
+        self.resend_unacked(stream, answer.next_counter)
+
     def _drain(self) -> None:
         while True:
             try:
@@ -70,11 +93,13 @@ class RigPublisher:
         next_poke = time.monotonic()
         while True:
             self._drain()
+            if poke is not None:
+                self._resume(poke)
             result = ready()
             if result:
                 return result
             if poke is not None and time.monotonic() >= next_poke:
-                self.sock.send(self.core.heartbeat_message(poke))
+                self._send(self.core.heartbeat_message(poke))
                 next_poke = time.monotonic() + POKE_INTERVAL
             left = deadline - time.monotonic()
             if left <= 0:
@@ -91,9 +116,9 @@ class RigPublisher:
             order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
             granularity))
         known = stream in self.core.streams     # a re-open (resume) must not lose what we hold on failure
-        self.core.register_open(stream, dims, first_counter)
+        self.core.register_open(stream, dims, first_counter, data)
         self.core.take_answer("open", stream)
-        self.sock.send(data)
+        self._send(data)
         try:
             answer = self._wait(lambda: self.core.take_answer("open", stream), "answer to open", timeout)
         except DaemonTimeout:
@@ -114,17 +139,18 @@ class RigPublisher:
     def send_batch(self, stream: str, X, ts=None) -> int:
         """n frames (n, L) with n timestamps (default: now); returns the first counter."""
         self._drain()
+        self._resume(stream)
         self.core.raise_pending()
         if self.core.needs_room(stream):
             self._wait(lambda: not self.core.needs_room(stream) or self.core.pending_errors, "acknowledgement",
                        None, poke=stream)
             self.core.raise_pending()
         data, counter, _ts, _X = self.core.frames_message(stream, X, ts)
-        self.sock.send(data, copy=len(data) > 65536)
+        self._send(data)
         return counter
 
     def heartbeat(self, stream: str | None = None) -> None:
-        self.sock.send(self.core.heartbeat_message(stream))
+        self._send(self.core.heartbeat_message(stream))
         self._drain()
 
     def flush(self, stream: str, timeout: float | None = None) -> None:
@@ -139,7 +165,7 @@ class RigPublisher:
         """Re-send every unacknowledged batch (e.g. after the daemon restarted); returns how many batches."""
         count = 0
         for data in self.core.resend_batches(stream, from_counter):
-            self.sock.send(data)
+            self._send(data)
             count += 1
         return count
 
@@ -147,7 +173,7 @@ class RigPublisher:
         """Flush, close the stream on the daemon, and return its `closed` (frames absorbed)."""
         self.flush(stream, timeout)
         self.core.take_answer("close", stream)
-        self.sock.send(self.core.close_message(stream))
+        self._send(self.core.close_message(stream))
         answer = self._wait(lambda: self.core.take_answer("close", stream), "answer to close", timeout)
         self.core.streams.pop(stream, None)
         if isinstance(answer, DaemonError):
@@ -187,7 +213,7 @@ class AsyncRigPublisher:
         self._own_ctx = context is None
         self.ctx = context or zmq.asyncio.Context()
         self.sock = self.ctx.socket(zmq.DEALER)
-        _configure(self.sock, linger_ms, sndhwm, identity)
+        _configure(self.sock, linger_ms, sndhwm, identity, timeout)
         self.sock.connect(endpoint)
         self._raw = zmq.Socket.shadow(self.sock.underlying)   # NOBLOCK drains without a future per message
 
@@ -204,6 +230,8 @@ class AsyncRigPublisher:
         next_poke = time.monotonic()
         while True:
             self._drain()
+            if poke is not None:
+                await self._resume(poke)
             result = ready()
             if result:
                 return result
@@ -219,7 +247,21 @@ class AsyncRigPublisher:
         try:
             self._raw.send(data, zmq.NOBLOCK)
         except zmq.Again:                 # high-water mark reached: wait for the socket without blocking the loop
+            if not await self.sock.poll(timeout=max(1, int(self.timeout * 1000)), flags=zmq.POLLOUT):
+                raise DaemonTimeout(f"the daemon at {self.endpoint} takes no more messages") from None
             await self.sock.send(data)
+
+    async def _resume(self, stream: str) -> None:
+        if self.core.take_resume(stream) is None:
+            return
+        st = self.core.streams[stream]
+        self.core.take_answer("open", stream)
+        await self._send(st.open_bytes)
+        answer = await self._wait(lambda: self.core.take_answer("open", stream), "answer to a resuming open", None)
+        if isinstance(answer, DaemonError):
+            raise answer
+        st.opened = answer
+        await self.resend_unacked(stream, answer.next_counter)
 
     async def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None,
                    coef_var=None, nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False,
@@ -228,7 +270,7 @@ class AsyncRigPublisher:
             order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
             granularity))
         known = stream in self.core.streams
-        self.core.register_open(stream, dims, first_counter)
+        self.core.register_open(stream, dims, first_counter, data)
         self.core.take_answer("open", stream)
         await self._send(data)
         try:
@@ -249,6 +291,7 @@ class AsyncRigPublisher:
 
     async def send_batch(self, stream: str, X, ts=None) -> int:
         self._drain()
+        await self._resume(stream)
         self.core.raise_pending()
         if self.core.needs_room(stream):
             await self._wait(lambda: not self.core.needs_room(stream) or self.core.pending_errors,

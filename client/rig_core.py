@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from actseg.protocol import (REPLY, Ack, Close, Closed, ErrorMessage, Heartbeat, Open, Opened, ProtocolError,
-                             decode, encode)
+from actseg.protocol import (REPLY, Ack, Close, Closed, ErrorCode, ErrorMessage, Heartbeat, Open, Opened,
+                             ProtocolError, decode, encode)
 from actseg.protocol.codec import encode_frames
 from actseg.protocol.limits import MAX_BATCH_FRAMES, MAX_BATCH_VALUES, STREAM_ID_RE
 from actseg.client.errors import DaemonError
@@ -33,6 +33,10 @@ class StreamState:
     last_ts: float = -np.inf
     frames_sent: int = 0
     closed: Closed | None = None
+    processed: int = -1                    # highest counter the daemon has handled (any ack)
+    open_bytes: bytes = b""                # the `open` message, re-sent to resume after a daemon restart
+    resume_from: int | None = None         # RESUME_REQUIRED: re-open, then re-send unacked frames from here
+    resumed_at: int | None = None          # the last resume point handled (later duplicates of the error are stale)
 
 
 class RigCore:
@@ -95,8 +99,10 @@ class RigCore:
             yield encode_frames(stream, counter + skip, ts[skip:], X[skip:])
 
     # -- replies -------------------------------------------------------------------------------------------
-    def register_open(self, stream: str, dims: int, first_counter: int) -> None:
-        self.streams.setdefault(stream, StreamState(stream, int(dims), int(first_counter)))
+    def register_open(self, stream: str, dims: int, first_counter: int, open_bytes: bytes = b"") -> None:
+        st = self.streams.setdefault(stream, StreamState(stream, int(dims), int(first_counter)))
+        if open_bytes:
+            st.open_bytes = open_bytes
 
     def on_reply(self, payload: bytes) -> None:
         try:
@@ -123,14 +129,25 @@ class RigCore:
             elif err.is_warning:
                 self.warnings.append(err)
                 del self.warnings[:-100]
+            elif err.code == ErrorCode.RESUME_REQUIRED and err.stream in self.streams:
+                st = self.streams[err.stream]
+                if err.counter is not None and err.counter != st.resumed_at:
+                    st.resume_from = err.counter
             else:
                 if err.ref_type == "frames" and err.stream in self.streams and err.counter is not None:
                     self._forget_refused(self.streams[err.stream], err.counter)
                 self.pending_errors.append(err)
 
     def _on_ack(self, msg: Ack) -> None:
+        """Processed acks release frames unless the daemon checkpoints (opened.durable): then only durable acks
+        do, because a frame the daemon processed but had not checkpointed is lost if it crashes."""
         st = self.streams.get(msg.stream)
-        if st is None or msg.counter <= st.acked:
+        if st is None:
+            return
+        st.processed = max(st.processed, msg.counter)
+        if st.opened is not None and st.opened.durable and not msg.durable:
+            return
+        if msg.counter <= st.acked:
             return
         st.acked = msg.counter
         while st.unacked:
@@ -172,9 +189,20 @@ class RigCore:
         if opened.resumed and not st.unacked:
             st.next_counter = max(st.next_counter, opened.next_counter)
             st.acked = max(st.acked, opened.next_counter - 1)
+            st.processed = max(st.processed, opened.next_counter - 1)
 
     def needs_room(self, stream: str) -> bool:
         return self.streams[stream].unacked_frames > self.max_unacked
 
     def all_acked(self, stream: str) -> bool:
-        return not self.streams[stream].unacked
+        """Every frame sent has been handled by the daemon (refused batches are no longer held)."""
+        st = self.streams[stream]
+        return all(first + X.shape[0] - 1 <= st.processed for first, _ts, X in st.unacked)
+
+    def take_resume(self, stream: str) -> int | None:
+        st = self.streams.get(stream)
+        if st is None or st.resume_from is None:
+            return None
+        counter, st.resume_from = st.resume_from, None
+        st.resumed_at = counter
+        return counter

@@ -35,6 +35,7 @@ class ErrorCode(IntEnum):
     BAD_COUNTER = 208          # a frame counter before the stream's first_counter
     DUPLICATE_FRAMES = 209     # frames already processed (dropped; normal after a re-send: a warning)
     LATE_FRAMES = 210          # frames arriving after their slot was treated as missing (dropped)
+    RESUME_REQUIRED = 211      # the daemon restarted from a checkpoint: re-open and re-send from `counter`
     # -- control --
     BAD_REQUEST = 300          # a control request the daemon cannot serve
     # -- the daemon itself --

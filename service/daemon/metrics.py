@@ -35,6 +35,11 @@ class Metrics:
                                          "From receiving a frames message to publishing its update",
                                          buckets=LATENCY_BUCKETS, registry=r)
         self.engine_seconds = Counter("actseg_engine_seconds", "Time spent in the engine", registry=r)
+        self.checkpoints = Counter("actseg_checkpoints", "Stream checkpoints written", registry=r)
+        self.checkpoint_failures = Counter("actseg_checkpoint_failures", "Stream checkpoints that failed", registry=r)
+        self.checkpoint_seconds = Histogram("actseg_checkpoint_seconds", "From state copy to durable file",
+                                            buckets=(1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0),
+                                            registry=r)
         self.loop_lag = Gauge("actseg_event_loop_lag_seconds", "Last measured event-loop scheduling delay",
                               registry=r)
         self._server = None

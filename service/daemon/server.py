@@ -18,7 +18,6 @@ import os
 import signal
 import time
 from collections import deque
-from pathlib import Path
 
 import zmq
 import zmq.asyncio
@@ -27,6 +26,7 @@ from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, 
                              ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
                              SnapshotRequest, StatusReply, StatusRequest, StreamsReply, Update, encode)
 from actseg.protocol.codec import decode, encode_update, peek_reference
+from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import DaemonConfig
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
@@ -86,6 +86,10 @@ class Daemon:
         self._intake_open = True
         self._ratelog = RateLimitedLog()
         self.ctx = None
+        self.store = CheckpointStore(config.state_dir) if config.state_dir else None
+        self.durable = self.store is not None
+        self._durable_acks: deque = deque()    # (envelope, stream, counter): checkpoints done, acks to send
+        self._loop = None
 
     # ------------------------------------------------------------------------------------------ lifecycle
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
@@ -126,11 +130,11 @@ class Daemon:
                 loop.add_signal_handler(sig, self.request_stop)
             except (NotImplementedError, RuntimeError):   # not the main thread (tests run daemons in threads)
                 pass
-        if self.cfg.state_dir:
-            Path(self.cfg.state_dir).mkdir(parents=True, exist_ok=True)
+        self._loop = loop
         if self.cfg.record_dir:
             finish_leftovers(self.cfg.record_dir)
         self._warm_up()
+        self._restore()
         self._bind()
         if self.cfg.metrics_port:
             self.metrics_port = self.metrics.serve(self.cfg.metrics_bind, self.cfg.metrics_port)
@@ -138,7 +142,8 @@ class Daemon:
             ("ingest", self._ingest_loop()), ("publish", self._publish_loop()),
             ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()))]
         lifecycle.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
-                                 "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir})
+                                       "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir,
+                                       "restored_streams": sorted(self.sessions)})
         self.notifier.ready(f"serving on {self.endpoints['ingest']}")
         stop = asyncio.create_task(self._stop_requested.wait())
         done, _ = await asyncio.wait([stop, *tasks], return_when=asyncio.FIRST_COMPLETED)
@@ -168,9 +173,21 @@ class Daemon:
         raw = self._ingest_raw
         while time.monotonic() < deadline and self._drain_ingest(raw, deadline=deadline):
             pass
-        # Without checkpoints the streams end here; subscribers learn it (reason "shutdown").
-        for stream in list(self.sessions):
-            self._end_stream(stream, "shutdown")
+        if self.store is not None:
+            # Streams survive the restart: a final checkpoint each, nothing published (they resume, not close).
+            for session in self.sessions.values():
+                if session.recorder is not None:
+                    session.recorder.flush()
+                self.store.write_async(session.stream, session.get_state())
+            try:
+                self.store.flush(timeout=max(0.1, deadline + 5.0 - time.monotonic()))
+            except Exception as exc:
+                log.error("final checkpoints incomplete", extra={"error": f"{type(exc).__name__}: {exc}"})
+            self.store.close()
+        else:
+            # Without checkpoints the streams end here; subscribers learn it (reason "shutdown").
+            for stream in list(self.sessions):
+                self._end_stream(stream, "shutdown")
         self._outbox_ready.set()
         while self._outbox and time.monotonic() < deadline:
             await asyncio.sleep(0.005)
@@ -183,6 +200,77 @@ class Daemon:
         self.metrics.close()
         self.notifier.close()
         lifecycle.info("stopped", extra={"frames_in": self.frames_in})
+
+    # ------------------------------------------------------------------------------------------ checkpoints
+    def _restore(self) -> None:
+        """Every checkpointed stream comes back as it was at its checkpoint, awaiting its rig's re-send."""
+        if self.store is None:
+            return
+        for stream, state in self.store.load_all():
+            try:
+                recorder = None
+                if self.cfg.record_dir:
+                    import json
+                    recorder = SessionRecorder(self.cfg.record_dir, stream, json.loads(str(state["settings"])))
+                session = StreamSession.from_state(state, self.cfg.limits, self.cfg.events.threshold,
+                                                   self.cfg.events.keep_recent, recorder)
+            except Exception as exc:
+                log.error("could not restore a stream", extra={"stream": stream,
+                                                                "error": f"{type(exc).__name__}: {exc}"})
+                continue
+            session.awaiting_resume = True
+            session.durable_counter = session.next_counter - 1
+            session.last_checkpoint = time.monotonic()
+            self.sessions[stream] = session
+            self.activity[stream] = time.monotonic()
+            self.metrics.streams_opened.inc()
+            log.info("stream restored from its checkpoint", extra={"stream": stream, "frames": session.frames,
+                                                                    "next_counter": session.next_counter})
+        self.metrics.streams_active.set(len(self.sessions))
+
+    def _maybe_checkpoint(self, session: StreamSession, now: float) -> None:
+        ck = self.cfg.checkpoint
+        if self.store is None or session.closed or session.checkpoint_pending or session.frames_since_checkpoint == 0:
+            return
+        due = (ck.every_frames and session.frames_since_checkpoint >= ck.every_frames) or \
+            (ck.every_seconds and now - session.last_checkpoint >= ck.every_seconds)
+        if not due:
+            return
+        started = time.perf_counter()
+        state = session.get_state()      # copied here, on the loop; written by the store's thread
+        counter = session.next_counter - 1
+        session.checkpoint_pending = True
+        session.frames_since_checkpoint = 0
+        session.last_checkpoint = now
+        future = self.store.write_async(session.stream, state)
+        loop = self._loop
+
+        def done(f, session=session, counter=counter, started=started):
+            loop.call_soon_threadsafe(self._checkpoint_done, session, counter, f, started)
+        future.add_done_callback(done)
+
+    def _checkpoint_done(self, session: StreamSession, counter: int, future, started: float) -> None:
+        session.checkpoint_pending = False
+        exc = future.exception()
+        if exc is not None:
+            self.metrics.checkpoint_failures.inc()
+            log.error("checkpoint failed", extra={"stream": session.stream, "error": f"{type(exc).__name__}: {exc}"})
+            return
+        self.metrics.checkpoints.inc()
+        self.metrics.checkpoint_seconds.observe(time.perf_counter() - started)
+        if session.closed:
+            return
+        session.durable_counter = max(session.durable_counter, counter)
+        if session.last_peer is not None:
+            self._durable_acks.append((session.last_peer, session.stream, session.durable_counter))
+            wake = getattr(self, "_ingest_wake", None)
+            if wake is not None:
+                wake.set()
+
+    def _send_durable_acks(self, raw) -> None:
+        while self._durable_acks:
+            envelope, stream, counter = self._durable_acks.popleft()
+            self._reply(raw, list(envelope), Ack(stream, counter, True))
 
     # ------------------------------------------------------------------------------------------ publishing
     def _publish(self, msgs, t_received: float | None) -> None:
@@ -227,6 +315,8 @@ class Daemon:
         loop.add_reader(fd, wake.set)
         try:
             while self._intake_open:
+                if self._durable_acks:
+                    self._send_durable_acks(raw)
                 if not raw.getsockopt(zmq.EVENTS) & zmq.POLLIN:
                     await wake.wait()
                     wake.clear()
@@ -257,9 +347,13 @@ class Daemon:
         now = time.monotonic()
         interval = self.cfg.limits.ack_interval
         for (envelope, stream), session in acks.items():
+            if session.closed:          # closed later in this same drain: its `closed` reply said it all
+                continue
+            session.last_peer = envelope
             if session.next_counter > session.first_counter and now - session.last_ack >= interval:
                 session.last_ack = now
                 self._reply(raw, list(envelope), Ack(stream, session.next_counter - 1, False))
+            self._maybe_checkpoint(session, now)
         return handled
 
     def _reply(self, raw: zmq.Socket, envelope: list, msg) -> None:
@@ -306,8 +400,11 @@ class Daemon:
                     raise SessionError(ErrorCode.STREAM_EXISTS,
                                        f"stream {msg.stream} is open with different settings")
                 self.activity[msg.stream] = time.monotonic()
+                existing.awaiting_resume = False     # the rig knows where the stream stands now
                 self._reply(raw, envelope, Opened(msg.stream, True, existing.next_counter, max(existing.seq, 0),
-                                                  False))
+                                                  self.durable))
+                if existing.durable_counter >= existing.first_counter:
+                    self._reply(raw, envelope, Ack(msg.stream, existing.durable_counter, True))
                 return
             if len(self.sessions) >= self.cfg.limits.max_streams:
                 raise SessionError(ErrorCode.TOO_MANY_STREAMS,
@@ -330,7 +427,7 @@ class Daemon:
         self.metrics.streams_opened.inc()
         self.metrics.streams_active.set(len(self.sessions))
         self._publish([session.opened_message()], None)
-        self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, False))
+        self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
         log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
                                          "recording": recorder.base if recorder else None})
 
@@ -396,6 +493,8 @@ class Daemon:
         self.activity[msg.stream] = time.monotonic()
         if session.next_counter > session.first_counter:
             self._reply(raw, envelope, Ack(msg.stream, session.next_counter - 1, False))
+        if session.durable_counter >= session.first_counter:
+            self._reply(raw, envelope, Ack(msg.stream, session.durable_counter, True))
 
     def _end_stream(self, stream: str, reason: str) -> None:
         session = self.sessions.pop(stream, None)
@@ -406,6 +505,8 @@ class Daemon:
             self._publish(session.close(reason), None)
         except Exception:   # a failing recorder must not take the daemon down
             log.exception("closing the stream failed", extra={"stream": stream})
+        if self.store is not None:
+            self.store.remove(stream)
         self.metrics.streams_closed.labels(reason).inc()
         self.metrics.streams_active.set(len(self.sessions))
         log.info("stream closed", extra={"stream": stream, "reason": reason, "frames": session.frames})
@@ -434,7 +535,7 @@ class Daemon:
         self.metrics.messages_in.labels(msg.TYPE).inc()
         if isinstance(msg, StatusRequest):
             reply = StatusReply(VERSION, time.monotonic() - self.started, len(self.sessions), self.frames_in,
-                                self.errors_sent, False)
+                                self.errors_sent, self.durable)
         elif isinstance(msg, ListStreamsRequest):
             reply = StreamsReply([s.summary() for s in list(self.sessions.values())[:4096]])
         elif isinstance(msg, SnapshotRequest):
@@ -468,6 +569,9 @@ class Daemon:
                 beat = DaemonHeartbeat(time.time(), now - self.started, len(self.sessions))
                 self._outbox.append((DAEMON_TOPIC, encode(beat, validate=False), beat.TYPE, None))
                 self._outbox_ready.set()
+            if self.store is not None and self.cfg.checkpoint.every_seconds:
+                for session in list(self.sessions.values()):
+                    self._maybe_checkpoint(session, now)
             if idle > 0:
                 for stream, last in list(self.activity.items()):
                     if now - last > idle:

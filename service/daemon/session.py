@@ -140,6 +140,14 @@ class StreamSession:
         self.frames_received = 0
         self.closed = False
         self.last_ack = -math.inf                # monotonic time of the last ack sent (the daemon throttles acks)
+        self.t = 0                               # the stream's next frame index (frames absorbed by the engine)
+        # checkpoints (the daemon's CheckpointStore writes them; see server.py)
+        self.awaiting_resume = False             # restored: a counter gap means frames lost in the crash
+        self.frames_since_checkpoint = 0
+        self.last_checkpoint = -math.inf         # monotonic time of the last checkpoint taken
+        self.checkpoint_pending = False
+        self.durable_counter = -1                # highest counter covered by a completed checkpoint
+        self.last_peer: tuple | None = None      # the envelope of the last peer that sent frames (durable acks)
 
     # -- sequence numbers -----------------------------------------------------------------------------------
     def _next_seq(self) -> int:
@@ -148,8 +156,9 @@ class StreamSession:
 
     @property
     def frames(self) -> int:
-        """Frames the engine has absorbed (received and filled in)."""
-        return self.seg.frames_seen
+        """Frames the engine has absorbed (received and filled in); counted here, the BRIEF's engine API has no
+        frame counter."""
+        return self.t
 
     def opened_message(self) -> StreamOpened:
         s = self.settings
@@ -193,6 +202,10 @@ class StreamSession:
             skip = self.next_counter - counter
             x, ts, counter = x[skip:], ts[skip:], self.next_counter
         gap = counter - self.next_counter
+        if gap and self.awaiting_resume:
+            raise SessionError(ErrorCode.RESUME_REQUIRED,
+                               f"stream {self.stream} was restored from a checkpoint; re-open it and re-send from "
+                               f"counter {self.next_counter}", self.next_counter)
         if gap > self.limits.max_gap_frames:
             raise SessionError(ErrorCode.GAP_TOO_LARGE,
                                f"counter {counter} jumps {gap} frames ahead of {self.next_counter} "
@@ -210,7 +223,7 @@ class StreamSession:
         if nan_rows is not None:
             out.nan_frames = int(nan_rows.sum())
             out.partial_frames = int((nan_rows & ~np.isnan(x).all(axis=1)).sum())
-        t0 = self.seg.frames_seen
+        t0 = self.t
         started = clock()
         try:
             Q = self.seg.run(X)
@@ -218,6 +231,9 @@ class StreamSession:
             raise SessionError(ErrorCode.INTERNAL, f"engine failed: {type(exc).__name__}: {exc}", counter,
                                fatal=True) from exc
         out.engine_seconds = clock() - started
+        self.t += X.shape[0]
+        self.frames_since_checkpoint += X.shape[0]
+        self.awaiting_resume = False
         if gap:
             self.filled.append((self.next_counter, counter))
         self.next_counter = counter + x.shape[0]
@@ -248,9 +264,9 @@ class StreamSession:
         if self.closed:
             return []
         self.closed = True
-        last = self.seg.frames_seen - 1
+        last = self.t - 1
         msgs = self._boundaries(self.policy.flush(last, self.last_q)) if last >= 0 else []
-        msgs.append(StreamClosed(self.stream, self._next_seq(), self.seg.frames_seen, reason))
+        msgs.append(StreamClosed(self.stream, self._next_seq(), self.t, reason))
         if self.recorder is not None:
             self.recorder.finish()
             self.recorder = None
@@ -258,13 +274,13 @@ class StreamSession:
 
     # -- snapshots (Clone pattern) --------------------------------------------------------------------------
     def snapshot(self) -> SnapshotReply:
-        frame = self.seg.frames_seen - 1 if self.last_q is not None else None
+        frame = self.t - 1 if self.last_q is not None else None
         return SnapshotReply(self.stream, max(self.seq, 0), self.dims, self.dt, self.lag, frame,
                              None if self.last_q is None else self.last_q.copy(), list(self.recent),
                              self.next_counter)
 
     def summary(self) -> dict:
-        return {"stream": self.stream, "dims": self.dims, "lag": self.lag, "frames": self.seg.frames_seen,
+        return {"stream": self.stream, "dims": self.dims, "lag": self.lag, "frames": self.t,
                 "seq": max(self.seq, 0), "next_counter": self.next_counter}
 
     # -- checkpoints ----------------------------------------------------------------------------------------
@@ -278,7 +294,7 @@ class StreamSession:
             "stream": self.stream, "settings": json.dumps(settings),
             "noise_sd_is_array": isinstance(self.settings["noise_sd"], np.ndarray),
             "next_counter": self.next_counter, "last_ts": self.last_ts, "seq": self.seq,
-            "frames_received": self.frames_received,
+            "frames_received": self.frames_received, "t": self.t,
             "last_q": np.zeros(0) if self.last_q is None else self.last_q.copy(),
             "recent": json.dumps(list(self.recent)),
             "filled": np.array(list(self.filled), dtype=np.int64).reshape(-1, 2),
@@ -302,6 +318,7 @@ class StreamSession:
         self.last_ts = float(state["last_ts"])
         self.seq = int(state["seq"])
         self.frames_received = int(state["frames_received"])
+        self.t = int(state["t"])
         last_q = np.asarray(state["last_q"], dtype=float)
         self.last_q = last_q.copy() if last_q.size else None
         self.recent.extend(json.loads(str(state["recent"])))
