@@ -4,7 +4,6 @@ import pytest
 
 from actseg.service import BernoulliBeta, GaussWishartPoly, OnlineSegmenter, model_from_dict
 from actseg.service.models.gauss_wishart_poly_reference import GaussWishartPolyReference
-from actseg.service.models.packed import unpack_lower
 
 
 def synthetic(rng, T, L, seg_len=60, dt=1 / 120):
@@ -47,8 +46,7 @@ def test_rolling_statistics_do_not_drift_over_10000_frames():
                         np.vstack([X, np.zeros((K + 1, L))]), rcond=None)[0].T
     R = X - F @ A.T
     W_batch = model.nu * np.diag(model.noise_sd ** 2) + R.T @ R + A @ model.coef_prec @ A.T
-    Wc = unpack_lower(stats["W"][:, 0], L)
-    np.testing.assert_allclose(Wc @ Wc.T, W_batch, rtol=1e-8)
+    np.testing.assert_allclose(model.scatter_matrix(stats, 0), W_batch, rtol=1e-8)
     assert stats["logdetW"][0] == pytest.approx(np.linalg.slogdet(W_batch)[1], rel=1e-8)
     assert total == pytest.approx(model.segment_loglik(X), rel=1e-8)
 

@@ -18,7 +18,7 @@ Defaults (units in brackets):
                            a scalar or one value per channel
 
 Rolling statistics per hypothesis (all O(L^2) per frame, never a refit):
-    W = V^-1 + U           its Cholesky factor (packed) and log|W|   (U: residual scatter, rank-one updates)
+    W = V^-1 + U           as L D L^T (packed) and log|W|            (U: residual scatter, rank-one updates)
     chol(B_hat)            B_hat = B + sum tau tau^T                  (S x S; per hypothesis, so missing frames
                                                                        keep exact relative times)
     Y = B A^T + sum tau x^T                                           (so that A_hat^T = B_hat^-1 Y)
@@ -29,7 +29,7 @@ and the one-step predictive is a multivariate Student-t (dof nu_hat - L + 1, loc
 c W / (nu_hat - L + 1)), whose log density is
     lgamma((nu_hat+1)/2) - lgamma((nu_hat-L+1)/2) - L/2 log(pi c) - 1/2 log|W| - (nu_hat+1)/2 log(1 + e^T W^-1 e / c)
 and by the matrix determinant lemma log|W'| = log|W| + log(1 + e^T W^-1 e / c): the same quadratic form serves
-both. The forward solve for e^T W^-1 e and the Cholesky update walk the factor once, together.
+both; the square-root-free rank-one update of L D L^T yields it as a by-product.
 Memory per hypothesis: 8 * (L(L+1)/2 + S(S+1)/2 + S*L + 2) bytes (L=30, S=4: 4.8 kB).
 """
 from __future__ import annotations
@@ -81,7 +81,7 @@ class GaussWishartPoly(ObservationModel):
                           else np.asarray(coef_prec, float).reshape(S, S))
         # Prior statistics of an empty segment, packed once; `reset` copies them into a slot.
         Vinv = self.nu * np.diag(sd ** 2)
-        self._W0 = pack_lower(np.linalg.cholesky(Vinv))
+        self._W0 = pack_lower(Vinv)   # W = L D L^T with L = I, D = nu * noise_sd^2 (D on the packed diagonal)
         self._logdetW0 = float(np.sum(np.log(np.diag(Vinv))))
         self._B0 = pack_lower(np.linalg.cholesky(self.coef_prec))
         self._Y0 = np.ascontiguousarray(self.coef_prec @ self.prior_mean.T)  # S x L
@@ -136,6 +136,12 @@ class GaussWishartPoly(ObservationModel):
                                f.logw, f.runlen, f.rel, f.logpred, f.moves, f.ring, f.n, f.t, f.log_h, f.log_1mh,
                                f.max_keep, f.log_threshold, Q, totals)
 
+    def scatter_matrix(self, stats: Stats, slot: int) -> np.ndarray:
+        """W = V^-1 + U of one hypothesis, rebuilt from its L D L^T factors (for tests and diagnostics)."""
+        M = unpack_lower(stats["W"][:, slot], self.dims)
+        unit = np.tril(M, -1) + np.eye(self.dims)
+        return unit @ np.diag(np.diag(M)) @ unit.T
+
     # ---- closed form (the reference every recursion is tested against) --------------------------------
     def segment_loglik(self, X: np.ndarray) -> float:
         X = np.asarray(X, dtype=np.float64)
@@ -187,10 +193,9 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
     c = np.empty(n)
     logc = np.empty(n)
     v = np.empty((L, n))
-    ratio = np.empty(n)
-    ck = np.empty(n)
-    ck_inv = np.empty(n)
-    sk = np.empty(n)
+    a0 = np.empty(n)
+    a_run = np.empty(n)
+    beta = np.empty(n)
     own = np.empty(n, dtype=np.int64)
     n_own = 0
 
@@ -233,8 +238,9 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
         c[h] = acc
         logc[h] = math.log(acc)
     for h in range(n):
-        ck[h] = w[h] / math.sqrt(c[h])
-    # v = (x - Y^T g) * w / sqrt(c): the prediction error scaled for the rank-one update (0 if missing);
+        a0[h] = w[h] / c[h]          # 0 for a missing frame: the update below then changes nothing
+        a_run[h] = a0[h]
+    # v = (x - Y^T g) * w: the prediction error (0 if missing);
     # Y += tau x^T in the same pass (after its old value has been used).
     for l in range(L):
         for h in range(n):
@@ -245,44 +251,41 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
                 v[l, h] -= y_old * g[s, h]
                 Y[s, l, h] = y_old + tau[s, h] * xs[l, h]
         for h in range(n):
-            v[l, h] *= ck[h]
-    # The rank-one Cholesky update of W's factor, one column at a time (Givens form). It also yields the
-    # quadratic form: |W'|/|W| = prod_k (r_k / l_kk)^2 = 1 + e^T W^-1 e / c (matrix determinant lemma), so
-    # no separate forward solve is needed. Rows go in pairs so the column's rotation is loaded once for two.
-    for h in range(n):
-        ratio[h] = 1.0
+            v[l, h] *= w[h]
+    # W = L D L^T (unit lower L, diagonal D, packed with D on the diagonal) gets the rank-one update
+    # W' = W + a z z^T, z = x - Y^T g, a = 1/c, by Gill, Golub, Murray & Saunders (1974), method C: no square
+    # roots, one division per column. It also yields the quadratic form: a_final = a * prod_k d_k / d_k', so
+    # |W'|/|W| = a / a_final = 1 + e^T W^-1 e / c (the matrix determinant lemma): no separate solve.
+    # Rows go in pairs so that a column's p and beta are loaded once for two rows.
     for k in range(L):
         dk = diag_offset(k, L)
         for h in range(n):
-            lkk = W[dk, h]
-            vk = v[k, h]
-            r = math.sqrt(lkk * lkk + vk * vk)
-            inv = 1.0 / lkk
-            ck[h] = r * inv
-            ck_inv[h] = lkk / r
-            sk[h] = vk * inv
-            ratio[h] *= ck[h] * ck[h]
-            W[dk, h] = r
+            d_old = W[dk, h]
+            p = v[k, h]
+            d_new = d_old + a_run[h] * p * p
+            rd = 1.0 / d_new
+            beta[h] = p * a_run[h] * rd
+            a_run[h] = a_run[h] * d_old * rd
+            W[dk, h] = d_new
         i = k + 1
         while i + 1 < L:
             a = dk + i - k
             for h in range(n):
-                s_ = sk[h]
-                ci_ = ck_inv[h]
-                c_ = ck[h]
-                new0 = (W[a, h] + s_ * v[i, h]) * ci_
-                new1 = (W[a + 1, h] + s_ * v[i + 1, h]) * ci_
-                W[a, h] = new0
-                W[a + 1, h] = new1
-                v[i, h] = c_ * v[i, h] - s_ * new0
-                v[i + 1, h] = c_ * v[i + 1, h] - s_ * new1
+                p = v[k, h]
+                b = beta[h]
+                z0 = v[i, h] - p * W[a, h]
+                z1 = v[i + 1, h] - p * W[a + 1, h]
+                v[i, h] = z0
+                v[i + 1, h] = z1
+                W[a, h] += b * z0
+                W[a + 1, h] += b * z1
             i += 2
         if i < L:
             a = dk + i - k
             for h in range(n):
-                new0 = (W[a, h] + sk[h] * v[i, h]) * ck_inv[h]
-                W[a, h] = new0
-                v[i, h] = ck[h] * v[i, h] - sk[h] * new0
+                z0 = v[i, h] - v[k, h] * W[a, h]
+                v[i, h] = z0
+                W[a, h] += beta[h] * z0
     n_table = lgamma_table.shape[0]
     half_l = 0.5 * L
     for h in range(n):
@@ -292,7 +295,8 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
             gam = lgamma_table[k_obs]
         else:
             gam = math.lgamma(0.5 * (nh + 1.0)) - math.lgamma(0.5 * (nh - L + 1.0))
-        grow = math.log(ratio[h])   # = log1p(e^T W^-1 e / c), exactly 0 for a missing frame
+        miss = 1.0 - w[h]
+        grow = math.log((a0[h] + miss) / (a_run[h] + miss))   # log1p(e^T W^-1 e / c); 0 for a missing frame
         lp = gam - half_l * (LOG_PI + logc[h]) - 0.5 * logdetW[h] - 0.5 * (nh + 1.0) * grow
         out[h] = lp * w[h]
         logdetW[h] += grow
