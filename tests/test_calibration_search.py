@@ -113,3 +113,12 @@ def test_zero_velocity_prior_moves_boundaries_to_still_moments():
         ratio[f] = float(p @ speed / p.sum() / speed.mean())
         assert 12 < p.sum() < 16                                     # ~2 segments per 1.43 s cycle either way
     assert ratio[1.0] > 1.3 and ratio[100.0] < 0.2
+
+
+def test_fit_hazard_finds_the_segment_rate():
+    """Segments of 20..49 frames (mean 34.5 frames = 1.15 s): the evidence-fitted mean duration is close."""
+    X = piecewise_polynomial(1, TRUE_SD, seed=4)
+    res = calibrate_movements(X, DT, orders=(1,), fit_hazard=True, mean_segment_s=0.3, max_refine_evals=60,
+                              max_segment_s=2.5, noise_grid=SMALL_NOISE_GRID, coef_var_grid=SMALL_CV_GRID)
+    assert 0.8 < res.profile.mean_segment_s < 1.6
+    assert res.profile.hazard(DT) == pytest.approx(res.best.hazard)

@@ -12,7 +12,7 @@ which is what the banded offline commands compute too.
 
 One evaluation builds the (T, Lmax) segment table (`GaussWishartPoly.segment_loglik_table`, the engine's own
 compiled rank-one recursion) and runs the forward pass; at 30 Hz a 40 s, 8-channel recording with 4 s
-segments takes ~15 ms (order 3, one 2.6 GHz core). Results are cached by their rounded settings.
+segments takes ~20 ms (order 3, one 2.6 GHz core). Results are cached by their rounded settings.
 """
 from __future__ import annotations
 

@@ -20,10 +20,11 @@ The evidence is smooth and unimodal along every axis we have looked at on real d
 shows it), so the grid's half-decade cell plus a local optimiser is enough; the grid also stops the optimiser
 from starting on the flat far side of a scale.
 
-Speed: ~40 ms per evaluation for 40 s of 8 channels at 30 Hz with max_segment_s = 4 s; a full calibration of
-orders 0..4 (~210 grid + 2 x <=150 refinement evaluations) takes ~15 s. Longer or faster recordings cost
-proportionally more (T * Lmax): `analysis_fps` decimates first (see profile.py for why the profile then
-belongs to that rate), `max_seconds` calibrates on the first part only.
+Speed (one 2.6 GHz core): ~20-25 ms per evaluation for 40 s of 8 channels at 30 Hz with max_segment_s = 4 s;
+a full calibration of orders 0..4 (~210 grid + 2 x <=150 refinement evaluations, ~450-550 in all) takes 10-15 s
+(bench/results/granularity_report.md). The cost per evaluation is proportional to T * Lmax: `analysis_fps`
+decimates first (see profile.py for why the profile then belongs to that rate), `max_seconds` calibrates on the
+first part only.
 """
 from __future__ import annotations
 
