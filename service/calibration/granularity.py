@@ -11,10 +11,12 @@ activities  one segment per activity (an exercise made of many repetitions): a s
 
 The activity recipe's constants were chosen once, on all five CMU 13/14 trials together, from
 bench/granularity_report.py (not per file): noise factor 1.0 gives about as many boundaries as the labels have
-(5.6 expected per trial vs 5.0) with the largest hit rate above the Poisson line among the factors tried
-(0.1-1.5); a minimum duration (negative binomial hazard) and larger Wishart dof did not measure better;
-merging movement segments into activities (activity boundaries restricted to movement boundaries) measured
-worse at +-250 ms. The hazard barely matters at this level (the likelihood dominates).
+(5.6 expected per trial vs 5.0) with the largest hit rate above the Poisson line of the factors in the bench
+(0.2, 0.5, 1.0, 1.5: +0.09, +0.50, +0.54, +0.45); merging movement segments into activities (activity boundaries
+restricted to the movement level's MAP boundaries) measured worse at +-250 ms (+0.30). In exploratory sweeps
+(not part of the bench) a minimum duration (negative binomial hazard, 1-2 s), Wishart dof 2L-8L and mean
+durations of 3-10 s did not measure better; the hazard barely matters at this level (the likelihood dominates).
+The label changes are gradual: within +-1 s the recipe finds 97% of them at 0.025 FP/s.
 """
 from __future__ import annotations
 
