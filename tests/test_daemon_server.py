@@ -287,3 +287,25 @@ def test_all_lags_on_request(daemon):
     full = OnlineSegmenter(GaussWishartPoly(dims=DIMS, order=3, dt=DT), hazard=1 / 120, lag=LAG,
                            max_hypotheses=R).run(X)
     assert P.shape == (60, LAG + 1) and np.array_equal(P, full)
+
+
+def test_a_subscriber_that_stops_reading_stalls_nobody(daemon):
+    """A stuck subscriber fills its own queues (the PUB high-water mark then drops for it alone); ingest and a
+    reading subscriber see every message."""
+    ctx = zmq.Context()
+    stuck = ctx.socket(zmq.SUB)
+    stuck.setsockopt(zmq.RCVHWM, 10)
+    stuck.setsockopt(zmq.RCVBUF, 4096)
+    stuck.setsockopt(zmq.SUBSCRIBE, b"")
+    stuck.connect(daemon.publish)
+    time.sleep(0.3)
+    X = motion(T=400, seed=6)
+    with subscribe(daemon, ["flood"]) as sub, RigPublisher(daemon.ingest) as rig:
+        rig.open("flood", DIMS, DT, lag=LAG, max_hypotheses=4)
+        for i in range(400):
+            rig.send("flood", X[i], ts=i * DT)
+        rig.close_stream("flood", timeout=30)
+        msgs = collect(sub, "flood", timeout=30)
+    assert sum(m.p.shape[0] for m in msgs if isinstance(m, Update)) == 400 and not sub.gaps
+    stuck.close(linger=0)
+    ctx.term()

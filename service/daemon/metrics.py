@@ -19,6 +19,9 @@ class Metrics:
                                       ["reason"], registry=r)
         self.missing_frames = Counter("actseg_missing_frames",
                                       "Frames the engine saw as missing (counter gaps and NaN rows)", registry=r)
+        self.partial_frames = Counter("actseg_partial_frames",
+                                      "Received frames with some but not all values NaN (treated as missing)",
+                                      registry=r)
         self.sequence_gaps = Counter("actseg_sequence_gaps", "Frame-counter jumps in incoming streams", registry=r)
         self.decode_errors = Counter("actseg_decode_errors", "Incoming messages refused by the protocol decoder",
                                      ["code"], registry=r)

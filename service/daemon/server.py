@@ -463,6 +463,8 @@ class Daemon:
             m.missing_frames.inc(out.missing)
         if out.nan_frames:
             m.missing_frames.inc(out.nan_frames)
+            if out.partial_frames:
+                m.partial_frames.inc(out.partial_frames)
         if out.duplicates:
             m.frames_dropped.labels("duplicate").inc(out.duplicates)
         if out.late:
