@@ -106,3 +106,20 @@ def test_rate_check():
 def test_malformed_profiles(text, match):
     with pytest.raises(ProfileError, match=match):
         Profile.loads(text)
+
+
+def test_stream_settings_for_a_live_stream(tmp_path, monkeypatch):
+    from actseg.service.calibration import stream_settings
+
+    monkeypatch.setenv("ACTSEG_PROFILE_DIR", str(tmp_path))
+    make_profile().save(tmp_path / "lab.toml")
+    s = stream_settings("lab", dims=3, dt=1 / 30)
+    assert s["hazard"] == pytest.approx(1 / 30) and s["velocity_prec"] == 10.0 and s["noise_sd"].shape == (3,)
+    with pytest.raises(ProfileError, match="not an integer|decimat|calibrate one"):
+        stream_settings("lab", dims=3, dt=1 / 120)
+    with pytest.raises(ProfileError, match="channels"):
+        stream_settings("lab", dims=5, dt=1 / 30)
+    with pytest.raises(ProfileError, match="not activities"):
+        stream_settings("lab", dims=3, dt=1 / 30, granularity="activities")
+    act = stream_settings(None, dims=4, dt=1 / 120, granularity="activities")
+    assert act["order"] == 0 and act["hazard"] == pytest.approx(1 / 600) and act["noise_sd"] == 0.4

@@ -6,6 +6,7 @@
     prof = Profile.load("me.toml")
     seg = prof.segmenter(dims=X.shape[1], dt=dt)        # an OnlineSegmenter with the profile's settings
     settings = load_profile("me.toml")                  # dict with the protocol's names (for the daemon)
+    settings = stream_settings("me", dims=8, dt=1/30)   # the same, checked against a live stream's dims and rate
 
 Modules: ``evidence`` (the objective), ``search`` (grid + local refinement), ``granularity`` (movements vs
 activities, presets), ``fit`` (``calibrate``), ``profile`` (TOML files, ``load_profile``), ``toml_writer``.
@@ -13,9 +14,9 @@ activities, presets), ``fit`` (``calibrate``), ``profile`` (TOML files, ``load_p
 from .evidence import RenewalEvidence, coefficient_precision, make_model
 from .fit import DEFAULT_ANALYSIS_FPS, calibrate, summary_rows
 from .granularity import activities_profile, preset
-from .profile import GRANULARITIES, Profile, ProfileError, find_profile, load_profile
+from .profile import GRANULARITIES, Profile, ProfileError, find_profile, load_profile, stream_settings
 from .search import CalibrationResult, OrderFit, calibrate_movements, decimate
 
 __all__ = ["calibrate", "calibrate_movements", "CalibrationResult", "OrderFit", "Profile", "ProfileError",
-           "load_profile", "find_profile", "preset", "activities_profile", "GRANULARITIES", "RenewalEvidence",
+           "load_profile", "find_profile", "stream_settings", "preset", "activities_profile", "GRANULARITIES", "RenewalEvidence",
            "make_model", "coefficient_precision", "decimate", "summary_rows", "DEFAULT_ANALYSIS_FPS"]

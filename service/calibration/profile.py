@@ -285,6 +285,29 @@ def load_profile(path_or_name) -> dict[str, Any]:
     return find_profile(path_or_name).settings()
 
 
+def stream_settings(profile: str | None, dims: int, dt: float, granularity: str | None = None) -> dict[str, Any]:
+    """What a live stream's `open` (profile and/or granularity named) resolves to: ``Profile.settings(dims, dt)``
+    with the hazard at the stream's dt. ``profile`` None and a granularity: the built-in preset of that level.
+    Raises ProfileError if the profile is not found, is for another granularity, has noise scales for another
+    number of channels, or belongs to another frame rate (a live stream cannot be decimated)."""
+    if profile is None and granularity is None:
+        raise ProfileError("name a profile or a granularity")
+    if profile is None:
+        from .granularity import preset
+        if granularity not in GRANULARITIES:
+            raise ProfileError(f"granularity must be one of {', '.join(GRANULARITIES)}, not {granularity!r}")
+        prof = preset(granularity)
+    else:
+        prof = find_profile(profile)
+        if granularity is not None and prof.granularity != granularity:
+            raise ProfileError(f"profile {prof.name!r} is for {prof.granularity}, not {granularity}")
+    k, message = prof.check_rate(dt)
+    if k != 1:
+        raise ProfileError(f"profile {prof.name!r}: {message}; calibrate one at this rate "
+                           f"(actseg calibrate --analysis-fps {1 / dt:g})")
+    return prof.settings(dims, dt)
+
+
 def profile_dict(profile: Profile) -> dict:
     """JSON-able form (for --json reports)."""
     return _clean(asdict(profile))
