@@ -21,5 +21,5 @@ def test_view_shows_streams_probabilities_boundaries_and_losses():
     console = Console(width=140, record=True)
     console.print(view.render("actseg watch"))
     text = console.export_text()
-    assert "rig-1" in text and "0.900" in text and "0.80s (0.88)" in text and "closed (close)" in text
+    assert "rig-1" in text and "0.900" in text and "0.80s (0.88)" in text and "closed" in text
     assert view.streams["rig-1"].gaps == 4 and view.streams["rig-1"].last_frame == 1

@@ -322,7 +322,8 @@ class Daemon:
                     wake.clear()
                     continue
                 self._drain_ingest(raw)
-                await asyncio.sleep(0)      # let the publisher send what this drain produced
+                if raw.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                    await asyncio.sleep(0)  # more input: let the publisher send what this drain produced first
         finally:
             loop.remove_reader(fd)
 
