@@ -101,15 +101,24 @@ class Tally:
                 "first_delay_median": q(self.first_delay, 50), "first_delay_p90": q(self.first_delay, 90),
                 "final_delay_median": q(self.final_delay, 50), "final_delay_p90": q(self.final_delay, 90),
                 "us_per_frame": 1e6 * self.detector_s / self.frames if self.frames else float("nan"),
-                "first_delays": [float(x) for x in self.first_delay]}
+                "first_delays": [round(float(x), 4) for x in self.first_delay]}
 
 
 def prepare(name: str, fps: float, args) -> Trial:
     rec = load_recording(args.data / f"{name}.amc", channels=args.channels)
     step = max(1, int(round(1 / (rec.dt * fps))))
     X, dt = rec.X[::step], rec.dt * step
-    hazard = dt / args.mean_segment_s
-    model = GaussWishartPoly(dims=X.shape[1], order=args.order, dt=dt)
+    info = {}
+    if args.calibrated:      # type-II ML priors of this recording (actseg.service.calibration, its defaults)
+        from actseg.service.calibration import calibrate
+        t0 = time.perf_counter()
+        prof = calibrate(rec.X, rec.dt).profile
+        model, hazard = prof.model(X.shape[1], dt), prof.hazard(dt)
+        info = {"calibration_s": time.perf_counter() - t0, "order": prof.order,
+                "noise_sd_mean": float(np.mean(prof.noise_sd)), "coef_var": prof.coef_var}
+    else:
+        hazard = dt / args.mean_segment_s
+        model = GaussWishartPoly(dims=X.shape[1], order=args.order, dt=dt)
     t0 = time.perf_counter()
     res = RenewalSmoother(model, hazard=hazard, max_segment_len=int(round(args.max_segment_s / dt))).fit(X)
     t1 = time.perf_counter()
@@ -117,7 +126,7 @@ def prepare(name: str, fps: float, args) -> Trial:
     Q = OnlineSegmenter(model, hazard=hazard, lag=dmax, max_hypotheses=args.max_hypotheses).run(X)
     t2 = time.perf_counter()
     return Trial(name, dt, X.shape[0], X, model, hazard, Q, np.asarray(res.map_boundaries, dtype=np.int64),
-                 np.flatnonzero(res.boundary_prob > 0.5), {"offline_s": t1 - t0, "online_s": t2 - t1})
+                 np.flatnonzero(res.boundary_prob > 0.5), {"offline_s": t1 - t0, "online_s": t2 - t1, **info})
 
 
 def threshold_at_lag(trial: Trial, D: int, tally: Tally, tally_half: Tally, tol: float) -> None:
@@ -204,8 +213,10 @@ def sweep(trials: list[Trial], args) -> list[dict]:
                     for tr_ in trials:
                         run_events(tr_, settings_for(tr_.dt, lag_s, window_s, on_threshold=on,
                                                      off_threshold=min(0.2, on), trigger=trigger), t, args.tol)
+                    summary = t.summary()
+                    del summary["first_delays"]          # (kept for the curve only)
                     rows.append({"lag_s": lag_s, "trigger": trigger, "window_s": window_s, "on_threshold": on,
-                                 **t.summary()})
+                                 **summary})
     return rows
 
 
@@ -219,10 +230,9 @@ def defaults_section(results: dict, args) -> list[str]:
            f"`EventSettings.from_seconds(dt)`: lag {DEFAULT_LAG_S:g} s, window {DEFAULT_WINDOW_S:g} s (a boundary is "
            "one event within ±W/2 = ±0.25 s, the paper's matching window), on/confirm thresholds 0.5, trigger "
            "\"scan\". The first publication of an event does not wait for the lag (it comes when the data make the "
-           "boundary probable, ~0.2 s after it, see the delay columns), so the lag buys accuracy of the final "
-           "answer and costs only the time to the final publication and the engine's O(D²) lag table. In the "
-           "sweep, a 0.5 s window beats 0.1–0.33 s on F1 and on retractions at both rates; on_threshold 0.3 "
-           "multiplies the retractions for no F1, 0.7 delays the first publication for no F1.", ""]
+           "boundary probable: median 0.1-0.3 s after it, see the delay columns), so the lag buys accuracy of the "
+           "final answer and costs only the time to the final publication and the engine's O(D²) lag table. The "
+           "window and on_threshold rows below are from the sweep at the default lag (trigger scan).", ""]
     for fps_key, block in results["rates"].items():
         rows = {r["lag_s"]: r for r in block["curve"]}
         d = rows.get(DEFAULT_LAG_S)
@@ -244,14 +254,33 @@ def defaults_section(results: dict, args) -> list[str]:
             line += (f" Engine: {d['engine_us_per_frame']:.0f} µs/frame at {DEFAULT_LAG_S:g} s vs "
                      f"{lo['engine_us_per_frame']:.0f} at 0.25 s.")
         out.append(line)
+        sw = [r for r in block["sweep"] if r["lag_s"] == DEFAULT_LAG_S and r["trigger"] == "scan"]
+        by_w = [r for r in sw if r["on_threshold"] == 0.5]
+        by_on = [r for r in sw if r["window_s"] == DEFAULT_WINDOW_S]
+        if by_w:
+            out.append("  - window (on 0.5): " + "; ".join(
+                f"{r['window_s']:g} s F1 {r['f1']:.3f}, {100 * r['retracted_frac']:.0f}% retracted" for r in by_w))
+        if by_on:
+            out.append(f"  - on_threshold (window {DEFAULT_WINDOW_S:g} s): " + "; ".join(
+                f"{r['on_threshold']:g} F1 {r['f1']:.3f}, {100 * r['retracted_frac']:.0f}% retracted, first "
+                f"publication median {r['first_delay_median']:.2f} s" for r in by_on))
     return out + [""]
+
+
+def model_text(results: dict, args) -> str:
+    if not args.calibrated:
+        return (f"GaussWishartPoly order {args.order} with the engine's default priors (coef_var 160, noise_sd "
+                f"0.05 rad), constant hazard dt/{args.mean_segment_s:g} s")
+    first = next(iter(results["rates"].values()))["trial_seconds"]
+    per = "; ".join(f"{k}: order {v['order']}, noise_sd {v['noise_sd_mean']:.4f} rad (mean), coef_var "
+                    f"{v['coef_var']:.3g}" for k, v in first.items())
+    return ("priors and order calibrated per recording by actseg.service.calibration.calibrate (its defaults: "
+            f"movements granularity, type-II ML of the renewal evidence at 30 Hz, hazard dt/1 s) — {per}")
 
 
 def markdown(results: dict, args) -> str:
     out = ["# Accuracy–latency curve (bench/bench_latency.py)", "",
-           f"CMU subjects 13/14 ({', '.join(args.trials)}), arms (8 channels), GaussWishartPoly order {args.order} "
-           f"with the engine's default priors (coef_var 160, noise_sd 0.05 rad), constant hazard "
-           f"dt/{args.mean_segment_s:g} s, "
+           f"CMU subjects 13/14 ({', '.join(args.trials)}), arms (8 channels), {model_text(results, args)}, "
            f"online max_hypotheses {args.max_hypotheses}. Reference: MAP segmentation of the exact renewal smoother "
            f"(same model and hazard). Agreement: maximum matching within ±{args.tol:g} s, pooled over the trials. "
            f"Events: BoundaryEventDetector, window {args.window:g} s, on/confirm threshold 0.5, final confirmed "
@@ -359,6 +388,9 @@ def main(argv=None) -> int:
     p.add_argument("--channels", default="arms")
     p.add_argument("--fps", nargs="+", type=float, default=[30.0, 120.0])
     p.add_argument("--order", type=int, default=3)
+    p.add_argument("--calibrated", action="store_true",
+                   help="priors and order from actseg.service.calibration.calibrate per recording (instead of order "
+                        "3 with the engine defaults); writes latency_curve_calibrated.*")
     p.add_argument("--mean-segment-s", type=float, default=1.0, help="hazard = dt / this")
     p.add_argument("--max-hypotheses", type=int, default=256)
     p.add_argument("--max-segment-s", type=float, default=10.0, help="offline reference: longest segment")
@@ -374,7 +406,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    results = {"machine": machine(), "command": "bench/bench_latency.py " + " ".join(argv or sys.argv[1:]),
+    results = {"machine": machine(),
+               "command": " ".join([".venv/bin/python bench/bench_latency.py", *(argv or sys.argv[1:])]),
                "rates": {}}
     for fps in args.fps:
         key = f"{fps:g} Hz"
@@ -392,11 +425,12 @@ def main(argv=None) -> int:
             "trial_seconds": {t.name: t.seconds for t in trials}}
     results["seconds"] = time.perf_counter() - t_start
     md = markdown(results, args)
-    (args.out_dir / "latency_curve.md").write_text(md + "\n")
-    (args.out_dir / "latency_curve.json").write_text(json.dumps(results, indent=1))
-    figure(results, args.out_dir / "latency_curve.png", args)
+    stem = "latency_curve_calibrated" if args.calibrated else "latency_curve"
+    (args.out_dir / f"{stem}.md").write_text(md + "\n")
+    (args.out_dir / f"{stem}.json").write_text(json.dumps(results, indent=1))
+    figure(results, args.out_dir / f"{stem}.png", args)
     print(md)
-    print(f"\nwrote {args.out_dir}/latency_curve.md, .json, .png ({results['seconds']:.0f} s)", file=sys.stderr)
+    print(f"\nwrote {args.out_dir}/{stem}.md, .json, .png ({results['seconds']:.0f} s)", file=sys.stderr)
     return 0
 
 

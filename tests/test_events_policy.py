@@ -47,6 +47,9 @@ def test_settings_are_checked_and_converted_from_seconds():
     assert (s.lag, s.window, s.revise_shift) == (round(DEFAULT_LAG_S * 30), round(DEFAULT_WINDOW_S * 30), 2)
     assert EventSettings.from_seconds(1 / 120, lag_s=0.1, window_s=0.5).window == 13   # capped at lag + 1
     assert EventSettings.from_seconds(1 / 30, lag_s=0.0).window == 1
+    s = EventSettings.for_stream(30, 1 / 120, t0=1.5)
+    assert (s.lag, s.window, s.revise_shift, s.dt, s.t0) == (30, 31, 6, 1 / 120, 1.5)
+    assert EventSettings.for_stream(180, 1 / 120).window == 60
 
 
 def test_scan_opens_revises_and_finalises_one_event():

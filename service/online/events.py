@@ -14,14 +14,15 @@ S) when S holds at most one (W is shorter than a segment).
 
 Opening (trigger="scan", the default). Among the frames f in [t - D, t] owned by no event, take the window
   [f - (W-1)//2, f + W//2] with the largest mass of unowned frames (ties: the centre with the largest marginal,
-  then the earliest); if that mass reaches
-  ``on_threshold``, its unowned frames around f become a candidate span. Repeat while a candidate is found.
+  then the earliest); if that mass reaches ``on_threshold``, its unowned frames around f become a candidate span.
+  Repeat while a candidate is found.
   Owned frames are never announced again: that is the hysteresis of this trigger. A boundary is announced at the
   first lag at which the data make it probable, anywhere up to D.
 Opening (trigger="recent", the rule suggested in issue 7). m_t = P(r_t < W) = P(a boundary in the last W frames);
   when armed and m_t >= ``on_threshold`` the unowned frames of [t - W + 1, t] become a candidate span, and the
-  detector disarms until m_t < ``off_threshold``. On real data this needs W of ~0.5 s (the evidence for a boundary
-  takes that long to build up), see bench/results/latency_curve.md; it is kept for comparison.
+  detector disarms until m_t < ``off_threshold``. Kept for comparison: a boundary found later than W frames after
+  it is lost (on real data the evidence takes 0.2-0.5 s to build up), and where boundaries come faster than one
+  per W, m_t never falls below off_threshold and the detector stops re-arming (bench/results/latency_curve*.md).
 Moving. If the span an open event opened with lies within W frames of a candidate span and the event's p has
   fallen below ``on_threshold`` (the mass has moved next door), the event moves to the candidate span (a revision
   of the same id: frame and p change); otherwise the candidate opens a new event. Measuring "near" from the
@@ -35,8 +36,10 @@ Final. When the last frame of the span reaches lag D, every value is a lag-D mar
 Frame 0 starts a segment by convention and is never announced.
 
 Settings (per stream, ``EventSettings``; in frames, or ``EventSettings.from_seconds``) and defaults:
-    lag D                 use q_t(0..D); events are final D frames after their span (the engine's lag >= D)
-    window W              1 <= W <= D + 1: span width (location tolerance; closer boundaries share an event)
+    lag D                 use q_t(0..D); events are final D frames after their span           1.5 s
+                          (the engine's lag must be >= D)
+    window W              1 <= W <= D + 1: span width; boundaries within about +-W/2 of an     0.5 s
+                          event's frame share it (+-0.25 s: the paper's matching window)
     on_threshold          open (or move) an event when a span's mass reaches this              0.5
     off_threshold         trigger="recent" only: re-arm below this                             0.2
     confirm_threshold     final p at least this confirms the event                             0.5
@@ -44,7 +47,10 @@ Settings (per stream, ``EventSettings``; in frames, or ``EventSettings.from_seco
     revise_shift          ... or when its frame moves by at least this many frames             0.05 s
     trigger               "scan" or "recent"                                                   "scan"
 ``DEFAULT_LAG_S`` and ``DEFAULT_WINDOW_S`` were chosen from bench/bench_latency.py on the CMU subjects 13/14 arms
-recordings (bench/results/latency_curve.md has the numbers and what shorter lags cost).
+recordings: against the offline exact (MAP) segmentation, final events at 1.5 s agree with F1 0.91 (30 Hz) and
+0.93 (120 Hz) with the engine's default priors, 0.96 / 0.99 with calibrated priors, against 0.65 / 0.16 for
+q_t(D) >= 0.5; the first publication comes a median 0.1-0.25 s after the boundary whatever the lag
+(bench/results/latency_curve.md and latency_curve_calibrated.md have the numbers and what shorter lags cost).
 
 Input: ``feed(frame, q, run_length_probs=None)`` per frame, ``feed_update(BoundaryUpdate)``, or
 ``feed_block(first_frame, Q)`` with the q vectors ``OnlineSegmenter.run`` returns (the engine's lag may exceed D:
@@ -138,6 +144,15 @@ class EventSettings:
         shift = max(1, int(round(revise_shift_s / dt)))
         return cls(lag=lag, window=window, revise_shift=shift, dt=dt, **kw)
 
+    @classmethod
+    def for_stream(cls, lag: int, dt: float, window_s: float = DEFAULT_WINDOW_S,
+                   revise_shift_s: float = DEFAULT_REVISE_SHIFT_S, **kw) -> "EventSettings":
+        """For a stream whose engine runs at ``lag`` frames (the daemon's per-stream setting): the window and
+        shift from seconds, the window capped at lag + 1."""
+        window = min(max(1, int(round(window_s / dt))), int(lag) + 1)
+        shift = max(1, int(round(revise_shift_s / dt)))
+        return cls(lag=int(lag), window=window, revise_shift=shift, dt=dt, **kw)
+
 
 class _OpenEvent:
     __slots__ = ("id", "start", "end", "anchor_start", "anchor_end", "frame", "p", "revision", "confirmed")
@@ -172,11 +187,13 @@ class BoundaryEventDetector:
         self.armed = False              # trigger="recent": frame 0's boundary holds P(r_t < W) up at the start
         self.next_id = 0
         self.open: list[_OpenEvent] = []
-        # ring over the last N frames: latest marginal and owning event id (frame g in slot g % N). N covers the
-        # scan range [t - D - (W-1)//2, t] and every open span (its end >= t - D, its start > end - W).
+        # latest marginal and owning event id of the recent frames, frame g at index g - base, in buffers of 2N
+        # frames that shift by N when full (so every access is a slice). N covers the scan range
+        # [t - D - (W-1)//2, t] and every open span (its end >= t - D, its start > end - W).
         self._n = s.lag + s.window + 1
-        self._latest = np.zeros(self._n)
-        self._owner = np.full(self._n, _FREE, dtype=np.int64)
+        self._base = 0
+        self._latest = np.zeros(2 * self._n)
+        self._owner = np.full(2 * self._n, _FREE, dtype=np.int64)
         self._hist = np.zeros((max(s.window - 1, 1), max(s.window - 1, 1)))  # trigger="recent" without P(r_t)
 
     # ---- input --------------------------------------------------------------------------------------------
@@ -200,10 +217,16 @@ class BoundaryEventDetector:
         if q.ndim != 1 or q.shape[0] < D + 1:
             raise ValueError(f"q must hold q_t(0..{D}) at least, got shape {q.shape}")
         t = frame
-        # the ring: frame t enters (slot of frame t - N, long settled), frames t-D..t get their newest marginal
-        self._owner[t % N] = _FRAME0 if t == 0 else _FREE
+        if t - self._base >= 2 * N:          # keep the last N frames (all that is still needed), shift them down
+            self._latest[:N] = self._latest[N:]
+            self._owner[:N] = self._owner[N:]
+            self._owner[N:] = _FREE
+            self._base += N
+        # frame t enters; frames t-D..t get their newest marginal (older frames keep their lag-D value)
+        i = t - self._base
+        self._owner[i] = _FRAME0 if t == 0 else _FREE
         lo = max(0, t - D)
-        self._latest[np.arange(lo, t + 1) % N] = q[t - np.arange(lo, t + 1)]
+        self._latest[lo - self._base:i + 1] = q[t - lo::-1]
         changed = set()
         if s.trigger == "scan":
             while True:
@@ -245,8 +268,6 @@ class BoundaryEventDetector:
         return out
 
     # ---- internals ----------------------------------------------------------------------------------------
-    def _frames_free(self, g: np.ndarray) -> np.ndarray:
-        return (g >= 1) & (self._owner[g % self._n] == _FREE)
 
     def _scan_candidate(self, t: int) -> tuple[int, int] | None:
         """The heaviest candidate span centred in [t - D, t], if its mass reaches on_threshold.
@@ -256,15 +277,16 @@ class BoundaryEventDetector:
         s = self.settings
         h0, h1 = (s.window - 1) // 2, s.window // 2
         g0 = max(0, t - s.lag - h0)
-        g = np.arange(g0, t + 1)
-        free = self._frames_free(g)
-        csum = np.concatenate(([0.0], np.cumsum(np.where(free, self._latest[g % self._n], 0.0))))
+        i0, i1 = g0 - self._base, t + 1 - self._base
+        free = self._owner[i0:i1] == _FREE           # (frame 0 is owned by _FRAME0)
+        csum = np.concatenate(([0.0], np.cumsum(np.where(free, self._latest[i0:i1], 0.0))))
         if csum[-1] < s.on_threshold:      # no window can reach the threshold (most frames)
             return None
-        idx = np.arange(g.size)
+        n = free.size
+        idx = np.arange(n)
         last_owned = np.maximum.accumulate(np.where(free, -1, idx))                 # <= i, or -1
-        next_owned = np.minimum.accumulate(np.where(free, g.size, idx)[::-1])[::-1]  # >= i, or g.size
-        c = np.flatnonzero(free & (g >= max(1, t - s.lag)))                          # free centres
+        next_owned = np.minimum.accumulate(np.where(free, n, idx)[::-1])[::-1]      # >= i, or n
+        c = np.flatnonzero(free[max(1, t - s.lag) - g0:]) + (max(1, t - s.lag) - g0)  # free centres
         if c.size == 0:
             return None
         a = np.maximum(c - h0, last_owned[c] + 1)
@@ -276,24 +298,24 @@ class BoundaryEventDetector:
         # ties (a single heavy frame lies in several windows): the centre with the largest own marginal, then
         # the earliest, so that the span is centred on the mass
         tied = np.flatnonzero(mass == best)
-        k = int(tied[np.argmax(self._latest[(g0 + c[tied]) % self._n])])
+        k = int(tied[np.argmax(self._latest[i0 + c[tied]])])
         return g0 + int(a[k]), g0 + int(b[k])
 
     def _free_run(self, f: int, lo: int, hi: int) -> tuple[int, int] | None:
         """The run of unowned frames in [lo, hi] that contains f."""
-        N, owner = self._n, self._owner
-        if f < 1 or owner[f % N] != _FREE:
+        owner, base = self._owner, self._base
+        if f < 1 or owner[f - base] != _FREE:
             return None
         a = f
-        while a - 1 >= lo and owner[(a - 1) % N] == _FREE:
+        while a - 1 >= lo and owner[a - 1 - base] == _FREE:
             a -= 1
         b = f
-        while b + 1 <= hi and owner[(b + 1) % N] == _FREE:
+        while b + 1 <= hi and owner[b + 1 - base] == _FREE:
             b += 1
         return a, b
 
     def _claim(self, a: int, b: int, owner: int) -> None:
-        self._owner[np.arange(a, b + 1) % self._n] = owner
+        self._owner[a - self._base:b + 1 - self._base] = owner
 
     def _open_or_move(self, a: int, b: int, t: int) -> int:
         s = self.settings
@@ -311,7 +333,7 @@ class BoundaryEventDetector:
         return e.id
 
     def _values(self, e: _OpenEvent) -> np.ndarray:
-        return self._latest[np.arange(e.start, e.end + 1) % self._n]
+        return self._latest[e.start - self._base:e.end + 1 - self._base]
 
     def _mass(self, e: _OpenEvent) -> float:
         return min(1.0, max(0.0, float(self._values(e).sum())))
@@ -333,7 +355,7 @@ class BoundaryEventDetector:
     def get_state(self) -> dict:
         """Everything needed to continue exactly (ints and numpy arrays)."""
         return {
-            "t": self.t, "armed": int(self.armed), "next_id": self.next_id,
+            "t": self.t, "armed": int(self.armed), "next_id": self.next_id, "base": self._base,
             "latest": self._latest.copy(), "owner": self._owner.copy(), "history": self._hist.copy(),
             "open_ints": np.array([[e.id, e.start, e.end, e.anchor_start, e.anchor_end, e.frame, e.revision,
                                     int(e.confirmed)] for e in self.open], dtype=np.int64).reshape(len(self.open), 8),
@@ -344,6 +366,7 @@ class BoundaryEventDetector:
     def from_state(cls, settings: EventSettings, state: dict) -> "BoundaryEventDetector":
         det = cls(settings)
         det.t, det.armed, det.next_id = int(state["t"]), bool(state["armed"]), int(state["next_id"])
+        det._base = int(state["base"])
         det._latest[...] = state["latest"]
         det._owner[...] = state["owner"]
         det._hist[...] = state["history"]
