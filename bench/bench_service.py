@@ -72,7 +72,7 @@ def role_codec_sender(endpoint: str, n_msgs: int, batch: int) -> None:
 
 def role_pub_sender(endpoint: str, n_msgs: int, batch: int) -> None:
     import zmq
-    from actseg.protocol import Update, encode
+    from actseg.protocol.codec import encode_update
     ctx = zmq.Context()
     s = ctx.socket(zmq.PUB)
     s.setsockopt(zmq.SNDHWM, 0)
@@ -81,7 +81,7 @@ def role_pub_sender(endpoint: str, n_msgs: int, batch: int) -> None:
     p, ts = np.random.default_rng(0).random(batch), np.zeros(batch)
     t0 = time.perf_counter()
     for i in range(n_msgs):
-        s.send_multipart([b"bench", encode(Update("bench", i, i * batch, 30, p, ts), validate=False)])
+        s.send_multipart([b"bench", encode_update("bench", i, i * batch, 30, p, ts)])
     elapsed = time.perf_counter() - t0
     s.send_multipart([b"bench", b"done"])
     print(json.dumps({"send_s": elapsed}), flush=True)
@@ -168,20 +168,18 @@ def cpu_seconds(pid: int) -> float:
 
 def codec_micro() -> list[tuple[str, float]]:
     import timeit
-    from actseg.protocol import INGEST, PUBLISH, Frames, Update, decode, encode
-    from actseg.protocol.codec import encode_frames
+    from actseg.protocol import INGEST, PUBLISH, decode
+    from actseg.protocol.codec import encode_frames, encode_update
     x, ts = motion(1, 0), np.zeros(1)
     fr = encode_frames("bench", 7, ts, x)
-    up = encode(Update("bench", 7, 7, 30, np.array([0.5]), ts))
+    up = encode_update("bench", 7, 7, 30, np.array([0.5]), ts)
     n = 20000
     rows = []
     for label, stmt in [("encode frames (1 x 30)", lambda: encode_frames("bench", 7, ts, x)),
                         ("decode+validate frames (1 x 30)", lambda: decode(fr, INGEST)),
-                        ("encode update (1 frame)", lambda: encode(Update("bench", 7, 7, 30, np.array([0.5]), ts),
-                                                                   validate=False)),
+                        ("encode update (1 frame)", lambda: encode_update("bench", 7, 7, 30, np.array([0.5]), ts)),
                         ("decode+validate update (1 frame)", lambda: decode(up, PUBLISH))]:
         rows.append((label, min(timeit.repeat(stmt, number=n, repeat=3)) / n * 1e6))
-    del Frames
     return rows
 
 

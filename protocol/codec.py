@@ -14,7 +14,7 @@ import numpy as np
 
 from actseg.protocol import limits
 from actseg.protocol.errors import ErrorCode, ProtocolError
-from actseg.protocol.messages import ALL, Frames, Message
+from actseg.protocol.messages import ALL, Frames, Message, Update
 
 _ABSENT = object()
 _MAX_NESTED_ITEMS = 64 * 1024   # msgpack arrays/maps; frames need a handful, lists of streams a few thousand
@@ -82,6 +82,10 @@ def _decode(data, allowed) -> Message:
         fast = _frames_fast(obj)
         if fast is not None:
             return fast
+    elif type_name == "update" and allowed.get("update") is Update:
+        fast = _update_fast(obj)
+        if fast is not None:
+            return fast
     cls = allowed.get(type_name) if type(type_name) is str else None
     if cls is None:
         shown = type_name[:limits.MAX_NAME] if type(type_name) is str else type(type_name).__name__
@@ -144,6 +148,41 @@ def _frames_fast(obj: dict) -> Frames | None:
     if not math.isfinite(ts_arr.dot(ts_arr)) or not math.isfinite(x_flat.dot(x_flat)):
         return None  # NaN frames are legal: the generic path sorts NaN (allowed) from inf (refused)
     return Frames(stream, counter, ts_arr, x_flat.reshape(rows, cols))
+
+
+def _f8_array(a, max_rows: int, max_cols: int):
+    """(array, rows, cols) of a well-formed <f8 array map of 1 or 2 dims without infinities, else None."""
+    if type(a) is not dict or len(a) != 3 or a.get("dtype") != "<f8":
+        return None
+    shape, data = a.get("shape"), a.get("data")
+    if type(shape) is not list or type(data) is not bytes or not 1 <= len(shape) <= 2:
+        return None
+    rows = shape[0]
+    cols = shape[1] if len(shape) == 2 else 1
+    if type(rows) is not int or type(cols) is not int or not 1 <= rows <= max_rows or not 1 <= cols <= max_cols \
+            or rows * cols > limits.MAX_BATCH_VALUES or len(data) != 8 * rows * cols:
+        return None
+    flat = np.frombuffer(data, dtype=_F8)
+    if not math.isfinite(flat.dot(flat)):
+        return None      # NaN is allowed here, inf is not: the generic path tells them apart
+    return (flat.reshape(rows, cols) if len(shape) == 2 else flat), rows, len(shape)
+
+
+def _update_fast(obj: dict) -> Update | None:
+    """The common `update` message (most of a subscriber's input), as _frames_fast; None = use the generic path."""
+    if len(obj) != 8:
+        return None
+    stream, seq, frame, lag = obj.get("stream"), obj.get("seq"), obj.get("frame"), obj.get("lag")
+    if type(stream) is not str or len(stream) > 64 or _STREAM_MATCH(stream) is None:
+        return None
+    if type(seq) is not int or type(frame) is not int or type(lag) is not int or not 0 <= seq <= limits.MAX_COUNTER \
+            or not 0 <= frame <= limits.MAX_COUNTER or not 0 <= lag <= limits.MAX_LAG:
+        return None
+    p = _f8_array(obj.get("p"), limits.MAX_BATCH_FRAMES, limits.MAX_LAG + 1)
+    ts = _f8_array(obj.get("ts"), limits.MAX_BATCH_FRAMES, 1)
+    if p is None or ts is None or ts[2] != 1 or ts[1] != p[1] or (p[2] == 2 and p[0].shape[1] != lag + 1):
+        return None
+    return Update(stream, seq, frame, lag, p[0], ts[0])
 
 
 def to_wire(msg: Message) -> dict:

@@ -94,3 +94,28 @@ def test_fast_frames_path_agrees_with_generic(n, cols, dtype, values, counter, t
     if fast is not None:
         assert fast.counter == generic.counter
         assert fast.x.tobytes() == generic.x.tobytes() and fast.ts.tobytes() == generic.ts.tobytes()
+
+
+@fuzz(300)
+@given(st.integers(1, 4), st.sampled_from([1, 2]), st.integers(0, 3),
+       st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=8),
+       st.integers(-1, 2**63), st.integers(-1, 1100), st.integers(-1, 6), st.booleans())
+def test_fast_update_path_agrees_with_generic(n, ndim, lag, values, seq, frame_lag, ts_rows, extra_key):
+    cols = lag + 1 if ndim == 2 else 1
+    ts_rows = n if ts_rows < 0 else ts_rows
+    p = np.resize(np.array(values), n * cols)
+    obj = {"v": 1, "type": "update", "stream": "s", "seq": seq, "frame": 3, "lag": lag if frame_lag < 0 else frame_lag,
+           "p": {"dtype": "<f8", "shape": [n, cols] if ndim == 2 else [n], "data": p.tobytes()},
+           "ts": {"dtype": "<f8", "shape": [ts_rows], "data": np.resize(np.array(values), ts_rows).tobytes()}}
+    if extra_key:
+        obj["zzz"] = 1
+    fast = codec._update_fast(obj)
+    try:
+        generic = codec._decode(msgpack.packb(obj), {"update": ALL["update"], "x": None})
+    except ProtocolError:
+        assert fast is None
+        return
+    if fast is not None:
+        assert (fast.seq, fast.frame, fast.lag) == (generic.seq, generic.frame, generic.lag)
+        assert fast.p.tobytes() == generic.p.tobytes() and fast.ts.tobytes() == generic.ts.tobytes()
+        assert fast.p.shape == generic.p.shape
