@@ -47,14 +47,25 @@ CONTROL_MAX_BYTES = 64 * 1024
 
 
 class RateLimitedLog:
-    """At most `burst` log lines per key per `window` seconds; the rest are counted and reported once."""
+    """At most `burst` log lines per key per `window` seconds; the rest are counted and reported once.
 
-    def __init__(self, burst: int = 10, window: float = 10.0):
-        self.burst, self.window = burst, window
+    Keys hold peer-chosen names (stream ids), so the table is bounded: beyond `max_keys` the oldest windows
+    are reported and forgotten (a flood of fresh names cannot grow the daemon's memory)."""
+
+    def __init__(self, burst: int = 10, window: float = 10.0, max_keys: int = 1024):
+        self.burst, self.window, self.max_keys = burst, window, max_keys
         self._state: dict = {}
+
+    def _evict(self) -> None:
+        for old in list(self._state)[:max(1, len(self._state) // 4)]:   # dicts keep insertion order
+            _start, _count, suppressed = self._state.pop(old)
+            if suppressed:
+                log.warning("similar messages suppressed", extra={"key": str(old)[:200], "suppressed": suppressed})
 
     def warning(self, key, msg: str, **extra) -> None:
         now = time.monotonic()
+        if key not in self._state and len(self._state) >= self.max_keys:
+            self._evict()
         start, count, suppressed = self._state.get(key, (now, 0, 0))
         if now - start > self.window:
             if suppressed:
@@ -339,9 +350,10 @@ class Daemon:
                 break
             handled += 1
             t_received = time.perf_counter()
-            if len(frames) < 2:
-                continue      # a ROUTER always prepends the peer identity; nothing to answer
-            self._handle_ingest(frames[:-1], frames[-1], t_received, acks)
+            if len(frames) != 2:
+                self._multipart(raw, frames)
+                continue
+            self._handle_ingest(frames[:1], frames[1], t_received, acks)
             if t_received > stop_at or (deadline is not None and time.monotonic() > deadline):
                 break
         # Acks are throttled per stream (ack_interval); a rig that needs one now (flush, close) asks with a heartbeat.
@@ -356,6 +368,16 @@ class Daemon:
                 self._reply(raw, list(envelope), Ack(stream, session.next_counter - 1, False))
             self._maybe_checkpoint(session, now)
         return handled
+
+    def _multipart(self, raw, frames) -> None:
+        """A rig message is one ZeroMQ frame (SPEC): a multipart message is refused whole, never half-used."""
+        if len(frames) < 2:
+            return    # a ROUTER always prepends the peer identity: nothing to answer
+        self.metrics.decode_errors.labels(ErrorCode.MALFORMED.name).inc()
+        self._ratelog.warning(("multipart",), "refused a multipart message", code=ErrorCode.MALFORMED.name,
+                              parts=len(frames) - 1)
+        self._error(raw, frames[:1], ErrorCode.MALFORMED,
+                    f"a message is one ZeroMQ frame, got {len(frames) - 1}")
 
     def _reply(self, raw: zmq.Socket, envelope: list, msg) -> None:
         try:
@@ -438,7 +460,7 @@ class Daemon:
         if session is None:
             self.metrics.frames_dropped.labels("unknown_stream").inc(n)
             self._ratelog.warning(("frames", msg.stream), "frames for a stream that is not open",
-                                  stream=msg.stream, counter=msg.counter)
+                                  stream=msg.stream, counter=msg.counter, code=ErrorCode.UNKNOWN_STREAM.name)
             self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "frames",
                         msg.stream, msg.counter)
             return
@@ -472,6 +494,8 @@ class Daemon:
             m.frames_dropped.labels("late").inc(out.late)
         if out.warning is not None:
             w = out.warning
+            self._ratelog.warning(("frames", msg.stream, w.code), "dropped frames already seen", stream=msg.stream,
+                                  code=w.code.name, error=w.message, counter=w.counter)
             self._error(raw, envelope, w.code, w.message, "frames", msg.stream, w.counter)
         self._publish(out.published, t_received)
         acks[(tuple(envelope), msg.stream)] = session
@@ -479,6 +503,8 @@ class Daemon:
     def _on_close(self, raw, envelope, msg: Close) -> None:
         session = self.sessions.get(msg.stream)
         if session is None:
+            self._ratelog.warning(("close", msg.stream), "close of a stream that is not open", stream=msg.stream,
+                                  code=ErrorCode.UNKNOWN_STREAM.name)
             self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "close",
                         msg.stream)
             return
@@ -490,6 +516,8 @@ class Daemon:
             return
         session = self.sessions.get(msg.stream)
         if session is None:
+            self._ratelog.warning(("heartbeat", msg.stream), "heartbeat for a stream that is not open",
+                                  stream=msg.stream, code=ErrorCode.UNKNOWN_STREAM.name)
             self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "heartbeat",
                         msg.stream)
             return
