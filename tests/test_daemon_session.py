@@ -196,3 +196,18 @@ def test_resolve_settings_defaults_and_refusals():
         with pytest.raises(SessionError) as info:
             resolve_settings(msg, ModelDefaults(), lim)
         assert info.value.code == code
+
+
+def test_engine_memory_budget_per_stream():
+    from actseg.service.daemon.session import engine_bytes
+    small = resolve_settings(Open("s", 30, DT), ModelDefaults(), Limits())
+    assert 1e6 < engine_bytes(small) < 2e6                     # L=30, R=256: about 1.3 MB
+    with pytest.raises(SessionError) as info:
+        resolve_settings(Open("s", 512, DT, max_hypotheses=4096), ModelDefaults(), Limits())
+    assert info.value.code == ErrorCode.LIMIT_EXCEEDED and "MiB" in info.value.message
+    # the estimate matches what the engine allocates (within the per-slot bookkeeping)
+    seg = StreamSession("s", small, Limits()).seg
+    stats = getattr(seg, "_stats", None)          # engine internals: checked while they look like this
+    if isinstance(stats, dict):
+        allocated = sum(a.nbytes for a in stats.values())
+        assert 0.8 < allocated / engine_bytes(small) < 1.2

@@ -44,6 +44,7 @@ class Limits:
     max_gap_frames: int = 1200       # a counter jump up to this many frames is filled with missing frames
     ingest_hwm: int = 10_000         # ROUTER receive high-water mark (beyond it TCP pushes back on the rig)
     ack_interval: float = 0.05       # seconds between acks of one stream (a heartbeat asks for one at once)
+    max_stream_bytes: int = 128 * 2**20  # engine memory one stream may ask for (dims, order, max_hypotheses, lag)
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,7 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (lim.publish_hwm >= 0 and lim.ingest_hwm >= 0, "limits.publish_hwm and ingest_hwm >= 0"),
         (lim.stream_idle_timeout >= 0, "limits.stream_idle_timeout >= 0"),
         (0 <= lim.ack_interval <= 10, "limits.ack_interval in 0..10 s"),
+        (lim.max_stream_bytes >= 2**20, "limits.max_stream_bytes >= 1 MiB"),
         (0 <= lim.max_gap_frames <= 10 ** 7, "limits.max_gap_frames in 0..10^7"),
         (0 <= m.order <= wire.MAX_ORDER, f"model.order in 0..{wire.MAX_ORDER}"),
         (m.noise_sd > 0 and m.coef_var > 0, "model.noise_sd and model.coef_var > 0"),

@@ -47,9 +47,24 @@ def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict
     if s["max_hypotheses"] == 0 or s["max_hypotheses"] > limits.max_hypotheses:
         raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"max_hypotheses={s['max_hypotheses']}: this daemon allows "
                                                      f"1..{limits.max_hypotheses} (exact filtering is not served)")
+    need = engine_bytes(s)
+    if need > limits.max_stream_bytes:
+        raise SessionError(ErrorCode.LIMIT_EXCEEDED,
+                           f"these settings need {need / 2**20:.0f} MiB of engine memory; this daemon allows "
+                           f"{limits.max_stream_bytes / 2**20:.0f} MiB per stream (fewer max_hypotheses or dims)")
     if s["nu"] is not None and not s["nu"] > s["dims"] - 1:
         raise SessionError(ErrorCode.BAD_SETTINGS, f"nu={s['nu']} must exceed dims-1={s['dims'] - 1}")
     return s
+
+
+def engine_bytes(settings: dict) -> int:
+    """Memory the engine allocates for a stream: per run-length hypothesis the Gauss-Wishart statistics
+    (8 * (L(L+1)/2 + S(S+1)/2 + S*L + 2) bytes, S = order + 1) plus 16 bytes of weights, for max_hypotheses + 1
+    slots, and the D x (D+1) lag table. An open asking for more than limits.max_stream_bytes is refused, so that
+    one message cannot make the daemon allocate gigabytes (dims 512 with 4096 hypotheses would be 4 GB)."""
+    L, S, R, D = settings["dims"], settings["order"] + 1, settings["max_hypotheses"], settings["lag"]
+    per_hypothesis = 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2) + 16
+    return (R + 1) * per_hypothesis + 8 * max(D, 1) * (D + 1)
 
 
 def same_settings(a: dict, b: dict) -> bool:
