@@ -104,6 +104,9 @@ class Tally:
                 "first_delays": [round(float(x), 4) for x in self.first_delay]}
 
 
+_PROFILES: dict = {}
+
+
 def prepare(name: str, fps: float, args) -> Trial:
     rec = load_recording(args.data / f"{name}.amc", channels=args.channels)
     step = max(1, int(round(1 / (rec.dt * fps))))
@@ -112,7 +115,9 @@ def prepare(name: str, fps: float, args) -> Trial:
     if args.calibrated:      # type-II ML priors of this recording (actseg.service.calibration, its defaults)
         from actseg.service.calibration import calibrate
         t0 = time.perf_counter()
-        prof = calibrate(rec.X, rec.dt).profile
+        if name not in _PROFILES:        # it analyses at its own rate (30 Hz): once per recording
+            _PROFILES[name] = calibrate(rec.X, rec.dt).profile
+        prof = _PROFILES[name]
         model, hazard = prof.model(X.shape[1], dt), prof.hazard(dt)
         info = {"calibration_s": time.perf_counter() - t0, "order": prof.order,
                 "noise_sd_mean": float(np.mean(prof.noise_sd)), "coef_var": prof.coef_var}
