@@ -309,3 +309,22 @@ def test_a_subscriber_that_stops_reading_stalls_nobody(daemon):
     assert sum(m.p.shape[0] for m in msgs if isinstance(m, Update)) == 400 and not sub.gaps
     stuck.close(linger=0)
     ctx.term()
+
+
+def test_oversize_messages_are_cut_off_by_libzmq_and_visible_in_metrics():
+    with DaemonProcess({"limits": {"max_message_bytes": 65536}}) as d:
+        before = d.metric("actseg_ingest_connection_events_total", 'event="disconnected"')
+        ctx = zmq.Context()
+        big = raw_dealer(ctx, d.ingest)
+        big.send(b"\x00" * 200_000)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and \
+                d.metric("actseg_ingest_connection_events_total", 'event="disconnected"') <= before:
+            time.sleep(0.1)
+        assert d.metric("actseg_ingest_connection_events_total", 'event="disconnected"') > before
+        big.close()
+        ctx.term()
+        with RigPublisher(d.ingest) as rig:                  # the daemon serves the next peer as usual
+            rig.open("after", DIMS, DT, max_hypotheses=4)
+            rig.send_batch("after", motion(T=10), ts=np.arange(10) * DT)
+            assert rig.close_stream("after").frames == 10

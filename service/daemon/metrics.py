@@ -38,6 +38,9 @@ class Metrics:
                                          "From receiving a frames message to publishing its update",
                                          buckets=LATENCY_BUCKETS, registry=r)
         self.engine_seconds = Counter("actseg_engine_seconds", "Time spent in the engine", registry=r)
+        self.ingest_connections = Counter("actseg_ingest_connection_events",
+                                          "Ingest socket connection events (a peer that sends more than "
+                                          "max_message_bytes is disconnected by libzmq)", ["event"], registry=r)
         self.checkpoints = Counter("actseg_checkpoints", "Stream checkpoints written", registry=r)
         self.checkpoint_failures = Counter("actseg_checkpoint_failures", "Stream checkpoints that failed", registry=r)
         self.checkpoint_seconds = Histogram("actseg_checkpoint_seconds", "From state copy to durable file",

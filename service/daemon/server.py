@@ -121,6 +121,11 @@ class Daemon:
         self.control = self._socket(zmq.ROUTER, self.cfg.control, "control", MAXMSGSIZE=CONTROL_MAX_BYTES)
         # Synchronous views of the same sockets for NOBLOCK drains and sends (no future per message).
         self._ingest_raw = zmq.Socket.shadow(self.ingest.underlying)
+        # Connection events of the ingest socket: libzmq drops a peer that exceeds ZMQ_MAXMSGSIZE (or breaks the
+        # ZMTP handshake) without the message ever reaching us, so this is where such peers become visible.
+        self.ingest_monitor = self.ingest.get_monitor_socket(
+            zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+            | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_FAILED_AUTH)
 
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
@@ -151,7 +156,8 @@ class Daemon:
             self.metrics_port = self.metrics.serve(self.cfg.metrics_bind, self.cfg.metrics_port)
         tasks = [asyncio.create_task(coro, name=name) for name, coro in (
             ("ingest", self._ingest_loop()), ("publish", self._publish_loop()),
-            ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()))]
+            ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()),
+            ("monitor", self._monitor_loop()))]
         lifecycle.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
                                        "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir,
                                        "restored_streams": sorted(self.sessions)})
@@ -205,6 +211,11 @@ class Daemon:
         publish = next(t for t in tasks if t.get_name() == "publish")
         publish.cancel()
         await asyncio.gather(publish, return_exceptions=True)
+        try:
+            self.ingest.disable_monitor()
+        except zmq.ZMQError:
+            pass
+        self.ingest_monitor.close(linger=0)
         for sock in (self.ingest, self.pub, self.control):
             sock.close(linger=min(LINGER_MS, max(0, int((deadline - time.monotonic()) * 1000))))
         self.ctx.term()
@@ -580,6 +591,25 @@ class Daemon:
             self._error(raw, envelope, ErrorCode.BAD_REQUEST, f"cannot serve {msg.TYPE}")
             return
         self._reply(raw, envelope, reply)
+
+    # ------------------------------------------------------------------------------------------ monitor
+    async def _monitor_loop(self) -> None:
+        from zmq.utils.monitor import parse_monitor_message
+        names = {zmq.EVENT_ACCEPTED: "accepted", zmq.EVENT_DISCONNECTED: "disconnected",
+                 zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL: "handshake_failed_protocol",
+                 zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL: "handshake_failed",
+                 zmq.EVENT_HANDSHAKE_FAILED_AUTH: "handshake_failed_auth"}
+        while True:
+            frames = await self.ingest_monitor.recv_multipart()
+            try:
+                event = parse_monitor_message(frames)
+            except Exception:
+                continue
+            name = names.get(event["event"], str(event["event"]))
+            self.metrics.ingest_connections.labels(name).inc()
+            if name.startswith("handshake"):   # disconnects are routine (every rig that exits): metrics only
+                self._ratelog.warning(("monitor", name), "ingest connection failed", event=name,
+                                      peer=event.get("endpoint", b"").decode(errors="replace"))
 
     # ------------------------------------------------------------------------------------------ housekeeping
     async def _housekeeping_loop(self) -> None:

@@ -1,0 +1,148 @@
+"""ZeroMQ socket monitors: why connections to the daemon end, counted and logged.
+
+libzmq decides some refusals below the application: a message beyond ZMQ_MAXMSGSIZE makes it drop the
+connection before the message is buffered (nobody is left to answer), a Curve client whose key is not allowed
+fails the handshake. The socket monitor reports these as events; this module turns them into
+`actseg_disconnects_total{socket, cause}` and a log line each.
+
+    cause             what happened
+    too_large         libzmq cut the connection while input was still arriving: a message beyond
+                      ZMQ_MAXMSGSIZE (or another ZMTP framing violation after the handshake; libzmq does not say
+                      which, and a rig using our client cannot produce the latter)
+    peer_closed       the peer closed its end (a rig that exited or closed its socket)
+    dropped           libzmq closed a connection whose peer was still there with nothing pending
+    auth_failed       Curve (ZAP) refused the client's key
+    handshake_failed  the peer does not speak ZMTP or the security mechanism does not match (e.g. plain vs Curve)
+
+libzmq's DISCONNECTED event carries no reason, so the reason is read off the connection itself: when a
+connection is accepted, the monitor keeps a duplicate of its file descriptor; at the disconnect it peeks at that
+descriptor (MSG_PEEK, non-blocking): unread input means libzmq gave up mid-message, end-of-file means the peer
+closed. The duplicate is closed right after (until then it keeps the kernel socket open: milliseconds).
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import socket
+
+import zmq
+import zmq.asyncio
+from zmq.utils.monitor import parse_monitor_message
+
+log = logging.getLogger("actseg.daemon.monitor")
+
+_EVENTS = (zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+           | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
+MAX_TRACKED = 4096      # duplicated descriptors kept at most (one per live connection)
+
+
+def classify_pending(fd: int) -> str:
+    """'too_large' (unread input), 'peer_closed' (EOF) or 'dropped' (open, nothing pending) for a duplicate."""
+    try:
+        sock = socket.socket(fileno=os.dup(fd))
+    except OSError:
+        return "dropped"
+    try:
+        sock.setblocking(False)
+        data = sock.recv(1, socket.MSG_PEEK)
+        return "too_large" if data else "peer_closed"
+    except (BlockingIOError, InterruptedError):
+        return "dropped"
+    except OSError:          # reset by the peer, or not a socket any more
+        return "peer_closed"
+    finally:
+        sock.close()
+
+
+class SocketMonitors:
+    """One monitor PAIR per daemon socket, drained by one asyncio task (`run`)."""
+
+    def __init__(self, metrics):
+        self.metrics = metrics
+        self._monitors: list[tuple[str, zmq.Socket, zmq.Socket]] = []   # (name, socket, monitor PAIR)
+        self._dups: dict[tuple[str, int], int] = {}                      # (socket name, libzmq fd) -> our dup
+
+    def watch(self, name: str, sock: zmq.Socket) -> None:
+        """Monitor `sock` (call after bind, before peers can connect in earnest)."""
+        mon = sock.get_monitor_socket(_EVENTS)   # a zmq.asyncio socket when `sock` is one
+        self._monitors.append((name, sock, mon))
+
+    def _on_event(self, name: str, event: dict) -> None:
+        kind, value = event["event"], event["value"]
+        if kind == zmq.EVENT_ACCEPTED:
+            if len(self._dups) < MAX_TRACKED:
+                try:
+                    self._dups[(name, value)] = os.dup(value)
+                except OSError:
+                    pass
+            return
+        if kind == zmq.EVENT_DISCONNECTED:
+            dup = self._dups.pop((name, value), None)
+            if dup is None:
+                cause = "peer_closed"
+            else:
+                try:
+                    cause = classify_pending(dup)
+                finally:
+                    os.close(dup)
+        elif kind == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+            cause = "auth_failed"
+        else:
+            cause = "handshake_failed"
+        self.metrics.disconnects.labels(name, cause).inc()
+        if cause == "peer_closed":
+            log.debug("a peer disconnected", extra={"socket": name, "cause": cause})
+        else:
+            detail = {"too_large": "a message beyond ZMQ_MAXMSGSIZE (or a framing violation) cut the connection",
+                      "auth_failed": "Curve authentication refused a client key",
+                      "handshake_failed": "a peer failed the ZMTP/security handshake",
+                      "dropped": "a connection was dropped"}[cause]
+            log.warning(detail, extra={"socket": name, "cause": cause, "event": zmq.Event(kind).name,
+                                       "value": value})
+
+    def drain(self) -> int:
+        """Handle every queued monitor event; returns how many."""
+        handled = 0
+        for name, _sock, mon in self._monitors:
+            raw = zmq.Socket.shadow(mon.underlying)      # synchronous NOBLOCK receives, no future per event
+            while True:
+                try:
+                    frames = raw.recv_multipart(zmq.NOBLOCK)
+                except zmq.Again:
+                    break
+                handled += 1
+                try:
+                    self._on_event(name, parse_monitor_message(frames))
+                except Exception:      # monitoring must never take the daemon down
+                    log.exception("socket monitor event not handled", extra={"socket": name})
+        return handled
+
+    async def run(self) -> None:
+        if not self._monitors:
+            return
+        poller = zmq.asyncio.Poller()
+        for _name, _sock, mon in self._monitors:
+            poller.register(mon, zmq.POLLIN)
+        while True:
+            await poller.poll()
+            self.drain()
+            await asyncio.sleep(0)
+
+    def close(self) -> None:
+        """Stop monitoring (before the sockets close) and release the duplicated descriptors."""
+        self.drain()
+        for _name, sock, mon in self._monitors:
+            try:
+                sock.disable_monitor()
+            except zmq.ZMQError:
+                pass
+            mon.close(linger=0)
+        self._monitors.clear()
+        for dup in self._dups.values():
+            try:
+                os.close(dup)
+            except OSError:
+                pass
+        self._dups.clear()
+
