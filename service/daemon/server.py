@@ -1,18 +1,21 @@
-"""The daemon: three ZeroMQ sockets, each owned by one asyncio task, around one StreamSession per stream.
+"""The daemon: ZeroMQ sockets, each owned by exactly one asyncio task, around one StreamSession per stream.
 
     ingest  ROUTER  rigs: open / frames / close / heartbeat  ->  opened / error / ack / closed
     publish PUB     subscribers: [topic = stream id, message]; daemon_heartbeat on topic "$daemon"
     control ROUTER  status / list_streams / snapshot
 
 Receive loops poll, then drain with NOBLOCK until EAGAIN (or a budget, so one flood cannot starve the other
-tasks): one await per wake-up, not per message. The ingest task decodes, validates and runs the engine, then
-hands encoded messages to the publish task through an in-process queue (a deque and an Event: one task switch
-per drain, not per message). Malformed input is answered with an error, counted, logged (rate-limited) and never
+tasks): one await per wake-up, not per message. The pipeline task owns the ingest ROUTER and the PUB socket: it
+decodes, validates, runs the engine and publishes the results at the end of each drain (handing them to a
+separate publish task cost one more event-loop round trip per message, about a fifth of the daemon's time at
+one message per wake-up). Other tasks that publish (idle timeouts, daemon heartbeats) queue their messages and
+wake it; the control task owns the control ROUTER, the monitor task the ingest monitor. Malformed input is answered with an error, counted, logged (rate-limited) and never
 reaches an engine; a stream's refused or failing input touches no other stream.
 """
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import os
 import signal
@@ -93,7 +96,7 @@ class Daemon:
         self.metrics_port: int | None = None
         self._outbox: deque = deque()          # (topic, payload, type, t_received or None)
         self._stop_requested = None            # asyncio.Event, created in the loop
-        self._outbox_ready = None
+        self._ingest_wake = None               # wakes the pipeline task (input, or messages queued to publish)
         self._intake_open = True
         self._ratelog = RateLimitedLog()
         self.ctx = None
@@ -121,6 +124,7 @@ class Daemon:
         self.control = self._socket(zmq.ROUTER, self.cfg.control, "control", MAXMSGSIZE=CONTROL_MAX_BYTES)
         # Synchronous views of the same sockets for NOBLOCK drains and sends (no future per message).
         self._ingest_raw = zmq.Socket.shadow(self.ingest.underlying)
+        self._pub_raw = zmq.Socket.shadow(self.pub.underlying)
         # Connection events of the ingest socket: libzmq drops a peer that exceeds ZMQ_MAXMSGSIZE (or breaks the
         # ZMTP handshake) without the message ever reaching us, so this is where such peers become visible.
         self.ingest_monitor = self.ingest.get_monitor_socket(
@@ -140,7 +144,7 @@ class Daemon:
     async def serve(self) -> int:
         loop = asyncio.get_running_loop()
         self._stop_requested = asyncio.Event()
-        self._outbox_ready = asyncio.Event()
+        self._ingest_wake = asyncio.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             try:
                 loop.add_signal_handler(sig, self.request_stop)
@@ -151,11 +155,16 @@ class Daemon:
             finish_leftovers(self.cfg.record_dir)
         self._warm_up()
         self._restore()
+        # Everything loaded so far (numpy, scipy, numba, the engine) lives as long as the daemon: move it out of
+        # the cyclic collector's reach, so that a full collection scans only what the streams allocate (a full
+        # collection over ~100k start-up objects stalls every stream for 15+ ms).
+        gc.collect()
+        gc.freeze()
         self._bind()
         if self.cfg.metrics_port:
             self.metrics_port = self.metrics.serve(self.cfg.metrics_bind, self.cfg.metrics_port)
         tasks = [asyncio.create_task(coro, name=name) for name, coro in (
-            ("ingest", self._ingest_loop()), ("publish", self._publish_loop()),
+            ("pipeline", self._ingest_loop()),
             ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()),
             ("monitor", self._monitor_loop()))]
         lifecycle.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
@@ -184,9 +193,9 @@ class Daemon:
         deadline = time.monotonic() + self.cfg.shutdown.drain_timeout
         self._intake_open = False
         for t in tasks:
-            if t.get_name() != "publish":
-                t.cancel()
-        await asyncio.gather(*[t for t in tasks if t.get_name() != "publish"], return_exceptions=True)
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        # The tasks are gone: from here on this coroutine alone uses the sockets.
         raw = self._ingest_raw
         while time.monotonic() < deadline and self._drain_ingest(raw, deadline=deadline):
             pass
@@ -205,12 +214,7 @@ class Daemon:
             # Without checkpoints the streams end here; subscribers learn it (reason "shutdown").
             for stream in list(self.sessions):
                 self._end_stream(stream, "shutdown")
-        self._outbox_ready.set()
-        while self._outbox and time.monotonic() < deadline:
-            await asyncio.sleep(0.005)
-        publish = next(t for t in tasks if t.get_name() == "publish")
-        publish.cancel()
-        await asyncio.gather(publish, return_exceptions=True)
+        self._flush_outbox()
         try:
             self.ingest.disable_monitor()
         except zmq.ZMQError:
@@ -296,32 +300,30 @@ class Daemon:
 
     # ------------------------------------------------------------------------------------------ publishing
     def _publish(self, msgs, t_received: float | None) -> None:
+        """Queue messages for the PUB socket; the pipeline task sends them at the end of its current drain (or,
+        for messages from other tasks, when woken)."""
         for msg in msgs:
             if type(msg) is Update:
                 data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts)
             else:
                 data = encode(msg, validate=False)
             self._outbox.append((msg.stream.encode(), data, msg.TYPE, t_received))
-        if msgs:
-            self._outbox_ready.set()
+        if msgs and self._ingest_wake is not None:
+            self._ingest_wake.set()
 
-    async def _publish_loop(self) -> None:
-        raw = zmq.Socket.shadow(self.pub.underlying)
-        outbox, latency = self._outbox, self.metrics.publish_latency
+    def _flush_outbox(self) -> None:
+        raw, outbox, latency = self._pub_raw, self._outbox, self.metrics.publish_latency
         published = self.metrics.published_by_type
-        while True:
-            await self._outbox_ready.wait()
-            self._outbox_ready.clear()
-            while outbox:
-                topic, payload, kind, t_received = outbox.popleft()
-                try:
-                    raw.send_multipart((topic, payload), flags=zmq.NOBLOCK, copy=len(payload) < 8192)
-                except zmq.Again:      # PUB drops at the high-water mark instead; kept for safety
-                    self.metrics.frames_dropped.labels("publish_hwm").inc()
-                    continue
-                published(kind).inc()
-                if t_received is not None:
-                    latency.observe(time.perf_counter() - t_received)
+        while outbox:
+            topic, payload, kind, t_received = outbox.popleft()
+            try:
+                raw.send_multipart((topic, payload), flags=zmq.NOBLOCK, copy=len(payload) < 8192)
+            except zmq.Again:      # PUB drops at the high-water mark instead; kept for safety
+                self.metrics.frames_dropped.labels("publish_hwm").inc()
+                continue
+            published(kind).inc()
+            if t_received is not None:
+                latency.observe(time.perf_counter() - t_received)
 
     # ------------------------------------------------------------------------------------------ ingest
     async def _ingest_loop(self) -> None:
@@ -332,20 +334,23 @@ class Daemon:
         ZMQ_EVENTS is checked: if input is still pending the loop drains again without waiting."""
         raw = self._ingest_raw
         loop = asyncio.get_running_loop()
-        wake = self._ingest_wake = asyncio.Event()
+        wake = self._ingest_wake
         fd = raw.getsockopt(zmq.FD)
         loop.add_reader(fd, wake.set)
         try:
             while self._intake_open:
                 if self._durable_acks:
                     self._send_durable_acks(raw)
+                if self._outbox:
+                    self._flush_outbox()
                 if not raw.getsockopt(zmq.EVENTS) & zmq.POLLIN:
                     await wake.wait()
                     wake.clear()
                     continue
                 self._drain_ingest(raw)
+                self._flush_outbox()
                 if raw.getsockopt(zmq.EVENTS) & zmq.POLLIN:
-                    await asyncio.sleep(0)  # more input: let the publisher send what this drain produced first
+                    await asyncio.sleep(0)  # more input: give the other tasks a turn between drains
         finally:
             loop.remove_reader(fd)
 
@@ -629,7 +634,7 @@ class Daemon:
                 next_beat = now + self.cfg.heartbeat.interval
                 beat = DaemonHeartbeat(time.time(), now - self.started, len(self.sessions))
                 self._outbox.append((DAEMON_TOPIC, encode(beat, validate=False), beat.TYPE, None))
-                self._outbox_ready.set()
+                self._ingest_wake.set()
             if self.store is not None and self.cfg.checkpoint.every_seconds:
                 for session in list(self.sessions.values()):
                     self._maybe_checkpoint(session, now)
