@@ -19,18 +19,19 @@ Defaults (units in brackets):
 
 Rolling statistics per hypothesis (all O(L^2) per frame, never a refit):
     W = V^-1 + U           as L D L^T (packed) and log|W|            (U: residual scatter, rank-one updates)
-    chol(B_hat)            B_hat = B + sum tau tau^T                  (S x S; per hypothesis, so missing frames
-                                                                       keep exact relative times)
+    chol(B_hat)            B_hat = B + sum tau tau^T                  (S x S; read from a table by segment
+                                                                       length while every frame was observed,
+                                                                       kept per hypothesis after a missing one)
     Y = B A^T + sum tau x^T                                           (so that A_hat^T = B_hat^-1 Y)
     n                      observed frames (nu_hat = nu + n)
 Adding a frame x at features tau: g = B_hat^-1 tau, c = 1 + tau^T g, e = x - Y^T g (the prediction error),
-    W' = W + e e^T / c     (recursive least squares; a rank-one Cholesky update)
+    W' = W + e e^T / c     (recursive least squares; a square-root-free rank-one update of L D L^T)
 and the one-step predictive is a multivariate Student-t (dof nu_hat - L + 1, location A_hat tau, shape
 c W / (nu_hat - L + 1)), whose log density is
     lgamma((nu_hat+1)/2) - lgamma((nu_hat-L+1)/2) - L/2 log(pi c) - 1/2 log|W| - (nu_hat+1)/2 log(1 + e^T W^-1 e / c)
 and by the matrix determinant lemma log|W'| = log|W| + log(1 + e^T W^-1 e / c): the same quadratic form serves
 both; the square-root-free rank-one update of L D L^T yields it as a by-product.
-Memory per hypothesis: 8 * (L(L+1)/2 + S(S+1)/2 + S*L + 2) bytes (L=30, S=4: 4.8 kB).
+Memory per hypothesis: 8 * (L(L+1)/2 + S(S+1)/2 + S*L + 3) bytes (L=30, S=4: 4.8 kB).
 """
 from __future__ import annotations
 
