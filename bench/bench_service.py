@@ -33,6 +33,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve()
 L, ORDER, FPS = 30, 3, 120.0
+WARMUP_FRAMES = 60          # latencies of each stream's first 0.5 s are not counted (frames are, for drops)
 
 
 def motion(T: int, seed: int) -> np.ndarray:
@@ -150,7 +151,8 @@ def role_subscriber(publish: str, streams: int, first: int, out: str) -> None:
         now = time.time()
         if isinstance(m, Update):
             updates += m.p.shape[0]
-            lat.extend((now - m.ts).tolist())
+            if m.frame >= WARMUP_FRAMES:        # the first half second warms caches and the engine's dispatch
+                lat.extend((now - m.ts).tolist())
         elif isinstance(m, StreamClosed):
             closed += 1
         elif getattr(m, "TYPE", "") == "gap":
@@ -363,8 +365,9 @@ def main() -> int:
         print(f"  ... {k} streams done", file=sys.stderr, flush=True)
     print(table(["streams", "frames sent", "processed", "dropped", "seq gaps", "p50 ms", "p99 ms", "max ms",
                  "daemon CPU", "daemon recv->publish ms (mean)", "rig max send delay ms", "sustained"], rows))
-    print(f"\nlatency = rig timestamp just before send -> subscriber receipt of the update (same host clock); "
-          f"sustained = nothing dropped, no gaps, every update received, p99 <= {args.p99_target:g} ms.")
+    print(f"\nlatency = rig timestamp just before send -> subscriber receipt of the update (same host clock), "
+          f"each stream's first {WARMUP_FRAMES} frames excluded; sustained = nothing dropped, no gaps, every update "
+          f"received, p99 <= {args.p99_target:g} ms.")
     print(f"\nMost streams sustained: {best}   (load average after: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())})")
     return 0
