@@ -266,8 +266,11 @@ class StreamSession:
     def _boundaries(self, events) -> list[Boundary]:
         msgs = []
         for ev in events:
+            # q sums rounded terms and can exceed 1 by an ulp or two; the protocol's p is in [0, 1] and a
+            # subscriber refuses anything else, so the event would be lost: clamp (publications skip validation)
+            p = min(1.0, max(0.0, float(ev.p)))
             msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.frame), ev.frame,
-                           ev.frame * self.dt, ev.p, ev.revision, ev.final, ev.confirmed)
+                           ev.frame * self.dt, p, ev.revision, ev.final, ev.confirmed)
             self.recent.append({"id": msg.id, "seq": msg.seq, "frame": msg.frame, "time": msg.time, "p": msg.p,
                                 "revision": msg.revision, "final": msg.final, "confirmed": msg.confirmed})
             msgs.append(msg)
