@@ -147,7 +147,7 @@ def lag_step(logw, runlen, n, t, log_h, ring, out):
         acc = pr[d]
         for r in range(d):
             acc += pr[r] * ring[(t - r - 1) % D, d - r - 1]
-        out[d] = acc
+        out[d] = acc if acc < 1.0 else 1.0   # a probability: rounding can leave it an ulp above 1
     if D == 0:
         return
     row = t % D
