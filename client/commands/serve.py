@@ -18,7 +18,8 @@ def run(args) -> int:
 
     overrides = {"ingest": args.ingest, "publish": args.publish, "control": args.control,
                  "state_dir": args.state_dir, "metrics_port": args.metrics_port, "record_dir": args.record_dir,
-                 "metrics_bind": args.metrics_bind}
+                 "metrics_bind": args.metrics_bind, "curve.server_secret_key": args.curve_secret_key,
+                 "curve.allowed_clients_dir": args.curve_allowed_clients}
     try:
         config = load_config(args.config, overrides)
     except ConfigError as exc:
@@ -54,6 +55,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--metrics-bind", metavar="ADDR", default=None, help="metrics bind address (default 127.0.0.1)")
     p.add_argument("--record-dir", metavar="DIR", default=None,
                    help="archive every stream's incoming frames as .npz sessions that `actseg replay` plays back")
+    p.add_argument("--curve-secret-key", metavar="FILE", default=None,
+                   help="CurveZMQ: the daemon's NAME.key_secret (`actseg keys create`); needs --curve-allowed-clients")
+    p.add_argument("--curve-allowed-clients", metavar="DIR", default=None,
+                   help="CurveZMQ: directory of the public NAME.key files of the clients allowed in (SIGHUP reloads)")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default=None,
                    help="override [log] level")
     p.set_defaults(func=run)

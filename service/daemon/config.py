@@ -75,6 +75,13 @@ class Heartbeat:
 
 
 @dataclass(frozen=True)
+class Curve:
+    """CurveZMQ on all three sockets (service/daemon/auth.py). Both empty: plain sockets (the default)."""
+    server_secret_key: str | None = None     # the daemon's NAME.key_secret (`actseg keys create`)
+    allowed_clients_dir: str | None = None   # directory of the allowed clients' public NAME.key files
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     ingest: str = "tcp://127.0.0.1:5555"
     publish: str = "tcp://127.0.0.1:5556"
@@ -90,11 +97,13 @@ class DaemonConfig:
     log: Log = field(default_factory=Log)
     events: Events = field(default_factory=Events)
     heartbeat: Heartbeat = field(default_factory=Heartbeat)
+    curve: Curve = field(default_factory=Curve)
 
 
 _TABLES = {"checkpoint": Checkpoint, "model": ModelDefaults, "limits": Limits, "shutdown": Shutdown, "log": Log,
-           "events": Events, "heartbeat": Heartbeat}
-_CLI_KEYS = ("ingest", "publish", "control", "state_dir", "metrics_port", "record_dir", "metrics_bind")
+           "events": Events, "heartbeat": Heartbeat, "curve": Curve}
+_CLI_KEYS = ("ingest", "publish", "control", "state_dir", "metrics_port", "record_dir", "metrics_bind",
+             "curve.server_secret_key", "curve.allowed_clients_dir")   # "table.key": a key of that table
 
 
 def _coerce(owner: str, name: str, value: Any, annotation: str):
@@ -203,5 +212,9 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         if key not in _CLI_KEYS:
             raise ConfigError(f"{key}: not a command-line setting")
         if value is not None:
-            data[key] = value
+            if "." in key:
+                table, name = key.split(".", 1)
+                data.setdefault(table, {})[name] = value
+            else:
+                data[key] = value
     return config_from_dict(data, str(path) if path else "defaults")

@@ -41,6 +41,9 @@ class Metrics:
         self.ingest_connections = Counter("actseg_ingest_connection_events",
                                           "Ingest socket connection events (a peer that sends more than "
                                           "max_message_bytes is disconnected by libzmq)", ["event"], registry=r)
+        self.disconnects = Counter("actseg_disconnects", "Connections that ended, by socket and cause (too_large: "
+                                   "cut off by libzmq at max_message_bytes; auth_failed: Curve key not allowed; "
+                                   "see service/daemon/monitor.py)", ["socket", "cause"], registry=r)
         self.checkpoints = Counter("actseg_checkpoints", "Stream checkpoints written", registry=r)
         self.checkpoint_failures = Counter("actseg_checkpoint_failures", "Stream checkpoints that failed", registry=r)
         self.checkpoint_seconds = Histogram("actseg_checkpoint_seconds", "From state copy to durable file",

@@ -32,8 +32,13 @@ from zmq.utils.monitor import parse_monitor_message
 
 log = logging.getLogger("actseg.daemon.monitor")
 
-_EVENTS = (zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
-           | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
+_EVENT_NAMES = {zmq.EVENT_ACCEPTED: "accepted", zmq.EVENT_DISCONNECTED: "disconnected",
+                zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL: "handshake_failed_protocol",
+                zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL: "handshake_failed",
+                zmq.EVENT_HANDSHAKE_FAILED_AUTH: "handshake_failed_auth"}
+_EVENTS = 0
+for _event in _EVENT_NAMES:
+    _EVENTS |= _event
 MAX_TRACKED = 4096      # duplicated descriptors kept at most (one per live connection)
 
 
@@ -58,8 +63,11 @@ def classify_pending(fd: int) -> str:
 class SocketMonitors:
     """One monitor PAIR per daemon socket, drained by one asyncio task (`run`)."""
 
-    def __init__(self, metrics):
+    def __init__(self, metrics, warn=None):
+        """`warn(key, msg, **extra)`: a rate-limited warning (the daemon's), so a peer that reconnects and
+        misbehaves in a loop costs one log line per window, not one per connection."""
         self.metrics = metrics
+        self._warn = warn or (lambda _key, msg, **extra: log.warning(msg, extra=extra))
         self._monitors: list[tuple[str, zmq.Socket, zmq.Socket]] = []   # (name, socket, monitor PAIR)
         self._dups: dict[tuple[str, int], int] = {}                      # (socket name, libzmq fd) -> our dup
 
@@ -70,6 +78,9 @@ class SocketMonitors:
 
     def _on_event(self, name: str, event: dict) -> None:
         kind, value = event["event"], event["value"]
+        event_name = _EVENT_NAMES.get(kind, str(int(kind)))
+        if name == "ingest":
+            self.metrics.ingest_connections.labels(event_name).inc()
         if kind == zmq.EVENT_ACCEPTED:
             if len(self._dups) < MAX_TRACKED:
                 try:
@@ -98,8 +109,7 @@ class SocketMonitors:
                       "auth_failed": "Curve authentication refused a client key",
                       "handshake_failed": "a peer failed the ZMTP/security handshake",
                       "dropped": "a connection was dropped"}[cause]
-            log.warning(detail, extra={"socket": name, "cause": cause, "event": zmq.Event(kind).name,
-                                       "value": value})
+            self._warn(("monitor", name, cause), detail, socket=name, cause=cause, event=event_name)
 
     def drain(self) -> int:
         """Handle every queued monitor event; returns how many."""

@@ -9,8 +9,10 @@ tasks): one await per wake-up, not per message. The pipeline task owns the inges
 decodes, validates, runs the engine and publishes the results at the end of each drain (handing them to a
 separate publish task cost one more event-loop round trip per message, about a fifth of the daemon's time at
 one message per wake-up). Other tasks that publish (idle timeouts, daemon heartbeats) queue their messages and
-wake it; the control task owns the control ROUTER, the monitor task the ingest monitor. Malformed input is answered with an error, counted, logged (rate-limited) and never
-reaches an engine; a stream's refused or failing input touches no other stream.
+wake it; the control task owns the control ROUTER, the monitor task the sockets' monitors (monitor.py).
+Malformed input is answered with an error, counted, logged (rate-limited) and never reaches an engine; a
+stream's refused or failing input touches no other stream. With [curve] all three sockets are Curve servers
+behind an allow-list of client keys (auth.py).
 """
 from __future__ import annotations
 
@@ -29,9 +31,11 @@ from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, 
                              ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
                              SnapshotRequest, StatusReply, StatusRequest, StreamsReply, Update, encode)
 from actseg.protocol.codec import decode, encode_update, peek_reference
+from actseg.service.daemon.auth import curve_server_from_config
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import DaemonConfig
 from actseg.service.daemon.metrics import Metrics
+from actseg.service.daemon.monitor import SocketMonitors
 from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
 from actseg.service.daemon.sdnotify import SystemdNotifier
 from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings, same_settings
@@ -104,6 +108,8 @@ class Daemon:
         self.durable = self.store is not None
         self._durable_acks: deque = deque()    # (envelope, stream, counter): checkpoints done, acks to send
         self._loop = None
+        self.curve = None                      # auth.CurveServer when [curve] is configured
+        self.monitors = SocketMonitors(self.metrics, self._ratelog.warning)
 
     # ------------------------------------------------------------------------------------------ lifecycle
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
@@ -111,6 +117,9 @@ class Daemon:
         sock.setsockopt(zmq.LINGER, LINGER_MS)
         for opt, value in options.items():
             sock.setsockopt(getattr(zmq, opt), value)
+        if self.curve is not None:
+            self.curve.apply_server(sock)
+        self.monitors.watch(name, sock)      # before bind: no connection goes unseen
         sock.bind(endpoint)
         self.endpoints[name] = sock.getsockopt_string(zmq.LAST_ENDPOINT)
         return sock
@@ -118,6 +127,10 @@ class Daemon:
     def _bind(self) -> None:
         lim = self.cfg.limits
         self.ctx = zmq.asyncio.Context()
+        # Curve: the ZAP handler runs before the first socket binds (without one libzmq would admit any key)
+        self.curve = curve_server_from_config(self.ctx, self.cfg.curve)
+        if self.curve is not None:
+            self.curve.start()
         self.ingest = self._socket(zmq.ROUTER, self.cfg.ingest, "ingest", MAXMSGSIZE=lim.max_message_bytes,
                                    RCVHWM=lim.ingest_hwm, SNDHWM=lim.ingest_hwm)
         self.pub = self._socket(zmq.PUB, self.cfg.publish, "publish", SNDHWM=lim.publish_hwm)
@@ -125,11 +138,6 @@ class Daemon:
         # Synchronous views of the same sockets for NOBLOCK drains and sends (no future per message).
         self._ingest_raw = zmq.Socket.shadow(self.ingest.underlying)
         self._pub_raw = zmq.Socket.shadow(self.pub.underlying)
-        # Connection events of the ingest socket: libzmq drops a peer that exceeds ZMQ_MAXMSGSIZE (or breaks the
-        # ZMTP handshake) without the message ever reaching us, so this is where such peers become visible.
-        self.ingest_monitor = self.ingest.get_monitor_socket(
-            zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
-            | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_FAILED_AUTH)
 
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
@@ -151,6 +159,10 @@ class Daemon:
             except (NotImplementedError, RuntimeError):   # not the main thread (tests run daemons in threads)
                 pass
         self._loop = loop
+        try:
+            loop.add_signal_handler(signal.SIGHUP, self._reload_allow_list)
+        except (NotImplementedError, RuntimeError, AttributeError):
+            pass
         if self.cfg.record_dir:
             finish_leftovers(self.cfg.record_dir)
         self._warm_up()
@@ -166,7 +178,7 @@ class Daemon:
         tasks = [asyncio.create_task(coro, name=name) for name, coro in (
             ("pipeline", self._ingest_loop()),
             ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()),
-            ("monitor", self._monitor_loop()))]
+            ("monitor", self.monitors.run()))]
         lifecycle.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
                                        "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir,
                                        "restored_streams": sorted(self.sessions)})
@@ -178,6 +190,13 @@ class Daemon:
             log.critical("task failed", extra={"task": t.get_name()}, exc_info=t.exception())
         await self._shutdown(tasks)
         return 1 if failed else 0
+
+    def _reload_allow_list(self) -> None:
+        """SIGHUP: re-read the allowed Curve client keys (nothing else is reloaded)."""
+        if self.curve is not None:
+            self.curve.reload()
+        else:
+            log.info("SIGHUP ignored: curve is not configured")
 
     def request_stop(self) -> None:
         if self._stop_requested is not None and not self._stop_requested.is_set():
@@ -215,13 +234,11 @@ class Daemon:
             for stream in list(self.sessions):
                 self._end_stream(stream, "shutdown")
         self._flush_outbox()
-        try:
-            self.ingest.disable_monitor()
-        except zmq.ZMQError:
-            pass
-        self.ingest_monitor.close(linger=0)
+        self.monitors.close()
         for sock in (self.ingest, self.pub, self.control):
             sock.close(linger=min(LINGER_MS, max(0, int((deadline - time.monotonic()) * 1000))))
+        if self.curve is not None:
+            self.curve.stop()
         self.ctx.term()
         self.metrics.close()
         self.notifier.close()
@@ -596,25 +613,6 @@ class Daemon:
             self._error(raw, envelope, ErrorCode.BAD_REQUEST, f"cannot serve {msg.TYPE}")
             return
         self._reply(raw, envelope, reply)
-
-    # ------------------------------------------------------------------------------------------ monitor
-    async def _monitor_loop(self) -> None:
-        from zmq.utils.monitor import parse_monitor_message
-        names = {zmq.EVENT_ACCEPTED: "accepted", zmq.EVENT_DISCONNECTED: "disconnected",
-                 zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL: "handshake_failed_protocol",
-                 zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL: "handshake_failed",
-                 zmq.EVENT_HANDSHAKE_FAILED_AUTH: "handshake_failed_auth"}
-        while True:
-            frames = await self.ingest_monitor.recv_multipart()
-            try:
-                event = parse_monitor_message(frames)
-            except Exception:
-                continue
-            name = names.get(event["event"], str(event["event"]))
-            self.metrics.ingest_connections.labels(name).inc()
-            if name.startswith("handshake"):   # disconnects are routine (every rig that exits): metrics only
-                self._ratelog.warning(("monitor", name), "ingest connection failed", event=name,
-                                      peer=event.get("endpoint", b"").decode(errors="replace"))
 
     # ------------------------------------------------------------------------------------------ housekeeping
     async def _housekeeping_loop(self) -> None:
