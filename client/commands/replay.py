@@ -129,13 +129,15 @@ def _run_local(args, inp, stream, settings) -> int:
 def _run_remote(args, inp, stream, settings) -> int:
     from actseg.client.errors import DaemonError, DaemonTimeout
     from actseg.client.replay_input import batches
+    from actseg.client.curve import context_from_args
     from actseg.client.rig import RigPublisher
 
     speed = args.speed
     rel = inp.timestamps - inp.timestamps[0]
     sent = 0
     t0 = time.perf_counter()
-    with RigPublisher(args.to, timeout=args.timeout) as rig:
+    ctx = context_from_args(args)              # Curve keys given: an encrypted, authenticated connection
+    with RigPublisher(args.to, timeout=args.timeout, context=ctx) as rig:
         try:
             opened = rig.open(stream, inp.dims, inp.dt, inp.channels, all_lags=args.all_lags,
                               first_counter=inp.first_counter, **settings)
@@ -154,6 +156,10 @@ def _run_remote(args, inp, stream, settings) -> int:
             closed = rig.close_stream(stream)
         except (DaemonError, DaemonTimeout) as exc:
             return _fail(str(exc))
+        finally:
+            if ctx is not None:
+                rig.close()
+                ctx.term()
     if not args.quiet:
         elapsed = time.perf_counter() - t0
         print(f"actseg replay: {sent} frames of {inp.source} -> {args.to} stream {stream} in {elapsed:.2f} s "
@@ -182,6 +188,8 @@ def add_parser(subparsers) -> None:
                    help="channel selection: names, globs or presets (see actseg channels)")
     p.add_argument("--fps", type=float, default=None, help="frame-rate override")
     p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the daemon (default 30)")
+    from actseg.client.curve import add_curve_arguments
+    add_curve_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no summary on stderr")
     add_model_options(p)
     g = p.add_argument_group("profiles (see actseg calibrate)")

@@ -24,7 +24,9 @@ def run(args) -> int:
     jsonl_path = args.jsonl or (None if sys.stdout.isatty() else "-")
     live = sys.stdout.isatty() and jsonl_path != "-"
     writer = JsonlWriter(jsonl_path) if jsonl_path else None
-    sub = Subscriber(args.from_, args.stream, control=args.control, report_gaps=True)
+    from actseg.client.curve import context_from_args
+    ctx = context_from_args(args)              # Curve keys given: an encrypted, authenticated subscription
+    sub = Subscriber(args.from_, args.stream, control=args.control, report_gaps=True, context=ctx)
     open_streams = set()
     view = live_ctx = None
     if live:
@@ -91,6 +93,8 @@ def run(args) -> int:
         if writer is not None:
             writer.close()
         sub.close()
+        if ctx is not None:
+            ctx.term()
     return code
 
 
@@ -110,4 +114,6 @@ def add_parser(subparsers) -> None:
                    help="seconds to wait for the first daemon heartbeat (default 5)")
     p.add_argument("--idle-timeout", type=float, default=None,
                    help="exit with status 1 after this many seconds without any message")
+    from actseg.client.curve import add_curve_arguments
+    add_curve_arguments(p)
     p.set_defaults(func=run)

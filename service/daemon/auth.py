@@ -89,7 +89,7 @@ class CurveServer:
         # its denials are logged as JSON lines like the rest of the daemon's output
         self.auth = AsyncioAuthenticator(self.context, log=logging.getLogger("actseg.daemon.zap"))
         self.auth.start()
-        self.auth.configure_curve(domain="*", location=str(self.directory))
+        self.auth.configure_curve(domain=ZAP_DOMAIN.decode(), location=str(self.directory))
         log.info("curve authentication on", extra={"allowed_clients": len(self.allowed),
                                                    "directory": str(self.directory),
                                                    "server_public_key": self.keys.public.decode()})
@@ -102,7 +102,7 @@ class CurveServer:
             log.error("allow-list not reloaded", extra={"error": str(exc)})
             return len(self.allowed)
         if self.auth is not None:
-            self.auth.configure_curve(domain="*", location=str(self.directory))
+            self.auth.configure_curve(domain=ZAP_DOMAIN.decode(), location=str(self.directory))
         log.info("curve allow-list reloaded", extra={"allowed_clients": len(self.allowed)})
         return len(self.allowed)
 
