@@ -11,12 +11,12 @@ from actseg.service.daemon.session import StreamSession, resolve_settings
 
 def local_session(inp: ReplayInput, stream: str, settings: dict, all_lags: bool = False,
                   defaults: ModelDefaults | None = None, limits: Limits | None = None,
-                  threshold: float = Events.threshold) -> StreamSession:
+                  threshold: float = Events.threshold, policy: str = Events.policy) -> StreamSession:
     msg = Open(stream, inp.dims, inp.dt, list(inp.channels), all_lags=all_lags, first_counter=inp.first_counter,
                **settings)
     limits = limits or Limits()
     resolved = resolve_settings(msg, defaults or ModelDefaults(), limits)
-    return StreamSession(stream, resolved, limits, threshold)
+    return StreamSession(stream, resolved, limits, threshold, policy=policy)
 
 
 def replay_local(inp: ReplayInput, stream: str, settings: dict, batch: int = 1, all_lags: bool = False,

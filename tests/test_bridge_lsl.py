@@ -33,6 +33,7 @@ from actseg.client.readers import load_recording  # noqa: E402
 from actseg.client.replay_input import ReplayInput  # noqa: E402
 from actseg.client.rig import RigPublisher  # noqa: E402
 from actseg.client.subscriber import Subscriber  # noqa: E402
+from actseg.client.boundary_events import standing
 from actseg.protocol import Boundary, StreamClosed, StreamOpened, Update  # noqa: E402
 
 CLI = [sys.executable, "-m", "actseg.client.cli"]
@@ -223,8 +224,10 @@ def test_lsl_outlet_through_bridge_and_daemon_equals_local_engine(daemon, arms):
     assert got_q.shape == (T,)
     np.testing.assert_array_equal(got_q, want_q)
     got_events = [m for m in msgs if isinstance(m, Boundary)]
-    assert [e.frame for e in got_events] == [e.frame for e in want_events] == [154]
+    assert [(e.id, e.frame, e.revision) for e in got_events] == [(e.id, e.frame, e.revision) for e in want_events]
     assert [e.p for e in got_events] == pytest.approx([e.p for e in want_events], rel=1e-12)
+    assert [e.frame for e in standing(got_events)] == [e.frame for e in standing(want_events)]
+    assert 154 in [e.frame for e in standing(got_events)]
 
 
 # ------------------------------------------------------------------------------------------ daemon -> LSL
@@ -281,10 +284,12 @@ def test_publish_lsl_pushes_probabilities_and_events_into_lsl(daemon, arms):
 
     events = [json.loads(v[0]) for v in markers]
     boundaries = [(e, s) for e, s in zip(events, marker_stamps) if e["type"] == "boundary"]
-    assert [e["frame"] for e, _s in boundaries] == [b.frame for b in want_events] == [154]
+    assert [(e["id"], e["frame"]) for e, _s in boundaries] == [(b.id, b.frame) for b in want_events]
     assert [e["p"] for e, _s in boundaries] == pytest.approx([b.p for b in want_events], rel=1e-12)
+    assert [e["frame"] for e in standing([e for e, _s in boundaries])] == [e.frame for e in standing(want_events)]
+    assert 154 in [e.frame for e in standing(want_events)]
     for e, stamp in boundaries:
-        assert stamp == ts[e["frame"]] and e["stream"] == stream and e["id"] == f"{stream}:{e['frame']}"
+        assert stamp == ts[e["frame"]] and e["stream"] == stream and e["id"].startswith(f"{stream}:e")
         assert e["time"] == pytest.approx(e["frame"] * dt)
     assert events[-1] == {"type": "stream_closed", "stream": stream, "frames": T, "reason": "close"}
 
@@ -324,8 +329,10 @@ def test_one_bridge_both_ways_and_sigterm_closes_cleanly(daemon, arms):
     assert np.abs(np.array(q_stamps) - ts[:T - LAG]).max() < 1e-3     # capture time + time correction
     events = [(json.loads(v[0]), s) for v, s in zip(markers, marker_stamps)]
     boundaries = [(e, s) for e, s in events if e["type"] == "boundary"]
-    assert [e["frame"] for e, _s in boundaries] == [b.frame for b in want_events] == [154]
-    assert abs(boundaries[0][1] - ts[154]) < 1e-3
+    assert [(e["id"], e["frame"]) for e, _s in boundaries] == [(b.id, b.frame) for b in want_events]
+    assert [e["frame"] for e in standing([e for e, _s in boundaries])] == [e.frame for e in standing(want_events)]
+    assert 154 in [e.frame for e in standing(want_events)]
+    assert all(abs(s - ts[e["frame"]]) < 1e-3 for e, s in boundaries)
     assert events[-1][0]["type"] == "stream_closed" and events[-1][0]["frames"] == T
 
 

@@ -21,9 +21,10 @@ def piecewise(T=240, seed=0):
     return X + rng.normal(scale=0.01, size=X.shape)
 
 
-def make_session(first_counter=0, max_gap=50, **kw) -> StreamSession:
+def make_session(first_counter=0, max_gap=50, policy="detector", **kw) -> StreamSession:
     msg = Open("s", DIMS, DT, lag=LAG, max_hypotheses=32, first_counter=first_counter, **kw)
-    return StreamSession("s", resolve_settings(msg, ModelDefaults(), Limits(max_gap_frames=max_gap)), Limits(max_gap_frames=max_gap))
+    return StreamSession("s", resolve_settings(msg, ModelDefaults(), Limits(max_gap_frames=max_gap)),
+                         Limits(max_gap_frames=max_gap), policy=policy)
 
 
 def engine():
@@ -135,9 +136,20 @@ def test_sequence_numbers_are_contiguous_from_open_to_close():
     assert any(isinstance(m, Boundary) for m in msgs)
 
 
-def test_boundary_policy_matches_its_definition():
+def test_default_detector_policy_finds_each_boundary_once_with_a_stable_id():
     X = piecewise()
     s = make_session()
+    msgs = feed(s, X, np.arange(240), 16) + s.close()
+    events = [m for m in msgs if isinstance(m, Boundary)]
+    final = [e for e in events if e.final]
+    assert [(e.frame, e.id, e.confirmed) for e in final] == [(80, "s:e0", True), (160, "s:e1", True)]
+    assert {e.id for e in events} == {"s:e0", "s:e1"}       # revisions keep the id
+    assert all(0.5 <= e.p <= 1.0 for e in final)
+
+
+def test_threshold_policy_matches_its_definition():
+    X = piecewise()
+    s = make_session(policy="threshold")
     msgs = feed(s, X, np.arange(240), 16)
     Q = engine().run(X)
     expected = [b for b in range(1, 240 - LAG) if Q[b + LAG, LAG] >= 0.5]

@@ -64,11 +64,12 @@ def test_demo_runs_end_to_end_and_draws_the_png(tmp_path):
     assert m and int(m.group(1)) == len(printed) >= 3, proc.stdout
     from actseg.client.local_replay import replay_local
     from actseg.client.replay_input import load_replay_input
+    from actseg.client.boundary_events import standing
     from actseg.protocol import Boundary
 
     inp = load_replay_input(DEMO_RECORDING)
     settings = dict(order=3, noise_sd=None, coef_var=None, nu=None, hazard=None, lag=None, max_hypotheses=None)
-    local = [m for m in replay_local(inp, DEMO_STREAM, settings, batch=240) if isinstance(m, Boundary)]
+    local = standing([m for m in replay_local(inp, DEMO_STREAM, settings, batch=240) if isinstance(m, Boundary)])
     assert [f for _t, f, _p in printed] == [b.frame for b in local]
     for (t, f, p), b in zip(printed, local):
         assert t == pytest.approx(f * inp.dt, abs=0.006) and p == pytest.approx(b.p, abs=0.006)

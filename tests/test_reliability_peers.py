@@ -19,9 +19,16 @@ import zmq
 from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
-from actseg.protocol import Boundary, Close, Open, StreamClosed, Update, encode
+from actseg.client.boundary_events import standing
+from actseg.protocol import Boundary, Close, Frames, Open, StreamClosed, Update, encode
 from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
+from actseg.service.daemon.config import Limits, ModelDefaults
+from actseg.service.daemon.session import StreamSession, resolve_settings
+
+
+def _frame(event):
+    return event["frame"] if isinstance(event, dict) else event.frame
 
 DT = 1 / 120
 # publish_hwm 1000: a subscriber that reads keeps up with the daemon's bursts (<= 512 messages per drain), one that
@@ -216,7 +223,6 @@ def test_a_peer_that_ignores_acks_meets_backpressure_at_its_own_socket(daemon):
 def test_boundary_events_reach_a_late_subscriber_through_the_snapshot(daemon):
     dims, lag, R = 3, 6, 32
     X = motion(300, dims, seed=4)
-    Q = reference(X, lag, R)
     with RigPublisher(daemon.ingest) as rig:
         rig.open("late2", dims, DT, lag=lag, max_hypotheses=R)
         rig.send_batch("late2", X[:200], np.arange(200) * DT)
@@ -231,8 +237,14 @@ def test_boundary_events_reach_a_late_subscriber_through_the_snapshot(daemon):
                 m = sub.recv(timeout=10)
                 assert m is not None
                 rest.append(m)
-    expected = [b for b in range(1, 300 - lag) if Q[b + lag, lag] >= 0.5]
-    from_snapshot = [e["frame"] for e in snap.events]
-    live = [m.frame for m in rest if isinstance(m, Boundary)]
-    assert from_snapshot + live[:len(expected) - len(from_snapshot)] == expected
-    assert from_snapshot and all(b <= 199 - lag for b in from_snapshot)
+    # what the daemon's pipeline publishes for this stream, run in-process: the boundaries that stand
+    session = StreamSession("late2", resolve_settings(Open("late2", dims, DT, lag=lag, max_hypotheses=R),
+                                                      ModelDefaults(), Limits()), Limits())
+    published = session.process(Frames("late2", 0, np.arange(200) * DT, X[:200])).published
+    published += session.process(Frames("late2", 200, np.arange(200, 300) * DT, X[200:])).published
+    published += session.close()
+    expected = [e.frame for e in standing([m for m in published if isinstance(m, Boundary)])]
+    live = [m for m in rest if isinstance(m, Boundary)]
+    assert snap.events and all(e["frame"] <= 199 for e in snap.events)
+    # the snapshot's events plus what came live afterwards give exactly the boundaries an early subscriber has
+    assert [_frame(e) for e in standing(list(snap.events) + live)] == expected and expected

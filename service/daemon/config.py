@@ -65,7 +65,8 @@ class Log:
 
 @dataclass(frozen=True)
 class Events:
-    threshold: float = 0.5           # emit a boundary for frame t-D once q_t(D) reaches this
+    policy: str = "detector"         # "detector" (actseg.service.online.events) or "threshold" (q_t(D) alone)
+    threshold: float = 0.5           # detector: open/confirm at this window mass; threshold: q_t(D) at least this
     keep_recent: int = 256           # boundary events kept per stream for snapshots
 
 
@@ -164,6 +165,7 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (cfg.shutdown.drain_timeout >= 0, "shutdown.drain_timeout >= 0"),
         (cfg.log.level in ("debug", "info", "warning", "error"), "log.level is debug, info, warning or error"),
         (0 < cfg.events.threshold <= 1, "events.threshold in (0, 1]"),
+        (cfg.events.policy in ("detector", "threshold"), 'events.policy is "detector" or "threshold"'),
         (0 <= cfg.events.keep_recent <= wire.MAX_EVENTS_IN_SNAPSHOT,
          f"events.keep_recent in 0..{wire.MAX_EVENTS_IN_SNAPSHOT}"),
         (cfg.heartbeat.interval > 0, "heartbeat.interval > 0"),

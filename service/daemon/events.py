@@ -1,9 +1,15 @@
 """Boundary-event policy: which frames the daemon announces as boundaries, from the lagged probabilities.
 
-Kept small and replaceable (the lead may refine it, e.g. peak-picking or revisions at several lags): the
-daemon and `actseg replay --local` both use `make_policy`, so whatever this module decides is what both emit.
+The daemon and `actseg replay --local` both use `make_policy`, so whatever this module decides is what both emit.
+Two policies, chosen by the daemon's `[events] policy`:
 
-Current policy (ThresholdAtLag): once frame t is absorbed, frame b = t - D is announced with p = q_t(D) if
+"detector" (the default): actseg.service.online.events.BoundaryEventDetector — an event opens as soon as the
+boundary mass of a 0.5 s window within the last D frames reaches the threshold, is located at its most probable
+frame, is revised under the same id ("<stream>:e<n>") and is settled at lag D (final; confirmed or retracted).
+Measured on CMU 13/14 against the offline exact segmentation (bench/results/latency_curve.md), it agrees far
+better than thresholding single frames, whose probability is often spread over neighbours.
+
+"threshold" (ThresholdAtLag): once frame t is absorbed, frame b = t - D is announced with p = q_t(D) if
 p >= threshold. Each frame is decided once, at lag D exactly, so events are final (revision 0). Frame 0
 always starts a segment by convention and is never announced. When a stream closes, the last D frames never
 reach lag D: `flush` decides them with the probabilities available at the last frame T-1, i.e. q_{T-1}(T-1-b).
@@ -20,13 +26,17 @@ class BoundaryEvent:
     frame: int
     p: float
     revision: int = 0
-    final: bool = True       # this policy never revises
+    final: bool = True       # ThresholdAtLag never revises
     confirmed: bool = True
+    key: str | None = None   # the event's identity within its stream; None: the frame
+
+    def event_key(self) -> str:
+        return str(self.frame) if self.key is None else self.key
 
 
-def event_id(stream: str, frame: int) -> str:
-    """Stable across re-sends and revisions: the same frame of the same stream is always the same event."""
-    return f"{stream}:{frame}"
+def event_id(stream: str, key) -> str:
+    """Stable across re-sends and revisions: the same event of the same stream always has the same id."""
+    return f"{stream}:{key}"
 
 
 class ThresholdAtLag:
@@ -69,5 +79,45 @@ class ThresholdAtLag:
         self.decided_through = int(state["decided_through"])
 
 
-def make_policy(lag: int, threshold: float = 0.5) -> ThresholdAtLag:
-    return ThresholdAtLag(lag, threshold)
+class DetectorPolicy:
+    """BoundaryEventDetector behind the daemon's policy interface (feed / flush / JSON-able state)."""
+
+    def __init__(self, lag: int, dt: float, threshold: float = 0.5):
+        from actseg.service.online.events import BoundaryEventDetector, EventSettings
+
+        self.settings = EventSettings.for_stream(lag, dt, on_threshold=threshold, confirm_threshold=threshold)
+        self.detector = BoundaryEventDetector(self.settings)
+
+    @staticmethod
+    def _convert(events) -> list[BoundaryEvent]:
+        return [BoundaryEvent(e.frame, e.p, e.revision, e.final, e.confirmed, f"e{e.id}") for e in events]
+
+    def feed(self, first_frame: int, Q: np.ndarray) -> list[BoundaryEvent]:
+        return self._convert(self.detector.feed_block(first_frame, Q))
+
+    def flush(self, last_frame: int, last_q: np.ndarray | None) -> list[BoundaryEvent]:
+        return self._convert(self.detector.flush())
+
+    def get_state(self) -> dict:
+        state = self.detector.get_state()
+        return {k: ({"array": v.tolist(), "dtype": str(v.dtype)} if isinstance(v, np.ndarray) else v)
+                for k, v in state.items()}
+
+    def set_state(self, state: dict) -> None:
+        from actseg.service.online.events import BoundaryEventDetector
+
+        arrays = {k: (np.asarray(v["array"], dtype=v["dtype"]) if isinstance(v, dict) else v)
+                  for k, v in state.items()}
+        arrays["open_ints"] = np.asarray(arrays["open_ints"], dtype=np.int64).reshape(-1, 8)
+        self.detector = BoundaryEventDetector.from_state(self.settings, arrays)
+
+
+POLICIES = ("detector", "threshold")
+
+
+def make_policy(lag: int, threshold: float = 0.5, dt: float = 1 / 120, kind: str = "detector"):
+    if kind == "threshold":
+        return ThresholdAtLag(lag, threshold)
+    if kind == "detector":
+        return DetectorPolicy(lag, dt, threshold)
+    raise ValueError(f"unknown event policy {kind!r}; known: {POLICIES}")

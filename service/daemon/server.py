@@ -256,7 +256,8 @@ class Daemon:
                     import json
                     recorder = SessionRecorder(self.cfg.record_dir, stream, json.loads(str(state["settings"])))
                 session = StreamSession.from_state(state, self.cfg.limits, self.cfg.events.threshold,
-                                                   self.cfg.events.keep_recent, recorder)
+                                                   self.cfg.events.keep_recent, recorder,
+                                                   policy=self.cfg.events.policy)
             except Exception as exc:
                 log.error("could not restore a stream", extra={"stream": stream,
                                                                 "error": f"{type(exc).__name__}: {exc}"})
@@ -468,7 +469,7 @@ class Daemon:
             recorder = SessionRecorder(self.cfg.record_dir, msg.stream, settings) if self.cfg.record_dir else None
             try:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
-                                        self.cfg.events.keep_recent, recorder)
+                                        self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
             except (ValueError, TypeError) as exc:
                 if recorder is not None:
                     recorder.finish()

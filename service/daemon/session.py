@@ -135,7 +135,7 @@ class FramesOutcome:
 
 class StreamSession:
     def __init__(self, stream: str, settings: dict, limits: Limits, threshold: float = 0.5,
-                 keep_recent: int = 256, recorder=None, segmenter=None):
+                 keep_recent: int = 256, recorder=None, segmenter=None, policy: str = "detector"):
         self.stream = stream
         self.topic = stream.encode()
         self.settings = settings
@@ -143,7 +143,7 @@ class StreamSession:
         self.dims, self.lag, self.dt = settings["dims"], settings["lag"], settings["dt"]
         self.all_lags = settings["all_lags"]
         self.seg = segmenter if segmenter is not None else build_segmenter(settings)
-        self.policy = make_policy(self.lag, threshold)
+        self.policy = make_policy(self.lag, threshold, self.dt, policy)
         self.first_counter = settings["first_counter"]
         self.next_counter = self.first_counter   # lowest counter not yet seen
         self.last_ts = -math.inf
@@ -269,7 +269,7 @@ class StreamSession:
             # q sums rounded terms and can exceed 1 by an ulp or two; the protocol's p is in [0, 1] and a
             # subscriber refuses anything else, so the event would be lost: clamp (publications skip validation)
             p = min(1.0, max(0.0, float(ev.p)))
-            msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.frame), ev.frame,
+            msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.event_key()), ev.frame,
                            ev.frame * self.dt, p, ev.revision, ev.final, ev.confirmed)
             self.recent.append({"id": msg.id, "seq": msg.seq, "frame": msg.frame, "time": msg.time, "p": msg.p,
                                 "revision": msg.revision, "final": msg.final, "confirmed": msg.confirmed})
@@ -322,7 +322,7 @@ class StreamSession:
 
     @classmethod
     def from_state(cls, state: dict, limits: Limits, threshold: float = 0.5, keep_recent: int = 256,
-                   recorder=None) -> "StreamSession":
+                   recorder=None, policy: str = "detector") -> "StreamSession":
         import json
 
         from actseg.service import OnlineSegmenter
@@ -331,7 +331,8 @@ class StreamSession:
             settings["noise_sd"] = np.asarray(settings["noise_sd"], dtype=float)
         engine = {k[len("engine."):]: v for k, v in state.items() if k.startswith("engine.")}
         seg = OnlineSegmenter.from_state(_model(settings), engine, hazard=settings["hazard"])
-        self = cls(str(state["stream"]), settings, limits, threshold, keep_recent, recorder, segmenter=seg)
+        self = cls(str(state["stream"]), settings, limits, threshold, keep_recent, recorder, segmenter=seg,
+                   policy=policy)
         self.next_counter = int(state["next_counter"])
         self.last_ts = float(state["last_ts"])
         self.seq = int(state["seq"])
