@@ -165,7 +165,7 @@ def test_open_errors_and_resume(daemon):
         assert info.value.code == ErrorCode.LIMIT_EXCEEDED and info.value.ref_type == "open"
         with pytest.raises(DaemonError) as info:
             rig.open("r1", DIMS, DT, profile="fast")
-        assert info.value.code == ErrorCode.UNSUPPORTED
+        assert info.value.code == ErrorCode.BAD_SETTINGS and "not found" in str(info.value)
         rig.open("r1", DIMS, DT, lag=LAG, max_hypotheses=R)
         rig.send_batch("r1", motion(T=10), ts=np.arange(10) * DT)
         rig.flush("r1")

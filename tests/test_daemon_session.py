@@ -204,10 +204,29 @@ def test_resolve_settings_defaults_and_refusals():
     assert (s["order"], s["lag"], s["max_hypotheses"], s["noise_sd"], s["coef_var"]) == (2, 12, 50, 0.05, 160.0)
     for msg, code in [(Open("s", 4, 0.01, lag=41, max_hypotheses=5), ErrorCode.LIMIT_EXCEEDED),
                       (Open("s", 4, 0.01, max_hypotheses=0), ErrorCode.LIMIT_EXCEEDED),
-                      (Open("s", 4, 0.01, max_hypotheses=5, profile="fast"), ErrorCode.UNSUPPORTED)]:
+                      (Open("s", 4, 0.01, max_hypotheses=5, profile="fast"), ErrorCode.BAD_SETTINGS)]:
         with pytest.raises(SessionError) as info:
             resolve_settings(msg, ModelDefaults(), lim)
         assert info.value.code == code
+
+
+def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monkeypatch):
+    from actseg.service.calibration.granularity import preset
+    want = preset("movements").settings(4, 1 / 30)
+    s = resolve_settings(Open("s", 4, 1 / 30, granularity="movements"), ModelDefaults(), Limits())
+    assert (s["order"], s["noise_sd"], s["coef_var"]) == (want["order"], want["noise_sd"], want["coef_var"])
+    assert s["order"] == 4 and s["hazard"] == pytest.approx(want["hazard"])
+    s = resolve_settings(Open("s", 4, 1 / 30, granularity="movements", order=2), ModelDefaults(), Limits())
+    assert s["order"] == 2                                    # what the open message says wins
+    preset("movements").save(tmp_path / "lab7.toml")
+    monkeypatch.setenv("ACTSEG_PROFILE_DIR", str(tmp_path))
+    s = resolve_settings(Open("s", 4, 1 / 30, profile="lab7"), ModelDefaults(), Limits())
+    assert s["order"] == 4 and s["noise_sd"] == want["noise_sd"]
+    for msg in (Open("s", 4, 1 / 120, granularity="movements"),          # a 30 Hz profile on a 120 Hz stream
+                Open("s", 4, 1 / 30, profile="nope")):
+        with pytest.raises(SessionError) as info:
+            resolve_settings(msg, ModelDefaults(), Limits())
+        assert info.value.code == ErrorCode.BAD_SETTINGS
 
 
 def test_engine_memory_budget_per_stream():

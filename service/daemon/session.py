@@ -12,6 +12,7 @@ not decrease. Every refusal is a SessionError with a protocol error code; the st
 from __future__ import annotations
 
 import math
+import re
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -22,6 +23,7 @@ from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.daemon.events import event_id, make_policy
 
 MAX_FILLED_RANGES = 64   # gap ranges remembered to tell late frames from duplicates
+PROFILE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 class SessionError(Exception):
@@ -32,9 +34,23 @@ class SessionError(Exception):
 
 def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict:
     """The settings a stream will run with: `open`'s values, nil ones from the daemon's [model] defaults."""
-    if msg.profile is not None or msg.granularity is not None:
-        raise SessionError(ErrorCode.UNSUPPORTED, "profile and granularity are reserved and not supported yet")
     s = msg.settings()
+    s["velocity_prec"] = 1.0
+    if msg.profile is not None or msg.granularity is not None:
+        # settings the open message leaves nil come from the named profile (or the granularity's preset)
+        # before the daemon's defaults; a peer may only name profiles, never paths on the daemon's host
+        if msg.profile is not None and not PROFILE_NAME.fullmatch(msg.profile):
+            raise SessionError(ErrorCode.BAD_SETTINGS, f"profile {msg.profile!r}: a name of letters, digits, '_' "
+                                                       "and '-' (profiles live in the daemon's profile directory)")
+        from actseg.service.calibration.profile import ProfileError, stream_settings
+        try:
+            prof = stream_settings(msg.profile, s["dims"], s["dt"], msg.granularity)
+        except ProfileError as exc:
+            raise SessionError(ErrorCode.BAD_SETTINGS, str(exc)) from None
+        for name in ("order", "noise_sd", "coef_var", "nu", "hazard", "lag", "max_hypotheses"):
+            if s[name] is None and prof.get(name) is not None:
+                s[name] = prof[name]
+        s["velocity_prec"] = float(prof.get("velocity_prec", 1.0))
     for name in ("order", "noise_sd", "coef_var", "hazard", "lag", "max_hypotheses"):
         if s[name] is None:
             s[name] = getattr(defaults, name)
@@ -97,13 +113,19 @@ def _model(settings: dict):
         _MODEL_CACHE = OrderedDict()
     noise = settings["noise_sd"]
     noise_key = tuple(np.asarray(noise, dtype=float).tolist()) if isinstance(noise, np.ndarray) else float(noise)
+    velocity_prec = float(settings.get("velocity_prec", 1.0))   # a profile's zero-velocity prior
     key = (settings["dims"], settings["order"], float(settings["dt"]), float(settings["coef_var"]),
-           None if settings["nu"] is None else float(settings["nu"]), noise_key)
+           None if settings["nu"] is None else float(settings["nu"]), noise_key, velocity_prec)
     model = _MODEL_CACHE.get(key)
     if model is None:
-        model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=settings["dt"],
-                                 coef_var=settings["coef_var"], nu=settings["nu"],
-                                 noise_sd=np.asarray(noise, dtype=float) if isinstance(noise, np.ndarray) else noise)
+        noise_sd = np.asarray(noise, dtype=float) if isinstance(noise, np.ndarray) else noise
+        if velocity_prec == 1.0:
+            model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=settings["dt"],
+                                     coef_var=settings["coef_var"], nu=settings["nu"], noise_sd=noise_sd)
+        else:
+            from actseg.service.calibration.evidence import make_model
+            model = make_model(settings["dims"], settings["dt"], settings["order"], noise_sd, settings["coef_var"],
+                               settings["nu"], velocity_prec)
         _MODEL_CACHE[key] = model
         while len(_MODEL_CACHE) > MODEL_CACHE_SIZE:
             _MODEL_CACHE.popitem(last=False)
