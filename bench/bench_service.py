@@ -240,6 +240,7 @@ def engine_cost(max_h: int) -> float:
 def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: Path) -> dict:
     from actseg.client.daemon_process import DaemonProcess
     cfg = {"limits": {"max_streams": max(256, streams), "publish_hwm": 0, "stream_idle_timeout": 0.0},
+           "events": {"policy": os.environ.get("ACTSEG_BENCH_EVENT_POLICY", "detector")},
            "heartbeat": {"interval": 0.2}, "log": {"level": "warning"}}
     with DaemonProcess(cfg) as d:
         sub_out = tmp / f"sub{streams}.json"
