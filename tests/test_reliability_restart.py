@@ -1,0 +1,177 @@
+"""Crashes and restarts, end to end with real processes: `actseg replay` streaming to `actseg serve`, the daemon
+killed with SIGKILL in the middle and started again on the same endpoints and state directory. The final
+outputs (q_t(D) for every frame as a subscriber collected them, deduplicated by frame; the boundary events;
+the frame count) equal those of an uninterrupted run (`actseg replay --local`, the same pipeline in-process)
+exactly. And SIGTERM: intake stops, queued input is drained, a final checkpoint is written, exit 0 within
+[shutdown] drain_timeout; the restarted daemon continues exactly where the last acknowledged frame left off.
+"""
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import zmq
+
+from actseg.client.control import ControlClient
+from actseg.client.daemon_process import DaemonProcess, free_port
+from actseg.client.rig import RigPublisher
+from actseg.client.subscriber import SequenceGap, Subscriber
+from actseg.protocol import Boundary, StreamClosed, Update
+from actseg.service import GaussWishartPoly, OnlineSegmenter
+
+DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
+CLI = [sys.executable, "-m", "actseg.client.cli"]
+
+
+def motion(T, dims=DIMS, seed=0):
+    rng = np.random.default_rng(seed)
+    X = np.cumsum(rng.normal(scale=0.02, size=(T, dims)), axis=0)
+    for b in range(T // 6, T, T // 6):
+        X[b:] += rng.normal(size=dims)
+    return X
+
+
+def endpoints_args(state_dir):
+    eps = {name: f"tcp://127.0.0.1:{free_port()}" for name in ("ingest", "publish", "control")}
+    args = [a for name, ep in eps.items() for a in (f"--{name}", ep)] + ["--state-dir", str(state_dir)]
+    return eps, args
+
+
+def quick_reconnect_context():
+    """Subscribers reconnect every 10 ms (default 100): after a restart the subscription is back before the
+    re-sent frames are published again."""
+    ctx = zmq.Context()
+    ctx.setsockopt(zmq.RECONNECT_IVL, 10)
+    return ctx
+
+
+def by_frame(msgs):
+    """q_t(D) per frame; a frame published twice (re-processed after the restart) must carry the same number."""
+    got = {}
+    for m in msgs:
+        if isinstance(m, Update):
+            for i, v in enumerate(m.p.tolist()):
+                assert got.setdefault(m.frame + i, v) == v, f"frame {m.frame + i} changed after the restart"
+    return got
+
+
+def local_run(path, stream):
+    out = subprocess.run(CLI + ["replay", str(path), "--local", "--jsonl", "-", "--stream", stream, "--lag",
+                                str(LAG), "--max-hypotheses", str(R), "--batch", "4"],
+                         capture_output=True, text=True, timeout=120, check=True)
+    rows = [json.loads(line) for line in out.stdout.splitlines()]
+    return ({r["frame"]: r["p"] for r in rows if r["type"] == "update"},
+            sorted({(r["frame"], r["p"]) for r in rows if r["type"] == "boundary"}))   # revisions: same key
+
+
+def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp_path):
+    T = 1200
+    X = motion(T, seed=7)
+    rec = tmp_path / "session.npz"
+    np.savez(rec, X=X, dt=DT)
+    eps, args = endpoints_args(tmp_path / "state")
+    cfg = {"checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat": {"interval": 0.1}}
+    first = DaemonProcess(cfg, args=args).start()
+    second = replay = None
+    ctx = quick_reconnect_context()
+    msgs = []
+    try:
+        sub = Subscriber(eps["publish"], ["crash"], context=ctx, report_gaps=True)
+        assert sub.wait_ready(10)
+        replay = subprocess.Popen(CLI + ["replay", str(rec), "--to", eps["ingest"], "--stream", "crash",
+                                         "--speed", "4", "--batch", "4", "--lag", str(LAG), "--max-hypotheses",
+                                         str(R), "--timeout", "60"], stderr=subprocess.PIPE, text=True)
+        while max(by_frame(msgs), default=-1) < T // 2:                # half way through the replay ...
+            m = sub.recv(timeout=10)
+            assert m is not None, "no updates from the first daemon"
+            msgs.append(m)
+        checkpoints = first.metric("actseg_checkpoints_total")
+        first.kill()                                                   # ... SIGKILL: no final checkpoint
+        assert checkpoints >= 1
+        killed_at = max(by_frame(msgs))
+        second = DaemonProcess(cfg, args=args).start()
+        assert second.ready["restored_streams"] == ["crash"]
+        while not (msgs and isinstance(msgs[-1], StreamClosed)):
+            m = sub.recv(timeout=30)
+            assert m is not None, "the replay did not finish through the restarted daemon"
+            msgs.append(m)
+        assert replay.wait(60) == 0, replay.stderr.read()
+        restored_at = next(r["next_counter"] for r in second.logs()
+                           if r.get("msg") == "stream restored from its checkpoint")
+        taken = second.metric("actseg_frames_in_total")
+        sub.close()
+    finally:
+        if replay is not None and replay.poll() is None:
+            replay.kill()
+        first.kill()
+        if second is not None:
+            second.stop()
+        ctx.term()
+    assert killed_at < T - 100, "the kill came too late to test anything"
+    assert not [m for m in msgs if isinstance(m, SequenceGap)]
+    got = by_frame(msgs)
+    want, want_events = local_run(rec, "crash")
+    assert sorted(got) == list(range(T)) == sorted(want)
+    assert [got[t] for t in range(T)] == [want[t] for t in range(T)]   # bit for bit (JSON floats round-trip)
+    events = sorted({(m.frame, m.p) for m in msgs if isinstance(m, Boundary)})
+    assert events == want_events and events
+    assert msgs[-1].frames == T
+    assert restored_at <= killed_at + 1 + 64     # the checkpoint is older than the kill (kill -9 writes none) ...
+    assert taken == T - restored_at                # ... and the rig re-sent exactly what it lacked, then the rest
+
+
+def test_sigterm_drains_writes_a_final_checkpoint_and_exits_0_within_the_deadline(tmp_path):
+    dims, R_big, T, drain = 30, 1024, 3000, 3.0
+    X = motion(T, dims=dims, seed=8)
+    eps, args = endpoints_args(tmp_path / "state")
+    # checkpoints only at shutdown: everything the restarted daemon knows comes from the final checkpoint
+    cfg = {"checkpoint": {"every_frames": 0, "every_seconds": 0.0}, "shutdown": {"drain_timeout": drain},
+           "heartbeat": {"interval": 0.1}}
+    ctx = quick_reconnect_context()
+    first = DaemonProcess(cfg, args=args).start()
+    second = None
+    msgs = []
+    try:
+        sub = Subscriber(eps["publish"], ["calm"], context=ctx, report_gaps=True)
+        assert sub.wait_ready(10)
+        rig = RigPublisher(eps["ingest"], timeout=30)
+        rig.open("calm", dims, DT, lag=LAG, max_hypotheses=R_big)
+        for i in range(0, 2000, 10):                    # ~0.8 s of engine work queued at once, no flush
+            rig.send_batch("calm", X[i:i + 10], np.arange(i, i + 10) * DT)
+        t0 = time.monotonic()
+        code = first.stop(timeout=drain + 10)          # SIGTERM
+        took = time.monotonic() - t0
+        assert code == 0 and took < drain + 2.0, (code, took)
+        stopped = first.logs()[-1]
+        assert stopped["msg"] == "stopped"
+        while (m := sub.recv(timeout=0.2)) is not None:
+            msgs.append(m)
+        assert not any(isinstance(m, StreamClosed) for m in msgs)     # the stream survives the restart
+        second = DaemonProcess(cfg, args=args).start()
+        assert second.ready["restored_streams"] == ["calm"]
+        with ControlClient(eps["control"]) as ctl:
+            snap = ctl.snapshot("calm")
+        assert snap.next_counter == stopped["frames_in"] and snap.frame == stopped["frames_in"] - 1
+        sub.ready, deadline = False, time.monotonic() + 10
+        while not sub.ready:                           # subscribed to the new daemon (a heartbeat from it)
+            assert time.monotonic() < deadline
+            sub.recv(timeout=0.1)
+        for i in range(2000, T, 10):                   # the rig carries on; what the daemon lacks it re-sends
+            rig.send_batch("calm", X[i:i + 10], np.arange(i, i + 10) * DT)
+        closed = rig.close_stream("calm", timeout=60)
+        rig.close()
+        while not (msgs and isinstance(msgs[-1], StreamClosed)):
+            m = sub.recv(timeout=30)
+            assert m is not None
+            msgs.append(m)
+        sub.close()
+    finally:
+        first.kill()
+        if second is not None:
+            second.stop()
+        ctx.term()
+    assert closed.frames == T
+    Q = OnlineSegmenter(GaussWishartPoly(dims=dims, order=3, dt=DT), lag=LAG, max_hypotheses=R_big).run(X)
+    got = by_frame(msgs)
+    assert sorted(got) == list(range(T)) and [got[t] for t in range(T)] == Q[:, LAG].tolist()
