@@ -14,10 +14,12 @@ fails the handshake. The socket monitor reports these as events; this module tur
     auth_failed       Curve (ZAP) refused the client's key
     handshake_failed  the peer does not speak ZMTP or the security mechanism does not match (e.g. plain vs Curve)
 
-libzmq's DISCONNECTED event carries no reason, so the reason is read off the connection itself: when a
-connection is accepted, the monitor keeps a duplicate of its file descriptor; at the disconnect it peeks at that
-descriptor (MSG_PEEK, non-blocking): unread input means libzmq gave up mid-message, end-of-file means the peer
-closed. The duplicate is closed right after (until then it keeps the kernel socket open: milliseconds).
+Every connection is counted once, at its DISCONNECTED event; a handshake failure (reported just before it)
+gives that disconnect its cause. Otherwise the event carries no reason, so the reason is read off the
+connection itself: when a connection is accepted, the monitor keeps a duplicate of its file descriptor; at the
+disconnect it peeks at that descriptor (MSG_PEEK, non-blocking): unread input means libzmq gave up
+mid-message, end-of-file means the peer closed. The duplicate is closed right after (until then it keeps the
+kernel socket open: milliseconds).
 """
 from __future__ import annotations
 
@@ -70,6 +72,7 @@ class SocketMonitors:
         self._warn = warn or (lambda _key, msg, **extra: log.warning(msg, extra=extra))
         self._monitors: list[tuple[str, zmq.Socket, zmq.Socket]] = []   # (name, socket, monitor PAIR)
         self._dups: dict[tuple[str, int], int] = {}                      # (socket name, libzmq fd) -> our dup
+        self._failed: dict[str, str] = {}                                # socket name -> handshake failure seen
 
     def watch(self, name: str, sock: zmq.Socket) -> None:
         """Monitor `sock` (call after bind, before peers can connect in earnest)."""
@@ -88,19 +91,25 @@ class SocketMonitors:
                 except OSError:
                     pass
             return
-        if kind == zmq.EVENT_DISCONNECTED:
-            dup = self._dups.pop((name, value), None)
-            if dup is None:
-                cause = "peer_closed"
-            else:
-                try:
-                    cause = classify_pending(dup)
-                finally:
-                    os.close(dup)
-        elif kind == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
-            cause = "auth_failed"
+        if kind in (zmq.EVENT_HANDSHAKE_FAILED_AUTH, zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL,
+                    zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL):
+            # the connection's DISCONNECTED follows (its value is the fd, this one's an error code): it carries
+            # the cause, so that every connection is counted once (auth_failed wins over a generic failure)
+            if self._failed.get(name) != "auth_failed":
+                self._failed[name] = "auth_failed" if kind == zmq.EVENT_HANDSHAKE_FAILED_AUTH else "handshake_failed"
+            return
+        if kind != zmq.EVENT_DISCONNECTED:
+            return
+        dup = self._dups.pop((name, value), None)
+        failed = self._failed.pop(name, None)
+        if failed is not None:
+            cause = failed
+        elif dup is None:
+            cause = "peer_closed"
         else:
-            cause = "handshake_failed"
+            cause = classify_pending(dup)
+        if dup is not None:
+            os.close(dup)
         self.metrics.disconnects.labels(name, cause).inc()
         if cause == "peer_closed":
             log.debug("a peer disconnected", extra={"socket": name, "cause": cause})
