@@ -65,6 +65,19 @@ def reweight(logw, runlen, n, logpred, log_h, log_1mh):
     return log_z
 
 
+@njit(cache=True, inline="always")
+def _remove(logw, runlen, n, j, moves, n_moves):
+    """Drop slot j of 0..n-1 by moving the last slot into it; records the move; returns the moves so far."""
+    last = n - 1
+    if j != last:
+        logw[j] = logw[last]
+        runlen[j] = runlen[last]
+        moves[n_moves, 0] = last
+        moves[n_moves, 1] = j
+        n_moves += 1
+    return n_moves
+
+
 @njit(cache=True)
 def prune(logw, runlen, n, max_keep, log_threshold, moves):
     """Bound the hypotheses: drop those below ``log_threshold`` (never the most probable), then the least
@@ -81,20 +94,11 @@ def prune(logw, runlen, n, max_keep, log_threshold, moves):
             best = j
     j = 0
     while j < n:
-        drop = False
         if logw[j] < log_threshold and j != best:
-            drop = True
-        if drop:
             dropped += math.exp(logw[j])
-            last = n - 1
-            if j != last:
-                logw[j] = logw[last]
-                runlen[j] = runlen[last]
-                moves[n_moves, 0] = last
-                moves[n_moves, 1] = j
-                n_moves += 1
-                if best == last:
-                    best = j
+            if best == n - 1:
+                best = j      # the most probable slot is about to move into j
+            n_moves = _remove(logw, runlen, n, j, moves, n_moves)
             n -= 1
         else:
             j += 1
@@ -104,13 +108,7 @@ def prune(logw, runlen, n, max_keep, log_threshold, moves):
             if logw[k] < logw[worst]:
                 worst = k
         dropped += math.exp(logw[worst])
-        last = n - 1
-        if worst != last:
-            logw[worst] = logw[last]
-            runlen[worst] = runlen[last]
-            moves[n_moves, 0] = last
-            moves[n_moves, 1] = worst
-            n_moves += 1
+        n_moves = _remove(logw, runlen, n, worst, moves, n_moves)
         n -= 1
     if dropped > 0.0:
         # the survivors held 1 - dropped of the (normalised) mass
