@@ -22,6 +22,19 @@ def _noise_sd(text: str):
     return values[0] if len(values) == 1 else np.array(values)
 
 
+def replay_speed(text: str):
+    """`--speed`: a positive factor of real time, or "max" (None: as fast as possible)."""
+    if text == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed is a positive factor or 'max', not {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("--speed must be positive")
+    return value
+
+
 def add_model_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("model (left out: the daemon's defaults; with --local the built-in ones)")
     g.add_argument("--order", type=int, default=None, help="polynomial order K of each segment (default 3)")

@@ -42,18 +42,38 @@ def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None, timeou
         sock.setsockopt(zmq.IDENTITY, identity)
 
 
-class RigPublisher:
-    def __init__(self, endpoint: str, *, context: zmq.Context | None = None, timeout: float = DEFAULT_TIMEOUT,
-                 max_unacked: int = 100_000, linger_ms: int = 2000, sndhwm: int = 10_000,
-                 identity: bytes | None = None):
+class _RigBase:
+    """What the sync and asyncio rigs share: the socket set-up and the parts without I/O."""
+
+    def _connect(self, endpoint, context, context_type, timeout, max_unacked, linger_ms, sndhwm, identity):
         self.endpoint = endpoint
         self.timeout = timeout
         self.core = RigCore(max_unacked)
         self._own_ctx = context is None
-        self.ctx = context or zmq.Context()
+        self.ctx = context or context_type()
         self.sock = self.ctx.socket(zmq.DEALER)
         _configure(self.sock, linger_ms, sndhwm, identity, timeout)
         self.sock.connect(endpoint)
+
+    def unacked_frames(self, stream: str) -> int:
+        return self.core.streams[stream].unacked_frames
+
+    @property
+    def warnings(self) -> list:
+        return self.core.warnings
+
+    def close(self) -> None:
+        if not self.sock.closed:
+            self.sock.close()
+        if self._own_ctx:
+            self.ctx.term()
+
+
+class RigPublisher(_RigBase):
+    def __init__(self, endpoint: str, *, context: zmq.Context | None = None, timeout: float = DEFAULT_TIMEOUT,
+                 max_unacked: int = 100_000, linger_ms: int = 2000, sndhwm: int = 10_000,
+                 identity: bytes | None = None):
+        self._connect(endpoint, context, zmq.Context, timeout, max_unacked, linger_ms, sndhwm, identity)
 
     # -- I/O helpers ---------------------------------------------------------------------------------------
     def _send(self, data: bytes) -> None:
@@ -180,19 +200,6 @@ class RigPublisher:
             raise answer
         return answer
 
-    def unacked_frames(self, stream: str) -> int:
-        return self.core.streams[stream].unacked_frames
-
-    @property
-    def warnings(self) -> list:
-        return self.core.warnings
-
-    def close(self) -> None:
-        if not self.sock.closed:
-            self.sock.close()
-        if self._own_ctx:
-            self.ctx.term()
-
     def __enter__(self):
         return self
 
@@ -200,21 +207,14 @@ class RigPublisher:
         self.close()
 
 
-class AsyncRigPublisher:
+class AsyncRigPublisher(_RigBase):
     """RigPublisher for asyncio: the same methods, as coroutines (send/send_batch too, since they may wait for
     acknowledgements when max_unacked is reached)."""
 
     def __init__(self, endpoint: str, *, context: zmq.asyncio.Context | None = None,
                  timeout: float = DEFAULT_TIMEOUT, max_unacked: int = 100_000, linger_ms: int = 2000,
                  sndhwm: int = 10_000, identity: bytes | None = None):
-        self.endpoint = endpoint
-        self.timeout = timeout
-        self.core = RigCore(max_unacked)
-        self._own_ctx = context is None
-        self.ctx = context or zmq.asyncio.Context()
-        self.sock = self.ctx.socket(zmq.DEALER)
-        _configure(self.sock, linger_ms, sndhwm, identity, timeout)
-        self.sock.connect(endpoint)
+        self._connect(endpoint, context, zmq.asyncio.Context, timeout, max_unacked, linger_ms, sndhwm, identity)
         self._raw = zmq.Socket.shadow(self.sock.underlying)   # NOBLOCK drains without a future per message
 
     def _drain(self) -> None:
@@ -328,19 +328,6 @@ class AsyncRigPublisher:
         if isinstance(answer, DaemonError):
             raise answer
         return answer
-
-    def unacked_frames(self, stream: str) -> int:
-        return self.core.streams[stream].unacked_frames
-
-    @property
-    def warnings(self) -> list:
-        return self.core.warnings
-
-    def close(self) -> None:
-        if not self.sock.closed:
-            self.sock.close()
-        if self._own_ctx:
-            self.ctx.term()
 
     async def __aenter__(self):
         return self

@@ -16,18 +16,6 @@ import time
 from pathlib import Path
 
 
-def _speed(text: str):
-    if text == "max":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--speed is a positive factor or 'max', not {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError("--speed must be positive")
-    return value
-
-
 def _settings_text(opened) -> str:
     if opened is None:
         return ""
@@ -102,11 +90,11 @@ def run(args) -> int:
 
 
 def add_parser(subparsers) -> None:
-    from actseg.client.model_options import add_model_options
+    from actseg.client.model_options import add_model_options, replay_speed
 
     p = subparsers.add_parser("demo", help="start a daemon, replay a real CMU recording through it, draw a PNG",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--speed", type=_speed, default=4.0, metavar="FACTOR|max",
+    p.add_argument("--speed", type=replay_speed, default=4.0, metavar="FACTOR|max",
                    help="replay speed: 4 = four times real time (default), max = as fast as possible")
     p.add_argument("--out", default="out/demo.png", metavar="PNG",
                    help="where to write the picture (default out/demo.png; folders are created)")

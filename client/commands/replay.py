@@ -15,18 +15,6 @@ import sys
 import time
 
 
-def _speed(text: str):
-    if text == "max":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--speed is a positive factor or 'max', not {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError("--speed must be positive")
-    return value
-
-
 def _fail(message: str) -> int:
     print(f"actseg replay: {message}", file=sys.stderr)
     return 1
@@ -168,7 +156,7 @@ def _run_remote(args, inp, stream, settings) -> int:
 
 
 def add_parser(subparsers) -> None:
-    from actseg.client.model_options import add_model_options
+    from actseg.client.model_options import add_model_options, replay_speed
 
     p = subparsers.add_parser("replay", help="replay a recorded session through the daemon or locally",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -178,7 +166,7 @@ def add_parser(subparsers) -> None:
     where.add_argument("--local", action="store_true", help="run the engine in-process instead (needs --jsonl)")
     where.add_argument("--jsonl", metavar="OUT", default=None, help="with --local: write JSON lines here (- = stdout)")
     p.add_argument("--stream", metavar="NAME", default=None, help="stream id (default: the input's file name)")
-    p.add_argument("--speed", type=_speed, default=1.0, metavar="FACTOR|max",
+    p.add_argument("--speed", type=replay_speed, default=1.0, metavar="FACTOR|max",
                    help="1.0 = real time (default), 2 = twice as fast, max = as fast as possible")
     p.add_argument("--batch", type=int, default=1, metavar="N",
                    help="frames per message (default 1; a local replay gives the same sequence numbers only with "
