@@ -108,6 +108,7 @@ def role_rigs(ingest: str, streams: int, seconds: float, first: int, max_h: int,
     phases = (np.arange(streams) / streams) * period
     print(json.dumps({"ready": True}), flush=True)
     sys.stdin.readline()              # go
+    cpu_start = time.process_time()
     # every (frame, stream) has a due time; sleep to the next one, then send all that are due (no spinning:
     # the rig processes must not steal the cores the daemon runs on)
     start = time.monotonic() + 0.05
@@ -134,7 +135,7 @@ def role_rigs(ingest: str, streams: int, seconds: float, first: int, max_h: int,
         rig.close_stream(name, timeout=120)
         rig.close()
     ctx.term()
-    Path(out).write_text(json.dumps({"sent": sent, "max_send_delay_s": late}))
+    Path(out).write_text(json.dumps({"sent": sent, "max_send_delay_s": late, "cpu_s": time.process_time() - cpu_start}))
 
 
 def role_subscriber(publish: str, streams: int, first: int, out: str) -> None:
@@ -144,8 +145,11 @@ def role_subscriber(publish: str, streams: int, first: int, out: str) -> None:
     sub.wait_ready(30)
     print(json.dumps({"ready": True}), flush=True)
     lat, updates, closed, gaps = [], 0, 0, 0
+    cpu_start = None
     while closed < streams:
         m = sub.recv(timeout=120)
+        if cpu_start is None:
+            cpu_start = time.process_time()
         if m is None:
             break
         now = time.time()
@@ -159,7 +163,8 @@ def role_subscriber(publish: str, streams: int, first: int, out: str) -> None:
             gaps += m.lost
     sub.close()
     np.save(out + ".npy", np.array(lat))
-    Path(out).write_text(json.dumps({"updates": updates, "gaps": gaps, "closed": closed}))
+    Path(out).write_text(json.dumps({"updates": updates, "gaps": gaps, "closed": closed,
+                                     "cpu_s": time.process_time() - (cpu_start or 0.0)}))
 
 
 # ----------------------------------------------------------------------------------------------- measurements
@@ -241,6 +246,7 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
     from actseg.client.daemon_process import DaemonProcess
     cfg = {"limits": {"max_streams": max(256, streams), "publish_hwm": 0, "stream_idle_timeout": 0.0},
            "events": {"policy": os.environ.get("ACTSEG_BENCH_EVENT_POLICY", "detector")},
+           "engine": {"workers": int(os.environ.get("ACTSEG_BENCH_ENGINE_WORKERS", "0"))},
            "heartbeat": {"interval": 0.2}, "log": {"level": "warning"}}
     with DaemonProcess(cfg) as d:
         sub_out = tmp / f"sub{streams}.json"
@@ -277,6 +283,7 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
         daemon_lat = d.metric("actseg_publish_latency_seconds_sum") / max(1.0, d.metric(
             "actseg_publish_latency_seconds_count"))
     sent = sum(json.loads(o.read_text())["sent"] for o in outs)
+    rig_cpu = sum(json.loads(o.read_text())["cpu_s"] for o in outs) / wall
     send_delay = max(json.loads(o.read_text())["max_send_delay_s"] for o in outs)
     s = json.loads(sub_out.read_text())
     lat = np.load(str(sub_out) + ".npy") * 1e3
@@ -285,7 +292,7 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
             "p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
             "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
             "max_ms": float(lat.max()) if lat.size else float("nan"),
-            "daemon_cpu": cpu / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3}
+            "daemon_cpu": cpu / wall, "rig_cpu": rig_cpu, "sub_cpu": s["cpu_s"] / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3}
 
 
 def table(headers, rows) -> str:
@@ -361,11 +368,11 @@ def main() -> int:
               and r["p99_ms"] <= args.p99_target)
         best = k if ok and k > best else best
         rows.append((k, r["sent"], r["processed"], r["dropped"], r["gaps"], f"{r['p50_ms']:.2f}",
-                     f"{r['p99_ms']:.2f}", f"{r['max_ms']:.2f}", f"{100 * r['daemon_cpu']:.0f}%",
+                     f"{r['p99_ms']:.2f}", f"{r['max_ms']:.2f}", f"{100 * r['daemon_cpu']:.0f}%", f"{100 * r['rig_cpu']:.0f}%", f"{100 * r['sub_cpu']:.0f}%",
                      f"{r['daemon_mean_publish_ms']:.3f}", f"{r['rig_send_delay_ms']:.1f}", "yes" if ok else "NO"))
         print(f"  ... {k} streams done", file=sys.stderr, flush=True)
     print(table(["streams", "frames sent", "processed", "dropped", "seq gaps", "p50 ms", "p99 ms", "max ms",
-                 "daemon CPU", "daemon recv->publish ms (mean)", "rig max send delay ms", "sustained"], rows))
+                 "daemon CPU", "rigs CPU", "subscriber CPU", "daemon recv->publish ms (mean)", "rig max send delay ms", "sustained"], rows))
     print(f"\nlatency = rig timestamp just before send -> subscriber receipt of the update (same host clock), "
           f"each stream's first {WARMUP_FRAMES} frames excluded; sustained = nothing dropped, no gaps, every update "
           f"received, p99 <= {args.p99_target:g} ms.")

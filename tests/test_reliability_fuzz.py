@@ -57,10 +57,23 @@ class FakeRouter:
         self.sent.append(frames)
 
 
-def make_daemon():
+class FakePub:
+    """Stands in for the PUB socket: publications are recorded as (topic, payload)."""
+
+    def __init__(self):
+        self.sent: list = []
+
+    def send_multipart(self, frames, flags=0, copy=True):
+        self.sent.append(tuple(frames))
+
+
+def make_daemon(workers: int = 1):
+    from actseg.service.daemon.engine_pool import EnginePool
     d = Daemon(config_from_dict(CONFIG))
     d._ingest_raw = FakeRouter()
+    d._pub_raw = FakePub()
     d._outbox_ready = asyncio.Event()
+    d.pool = EnginePool(workers)
     return d
 
 
@@ -77,11 +90,12 @@ def pump(d, messages, check=True):
         for frames in raw.sent:
             assert len(frames) == 2 and frames[0] in (b"A", b"B")
             decode(frames[1], REPLY)
-        for topic, payload, kind, _t in d._outbox:
+        d._flush_outbox()
+        for topic, payload in d._pub_raw.sent:
             msg = decode(payload, PUBLISH)
-            assert msg.TYPE == kind and topic == msg.stream.encode()
+            assert topic == msg.stream.encode()
     raw.sent.clear()
-    d._outbox.clear()
+    d._pub_raw.sent.clear()
 
 
 # -- strategies ----------------------------------------------------------------------------------------------

@@ -64,6 +64,12 @@ data:
     publish_hwm = 10000                # PUB send high-water mark: a slow subscriber loses messages, not ingest
     stream_idle_timeout = 60.0         # seconds without frames or heartbeats before a stream is closed
 
+    # --- Engine threads ---------------------------------------------------------------------------------------
+    # Streams run their engines in parallel on this many threads (the compiled kernel releases the GIL; each stream
+    # stays on one thread). 0: one per CPU the daemon may use (its affinity mask, e.g. a container's cpuset).
+    [engine]
+    workers = 0
+
     # --- Shutdown ---------------------------------------------------------------------------------------------
     # On SIGTERM the daemon stops intake, drains queued frames for at most drain_timeout seconds, writes a final
     # checkpoint and exits 0. Keep it well below systemd's TimeoutStopSec (30 s) and Kubernetes'

@@ -71,6 +71,11 @@ class Events:
 
 
 @dataclass(frozen=True)
+class Engine:
+    workers: int = 0                 # engine threads; 0: one per CPU this process may use (its affinity mask)
+
+
+@dataclass(frozen=True)
 class Heartbeat:
     interval: float = 1.0            # seconds between daemon_heartbeat messages on topic "$daemon"
 
@@ -97,12 +102,13 @@ class DaemonConfig:
     shutdown: Shutdown = field(default_factory=Shutdown)
     log: Log = field(default_factory=Log)
     events: Events = field(default_factory=Events)
+    engine: Engine = field(default_factory=Engine)
     heartbeat: Heartbeat = field(default_factory=Heartbeat)
     curve: Curve = field(default_factory=Curve)
 
 
 _TABLES = {"checkpoint": Checkpoint, "model": ModelDefaults, "limits": Limits, "shutdown": Shutdown, "log": Log,
-           "events": Events, "heartbeat": Heartbeat, "curve": Curve}
+           "events": Events, "engine": Engine, "heartbeat": Heartbeat, "curve": Curve}
 _CLI_KEYS = ("ingest", "publish", "control", "state_dir", "metrics_port", "record_dir", "metrics_bind",
              "curve.server_secret_key", "curve.allowed_clients_dir")   # "table.key": a key of that table
 
@@ -169,6 +175,7 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (0 <= cfg.events.keep_recent <= wire.MAX_EVENTS_IN_SNAPSHOT,
          f"events.keep_recent in 0..{wire.MAX_EVENTS_IN_SNAPSHOT}"),
         (cfg.heartbeat.interval > 0, "heartbeat.interval > 0"),
+        (0 <= cfg.engine.workers <= 256, "engine.workers in 0..256"),
         (0 <= cfg.metrics_port <= 65535, "metrics_port in 0..65535"),
     ]
     for ok, what in checks:

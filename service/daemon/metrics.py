@@ -1,71 +1,136 @@
 """Prometheus metrics of one daemon (its own registry, so several daemons can live in one test process).
 
 Served as text on http://METRICS_BIND:METRICS_PORT/metrics by prometheus_client's HTTP server thread.
+
+Counters and histograms are plain numbers that the event-loop thread bumps (`Tally`, `TallyHistogram`) and a
+collector reads at scrape time: prometheus_client's own Counter.inc takes a lock and costs about a microsecond,
+and the daemon bumps a dozen of them per message. Only the event-loop thread writes them; the scrape thread
+reads numbers, so a scrape may see one message's counters half-updated, never a torn value.
 """
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
+from bisect import bisect_left
+
+from prometheus_client import CollectorRegistry, Gauge, start_http_server
+from prometheus_client.core import CounterMetricFamily, HistogramMetricFamily
 
 # Publish latency is sub-millisecond when healthy; the buckets resolve 25 us .. 1 s.
 LATENCY_BUCKETS = (25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 50e-3, 100e-3,
                    250e-3, 1.0)
 
 
+class Tally:
+    """A counter (optionally labelled: `labels(...)` returns the child for those label values)."""
+    __slots__ = ("name", "doc", "labelnames", "value", "children")
+
+    def __init__(self, name: str, doc: str, labelnames=(), registry=None):
+        self.name, self.doc, self.labelnames = name, doc, tuple(labelnames)
+        self.value = 0.0
+        self.children: dict = {}
+        if registry is not None:
+            registry.register(_Collector(self))
+
+    def inc(self, amount: float = 1.0) -> None:
+        self.value += amount
+
+    def labels(self, *values) -> "Tally":
+        child = self.children.get(values)
+        if child is None:
+            if len(values) != len(self.labelnames):
+                raise ValueError(f"{self.name} takes labels {self.labelnames}, got {values}")
+            child = self.children[values] = Tally(self.name, self.doc)
+        return child
+
+    def collect(self):
+        family = CounterMetricFamily(self.name, self.doc, labels=self.labelnames or None)
+        if self.labelnames:
+            for values, child in list(self.children.items()):
+                family.add_metric(list(values), child.value)
+        else:
+            family.add_metric([], self.value)
+        yield family
+
+
+class TallyHistogram:
+    """A histogram with fixed bucket upper bounds (le); counts per bucket, exposed cumulative."""
+    __slots__ = ("name", "doc", "bounds", "counts", "sum")
+
+    def __init__(self, name: str, doc: str, buckets, registry=None):
+        self.name, self.doc, self.bounds = name, doc, tuple(float(b) for b in buckets)
+        self.counts = [0] * (len(self.bounds) + 1)      # the last one: above every bound (+Inf)
+        self.sum = 0.0
+        if registry is not None:
+            registry.register(_Collector(self))
+
+    def observe(self, value: float) -> None:
+        self.counts[bisect_left(self.bounds, value)] += 1
+        self.sum += value
+
+    def collect(self):
+        counts, running, buckets = list(self.counts), 0, []
+        for bound, c in zip((*self.bounds, float("inf")), counts):
+            running += c
+            buckets.append(("+Inf" if bound == float("inf") else repr(bound), running))
+        family = HistogramMetricFamily(self.name, self.doc)
+        family.add_metric([], buckets, self.sum)
+        yield family
+
+
+class _Collector:
+    def __init__(self, metric):
+        self.metric = metric
+
+    def collect(self):
+        return self.metric.collect()
+
+
 class Metrics:
     def __init__(self):
         r = self.registry = CollectorRegistry()
-        self.frames_in = Counter("actseg_frames_in", "Frames accepted into a stream's engine", registry=r)
-        self.frames_dropped = Counter("actseg_frames_dropped", "Frames received but not used, by reason",
-                                      ["reason"], registry=r)
-        self.missing_frames = Counter("actseg_missing_frames",
-                                      "Frames the engine saw as missing (counter gaps and NaN rows)", registry=r)
-        self.partial_frames = Counter("actseg_partial_frames",
-                                      "Received frames with some but not all values NaN (treated as missing)",
-                                      registry=r)
-        self.sequence_gaps = Counter("actseg_sequence_gaps", "Frame-counter jumps in incoming streams", registry=r)
-        self.decode_errors = Counter("actseg_decode_errors", "Incoming messages refused by the protocol decoder",
-                                     ["code"], registry=r)
-        self.errors_sent = Counter("actseg_errors_sent", "Error replies sent to rigs and control clients",
+        self.frames_in = Tally("actseg_frames_in", "Frames accepted into a stream's engine", registry=r)
+        self.frames_dropped = Tally("actseg_frames_dropped", "Frames received but not used, by reason",
+                                    ["reason"], registry=r)
+        self.missing_frames = Tally("actseg_missing_frames",
+                                    "Frames the engine saw as missing (counter gaps and NaN rows)", registry=r)
+        self.partial_frames = Tally("actseg_partial_frames",
+                                    "Received frames with some but not all values NaN (treated as missing)",
+                                    registry=r)
+        self.sequence_gaps = Tally("actseg_sequence_gaps", "Frame-counter jumps in incoming streams", registry=r)
+        self.decode_errors = Tally("actseg_decode_errors", "Incoming messages refused by the protocol decoder",
                                    ["code"], registry=r)
-        self.messages_in = Counter("actseg_messages_in", "Decoded incoming messages by type", ["type"], registry=r)
-        self.bytes_in = Counter("actseg_bytes_in", "Bytes of incoming ingest messages", registry=r)
-        self.published = Counter("actseg_published_messages", "Messages published to subscribers by type",
-                                 ["type"], registry=r)
+        self.errors_sent = Tally("actseg_errors_sent", "Error replies sent to rigs and control clients",
+                                 ["code"], registry=r)
+        self.messages_in = Tally("actseg_messages_in", "Decoded incoming messages by type", ["type"], registry=r)
+        self.bytes_in = Tally("actseg_bytes_in", "Bytes of incoming ingest messages", registry=r)
+        self.published = Tally("actseg_published_messages", "Messages published to subscribers by type",
+                               ["type"], registry=r)
         self.streams_active = Gauge("actseg_streams_active", "Open streams", registry=r)
-        self.streams_opened = Counter("actseg_streams_opened", "Streams opened (or resumed)", registry=r)
-        self.streams_closed = Counter("actseg_streams_closed", "Streams closed, by reason", ["reason"], registry=r)
-        self.publish_latency = Histogram("actseg_publish_latency_seconds",
-                                         "From receiving a frames message to publishing its update",
-                                         buckets=LATENCY_BUCKETS, registry=r)
-        self.engine_seconds = Counter("actseg_engine_seconds", "Time spent in the engine", registry=r)
-        self.ingest_connections = Counter("actseg_ingest_connection_events",
-                                          "Ingest socket connection events (a peer that sends more than "
-                                          "max_message_bytes is disconnected by libzmq)", ["event"], registry=r)
-        self.disconnects = Counter("actseg_disconnects", "Connections that ended, by socket and cause (too_large: "
-                                   "cut off by libzmq at max_message_bytes; auth_failed: Curve key not allowed; "
-                                   "see service/daemon/monitor.py)", ["socket", "cause"], registry=r)
-        self.checkpoints = Counter("actseg_checkpoints", "Stream checkpoints written", registry=r)
-        self.checkpoint_failures = Counter("actseg_checkpoint_failures", "Stream checkpoints that failed", registry=r)
-        self.checkpoint_seconds = Histogram("actseg_checkpoint_seconds", "From state copy to durable file",
-                                            buckets=(1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0),
-                                            registry=r)
+        self.streams_opened = Tally("actseg_streams_opened", "Streams opened (or resumed)", registry=r)
+        self.streams_closed = Tally("actseg_streams_closed", "Streams closed, by reason", ["reason"], registry=r)
+        self.publish_latency = TallyHistogram("actseg_publish_latency_seconds",
+                                              "From receiving a frames message to publishing its update",
+                                              buckets=LATENCY_BUCKETS, registry=r)
+        self.engine_seconds = Tally("actseg_engine_seconds", "Time spent in the engine", registry=r)
+        self.ingest_connections = Tally("actseg_ingest_connection_events",
+                                        "Ingest socket connection events (a peer that sends more than "
+                                        "max_message_bytes is disconnected by libzmq)", ["event"], registry=r)
+        self.disconnects = Tally("actseg_disconnects", "Connections that ended, by socket and cause (too_large: "
+                                 "cut off by libzmq at max_message_bytes; auth_failed: Curve key not allowed; "
+                                 "see service/daemon/monitor.py)", ["socket", "cause"], registry=r)
+        self.checkpoints = Tally("actseg_checkpoints", "Stream checkpoints written", registry=r)
+        self.checkpoint_failures = Tally("actseg_checkpoint_failures", "Stream checkpoints that failed", registry=r)
+        self.checkpoint_seconds = TallyHistogram("actseg_checkpoint_seconds", "From state copy to durable file",
+                                                 buckets=(1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0),
+                                                 registry=r)
         self.loop_lag = Gauge("actseg_event_loop_lag_seconds", "Last measured event-loop scheduling delay",
                               registry=r)
         self._server = None
-        self._children: dict = {}
 
-    def _child(self, metric, label: str):
-        key = (id(metric), label)
-        child = self._children.get(key)
-        if child is None:   # labels() costs a lock and a dict lookup per call; the hot path caches children
-            child = self._children[key] = metric.labels(label)
-        return child
+    def published_by_type(self, kind: str) -> Tally:
+        return self.published.labels(kind)
 
-    def published_by_type(self, kind: str):
-        return self._child(self.published, kind)
-
-    def messages_in_by_type(self, kind: str):
-        return self._child(self.messages_in, kind)
+    def messages_in_by_type(self, kind: str) -> Tally:
+        return self.messages_in.labels(kind)
 
     def serve(self, bind: str, port: int):
         """Start the HTTP endpoint; returns the bound port (useful with port 0 in tests)."""

@@ -10,6 +10,8 @@ decodes, validates, runs the engine and publishes the results at the end of each
 separate publish task cost one more event-loop round trip per message, about a fifth of the daemon's time at
 one message per wake-up). Other tasks that publish (idle timeouts, daemon heartbeats) queue their messages and
 wake it; the control task owns the control ROUTER, the monitor task the sockets' monitors (monitor.py).
+The pipeline reads messages in batches; a batch's frames run on the engine threads ([engine] workers, one per
+CPU by default; engine_pool.py), each stream on one thread, while the sockets stay with the pipeline task.
 Malformed input is answered with an error, counted, logged (rate-limited) and never reaches an engine; a
 stream's refused or failing input touches no other stream. With [curve] all three sockets are Curve servers
 behind an allow-list of client keys (auth.py).
@@ -34,6 +36,7 @@ from actseg.protocol.codec import decode, encode_update, peek_reference
 from actseg.service.daemon.auth import curve_server_from_config
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import DaemonConfig
+from actseg.service.daemon.engine_pool import EnginePool, resolve_workers, spread
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.monitor import SocketMonitors
 from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
@@ -51,6 +54,25 @@ DRAIN_BUDGET = 512            # messages per wake-up before yielding to the othe
 DRAIN_SECONDS = 0.020         # ... or this much time
 LINGER_MS = 1000              # pending replies/publications get this long to leave at close
 CONTROL_MAX_BYTES = 64 * 1024
+BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
+_SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message of the batch
+
+
+def _process_lane(jobs: list) -> None:
+    """Run each job's frames through its stream's engine, in order (on an engine thread or the loop thread).
+    Touches only the jobs' own sessions; a refusal is stored in the job and reported by the loop thread."""
+    failed: set = set()
+    for job in jobs:
+        session = job[3]
+        if id(session) in failed:
+            job[4] = _SKIPPED
+            continue
+        try:
+            job[4] = session.process(job[1])
+        except SessionError as exc:
+            job[4] = exc
+            if exc.fatal:
+                failed.add(id(session))
 
 
 class RateLimitedLog:
@@ -110,6 +132,7 @@ class Daemon:
         self._loop = None
         self.curve = None                      # auth.CurveServer when [curve] is configured
         self.monitors = SocketMonitors(self.metrics, self._ratelog.warning)
+        self.pool = EnginePool(1)              # serve() starts the configured engine threads
 
     # ------------------------------------------------------------------------------------------ lifecycle
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
@@ -147,7 +170,10 @@ class Daemon:
         seg = build_segmenter({"dims": 2, "dt": 0.01, "channels": [], "order": m.order, "noise_sd": m.noise_sd,
                                "coef_var": m.coef_var, "nu": None, "hazard": m.hazard, "lag": 2,
                                "max_hypotheses": 4, "all_lags": False, "first_counter": 0})
-        seg.run(np.zeros((3, 2)))
+        from actseg.service.daemon.events import make_policy
+        Q = seg.run(np.zeros((3, 2)))
+        for kind in ("detector", "threshold"):
+            make_policy(2, 0.5, 0.01, kind).feed(0, Q)
 
     async def serve(self) -> int:
         loop = asyncio.get_running_loop()
@@ -166,6 +192,7 @@ class Daemon:
         if self.cfg.record_dir:
             finish_leftovers(self.cfg.record_dir)
         self._warm_up()
+        self.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
         self._restore()
         # Everything loaded so far (numpy, scipy, numba, the engine) lives as long as the daemon: move it out of
         # the cyclic collector's reach, so that a full collection scans only what the streams allocate (a full
@@ -181,7 +208,8 @@ class Daemon:
             ("monitor", self.monitors.run()))]
         lifecycle.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
                                        "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir,
-                                       "restored_streams": sorted(self.sessions)})
+                                       "restored_streams": sorted(self.sessions),
+                                       "engine_threads": self.pool.workers})
         self.notifier.ready(f"serving on {self.endpoints['ingest']}")
         stop = asyncio.create_task(self._stop_requested.wait())
         done, _ = await asyncio.wait([stop, *tasks], return_when=asyncio.FIRST_COMPLETED)
@@ -218,6 +246,7 @@ class Daemon:
         raw = self._ingest_raw
         while time.monotonic() < deadline and self._drain_ingest(raw, deadline=deadline):
             pass
+        self.pool.close()
         if self.store is not None:
             # Streams survive the restart: a final checkpoint each, nothing published (they resume, not close).
             for session in self.sessions.values():
@@ -373,22 +402,33 @@ class Daemon:
             loop.remove_reader(fd)
 
     def _drain_ingest(self, raw: zmq.Socket, deadline: float | None = None) -> int:
-        """Receive and handle every queued ingest message (up to the budget); returns how many."""
+        """Receive and handle every queued ingest message (up to the budget); returns how many.
+
+        Messages are taken in batches of up to BATCH_MAX: a batch's frames run on the engine threads together
+        (engine_pool.py), then its updates are published before the next batch is read."""
         acks: dict = {}
         handled = 0
         stop_at = time.perf_counter() + DRAIN_SECONDS
         while handled < DRAIN_BUDGET:
-            try:
-                frames = raw.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
+            batch = []
+            while len(batch) < BATCH_MAX and handled + len(batch) < DRAIN_BUDGET:
+                try:
+                    batch.append((raw.recv_multipart(zmq.NOBLOCK), time.perf_counter()))
+                except zmq.Again:
+                    break
+            if not batch:
                 break
-            handled += 1
-            t_received = time.perf_counter()
-            if len(frames) != 2:
-                self._multipart(raw, frames)
-                continue
-            self._handle_ingest(frames[:1], frames[1], t_received, acks)
-            if t_received > stop_at or (deadline is not None and time.monotonic() > deadline):
+            handled += len(batch)
+            pending: list = []
+            for frames, t_received in batch:
+                if len(frames) != 2:
+                    self._run_pending(raw, pending, acks)
+                    self._multipart(raw, frames)
+                    continue
+                self._intake(frames[:1], frames[1], t_received, acks, pending)
+            self._run_pending(raw, pending, acks)
+            self._flush_outbox()
+            if time.perf_counter() > stop_at or (deadline is not None and time.monotonic() > deadline):
                 break
         # Acks are throttled per stream (ack_interval); a rig that needs one now (flush, close) asks with a heartbeat.
         now = time.monotonic()
@@ -425,11 +465,20 @@ class Daemon:
         self._reply(raw, envelope, ErrorMessage(int(code), message[:1024], ref_type, stream, counter))
 
     def _handle_ingest(self, envelope: list, payload: bytes, t_received: float, acks: dict) -> None:
+        """One message, start to finish (the batch path is _drain_ingest)."""
+        pending: list = []
+        self._intake(envelope, payload, t_received, acks, pending)
+        self._run_pending(self._ingest_raw, pending, acks)
+
+    def _intake(self, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list) -> None:
+        """Decode one message. Frames for an open stream join `pending`; anything else is handled at once, after
+        the pending frames (so that every peer sees its replies in the order of its messages)."""
         raw = self._ingest_raw
         self.metrics.bytes_in.inc(len(payload))
         try:
             msg = decode(payload, INGEST)
         except ProtocolError as exc:
+            self._run_pending(raw, pending, acks)
             self.metrics.decode_errors.labels(exc.code.name).inc()
             ref_type, stream, counter = peek_reference(payload)
             self._ratelog.warning(("decode", exc.code), "refused an undecodable message",
@@ -440,8 +489,15 @@ class Daemon:
             return
         self.metrics.messages_in_by_type(msg.TYPE).inc()
         if isinstance(msg, Frames):
-            self._on_frames(raw, envelope, msg, t_received, acks)
-        elif isinstance(msg, Open):
+            session = self.sessions.get(msg.stream)
+            if session is not None:
+                pending.append([envelope, msg, t_received, session, None])
+                return
+            self._run_pending(raw, pending, acks)
+            self._frames_for_unknown_stream(raw, envelope, msg)
+            return
+        self._run_pending(raw, pending, acks)
+        if isinstance(msg, Open):
             self._on_open(raw, envelope, msg)
         elif isinstance(msg, Close):
             self._on_close(raw, envelope, msg)
@@ -488,20 +544,42 @@ class Daemon:
         log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
                                          "recording": recorder.base if recorder else None})
 
-    def _on_frames(self, raw, envelope, msg: Frames, t_received: float, acks: dict) -> None:
+    def _frames_for_unknown_stream(self, raw, envelope, msg: Frames) -> None:
+        self.metrics.frames_dropped.labels("unknown_stream").inc(msg.x.shape[0])
+        self._ratelog.warning(("frames", msg.stream), "frames for a stream that is not open",
+                              stream=msg.stream, counter=msg.counter, code=ErrorCode.UNKNOWN_STREAM.name)
+        self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "frames",
+                    msg.stream, msg.counter)
+
+    def _run_pending(self, raw, pending: list, acks: dict) -> None:
+        """Run the queued frames through their streams' engines (spread over the engine threads when more than
+        one stream has work), then finish each message in arrival order."""
+        if not pending:
+            return
+        jobs = list(pending)
+        pending.clear()
+        if self.pool.workers > 1 and len(jobs) > 1:
+            groups: dict = {}
+            for job in jobs:
+                groups.setdefault(id(job[3]), []).append(job)
+            if len(groups) > 1:
+                self.pool.run_lanes(_process_lane, spread(list(groups.values()), self.pool.workers))
+            else:
+                _process_lane(jobs)
+        else:
+            _process_lane(jobs)
+        for job in jobs:
+            self._finish_frames(raw, job, acks)
+
+    def _finish_frames(self, raw, job: list, acks: dict) -> None:
+        envelope, msg, t_received, session, out = job
         n = msg.x.shape[0]
-        session = self.sessions.get(msg.stream)
-        if session is None:
-            self.metrics.frames_dropped.labels("unknown_stream").inc(n)
-            self._ratelog.warning(("frames", msg.stream), "frames for a stream that is not open",
-                                  stream=msg.stream, counter=msg.counter, code=ErrorCode.UNKNOWN_STREAM.name)
-            self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "frames",
-                        msg.stream, msg.counter)
+        if out is _SKIPPED or self.sessions.get(msg.stream) is not session:
+            self._frames_for_unknown_stream(raw, envelope, msg)   # its stream failed earlier in this batch
             return
         self.activity[msg.stream] = time.monotonic()
-        try:
-            out = session.process(msg)
-        except SessionError as exc:
+        if isinstance(out, SessionError):
+            exc = out
             self.metrics.frames_dropped.labels(exc.code.name.lower()).inc(n)
             self._ratelog.warning(("frames", msg.stream, exc.code), "refused frames", stream=msg.stream,
                                   code=exc.code.name, error=exc.message, counter=msg.counter)

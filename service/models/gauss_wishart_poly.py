@@ -390,7 +390,7 @@ def gw_step_per_slot(W, logdetW, Bc, Y, nobs, own_B, n, frames, rel, dt, nu, lga
             out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def gw_filter_block(X, W, logdetW, Bc, Y, nobs, own_B, W0, logdetW0, B0, Y0, dt, nu, lgamma_table,
                     reg_chol, reg_g, reg_c, reg_logc,
                     logw, runlen, rel, logpred, moves, ring, n, t0, log_h, log_1mh, max_keep, log_threshold,

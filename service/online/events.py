@@ -163,6 +163,16 @@ class _OpenEvent:
         self.frame, self.p, self.revision, self.confirmed = start, 0.0, -1, False
 
 
+@njit(cache=True, nogil=True)
+def free_mass(owner: np.ndarray, latest: np.ndarray, i0: int, i1: int) -> float:
+    """sum of latest[i] over the unowned frames i0 <= i < i1, added in order (bitwise np.cumsum's last value)."""
+    total = 0.0
+    for i in range(i0, i1):
+        if owner[i] == _FREE:
+            total += latest[i]
+    return total
+
+
 @njit(cache=True)
 def run_length_head(q: np.ndarray, history: np.ndarray, t: int, W: int) -> np.ndarray:
     """P(r_t = r) for r = 0..W-1 from q_t and earlier q vectors, by the engine's lag recursion
@@ -278,10 +288,11 @@ class BoundaryEventDetector:
         h0, h1 = (s.window - 1) // 2, s.window // 2
         g0 = max(0, t - s.lag - h0)
         i0, i1 = g0 - self._base, t + 1 - self._base
+        # no window can reach the threshold (most frames): one compiled pass, the same sum as csum[-1] below
+        if free_mass(self._owner, self._latest, i0, i1) < s.on_threshold:
+            return None
         free = self._owner[i0:i1] == _FREE           # (frame 0 is owned by _FRAME0)
         csum = np.concatenate(([0.0], np.cumsum(np.where(free, self._latest[i0:i1], 0.0))))
-        if csum[-1] < s.on_threshold:      # no window can reach the threshold (most frames)
-            return None
         n = free.size
         idx = np.arange(n)
         last_owned = np.maximum.accumulate(np.where(free, -1, idx))                 # <= i, or -1

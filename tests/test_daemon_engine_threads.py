@@ -1,0 +1,123 @@
+"""Engine threads (service/daemon/engine_pool.py): a batch's streams run in parallel, and nothing a peer or a
+subscriber sees changes — the same messages give the same publications and replies, byte for byte."""
+import threading
+
+import numpy as np
+import pytest
+
+from actseg.protocol import REPLY, Close, Heartbeat, Open, decode, encode
+from actseg.protocol.codec import encode_frames
+from actseg.service.daemon.engine_pool import EnginePool, resolve_workers, spread
+from tests.test_reliability_fuzz import make_daemon
+
+
+def test_spread_keeps_each_group_whole_and_in_order_and_balances_the_lanes():
+    groups = [["a1", "a2", "a3", "a4"], ["b1"], ["c1", "c2"], ["d1", "d2"], ["e1"]]
+    lanes = spread(groups, 2)
+    assert sorted(len(lane) for lane in lanes) == [5, 5]
+    for g in groups:
+        holder = [lane for lane in lanes if g[0] in lane]
+        assert len(holder) == 1
+        lane = holder[0]
+        assert [lane.index(x) for x in g] == sorted(lane.index(x) for x in g)   # order kept
+    assert spread([["x"]], 4) == [["x"]]               # never more lanes than groups
+    assert len(spread(groups, 8)) == 5
+
+
+def test_lanes_run_concurrently_and_all_of_them_run():
+    pool = EnginePool(3)
+    barrier = threading.Barrier(3, timeout=10)   # breaks (raises) unless three lanes wait on it at the same time
+    done = []
+
+    def work(lane):
+        if lane[0] <= 3:                          # the three that run at once; the 4th runs after lane 1
+            barrier.wait()
+        done.extend(lane)
+    try:
+        pool.run_lanes(work, [[1], [2], [3], [4]])   # 4 lanes, 3 threads: the caller runs the 4th after its own
+    finally:
+        pool.close()
+    assert sorted(done) == [1, 2, 3, 4]
+
+
+def test_a_failing_lane_is_raised_on_the_caller_after_every_lane_finished():
+    pool = EnginePool(2)
+    finished = []
+
+    def work(lane):
+        if lane == ["bad"]:
+            raise RuntimeError("lane failed")
+        finished.append(lane)
+    try:
+        with pytest.raises(RuntimeError, match="lane failed"):
+            pool.run_lanes(work, [["ok"], ["bad"]])
+        pool.run_lanes(work, [["again"], ["and"]])      # the pool still works afterwards
+    finally:
+        pool.close()
+    assert ["ok"] in finished and ["again"] in finished and ["and"] in finished
+
+
+def test_resolve_workers():
+    assert resolve_workers(3) == 3
+    assert resolve_workers(0) >= 1
+
+
+def _session_messages(rng, n_streams=5, frames=60):
+    """Opens, interleaved frames of several streams (some batched, a duplicate, a gap, a NaN row, a refused
+    batch), heartbeats and closes: everything a drain's batch can hold."""
+    msgs = []
+    for k in range(n_streams):
+        msgs.append([b"A" if k % 2 else b"B", encode(Open(f"s{k}", 3, 0.01, lag=5, max_hypotheses=16,
+                                                          order=k % 3))])
+    counters = [0] * n_streams
+    for step in range(frames):
+        for k in rng.permutation(n_streams):
+            peer = b"A" if k % 2 else b"B"
+            n = int(rng.integers(1, 4))
+            X = rng.normal(size=(n, 3)) + (step // 20)
+            if step == 17 and k == 1:
+                X[0, 1] = np.nan
+            ts = (counters[k] + np.arange(n)) * 0.01
+            msgs.append([peer, encode_frames(f"s{k}", counters[k], ts, X)])
+            if step == 23 and k == 2:
+                msgs.append([peer, encode_frames(f"s{k}", counters[k], ts, X)])      # duplicate
+            if step == 31 and k == 3:
+                msgs.append([peer, encode_frames(f"s{k}", counters[k], ts, rng.normal(size=(n, 4)))])  # dims
+            counters[k] += n
+            if step == 40 and k == 4:
+                counters[k] += 3                                                       # a gap
+        if step == 30:
+            msgs.append([b"A", encode(Heartbeat("s1"))])
+    for k in range(n_streams):
+        msgs.append([b"A" if k % 2 else b"B", encode(Close(f"s{k}"))])
+    msgs.append([b"A", encode_frames("s0", 999, np.zeros(1), np.zeros((1, 3)))])        # after close
+    return msgs
+
+
+def _run(messages, workers: int, one_at_a_time: bool):
+    d = make_daemon(workers)
+    raw = d._ingest_raw
+    replies, published = [], []
+    chunks = [[m] for m in messages] if one_at_a_time else [messages]
+    for chunk in chunks:
+        raw.inbox.extend([list(m) for m in chunk])
+        while raw.inbox:
+            assert d._drain_ingest(raw) > 0
+        d._flush_outbox()
+    for frames in raw.sent:
+        msg = decode(frames[1], REPLY)
+        if msg.TYPE != "ack":             # acks are per drain by design (ack_interval): not comparable
+            replies.append((frames[0], frames[1]))
+    published = list(d._pub_raw.sent)
+    d.pool.close()
+    return replies, published
+
+
+def test_batched_drains_on_two_engine_threads_equal_one_message_at_a_time_inline():
+    messages = _session_messages(np.random.default_rng(7))
+    serial = _run(messages, workers=1, one_at_a_time=True)
+    threaded = _run(messages, workers=2, one_at_a_time=False)
+    assert len(serial[1]) > 300 and any(b"boundary" in p for _t, p in serial[1])
+    assert any(b"error" in r for _p, r in serial[0])          # the refusals are part of what is compared
+    assert threaded[0] == serial[0]
+    assert threaded[1] == serial[1]
