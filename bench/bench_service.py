@@ -54,6 +54,7 @@ def motion(T: int, seed: int) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------- child roles
 def role_codec_sender(endpoint: str, n_msgs: int, batch: int) -> None:
     import zmq
+    from actseg.client.rig import ZERO_COPY_MIN_BYTES
     from actseg.protocol.codec import encode_frames
     ctx = zmq.Context()
     s = ctx.socket(zmq.DEALER)
@@ -63,7 +64,8 @@ def role_codec_sender(endpoint: str, n_msgs: int, batch: int) -> None:
     ts = np.zeros(batch)
     t0 = time.perf_counter()
     for i in range(n_msgs):
-        s.send(encode_frames("bench", i * batch, ts, X), copy=False)
+        data = encode_frames("bench", i * batch, ts, X)
+        s.send(data, copy=len(data) < ZERO_COPY_MIN_BYTES)    # as RigPublisher sends
     elapsed = time.perf_counter() - t0
     s.send(b"done")
     print(json.dumps({"send_s": elapsed}), flush=True)
@@ -194,6 +196,7 @@ def transport(kind: str, batch: int, n_msgs: int) -> dict:
     """Two processes: the sender encodes and sends n_msgs messages; here we receive and decode them."""
     import zmq
     from actseg.client.daemon_process import free_port
+    from actseg.client.subscriber import recv_parts
     from actseg.protocol import INGEST, PUBLISH, decode
     port = free_port()
     endpoint = f"tcp://127.0.0.1:{port}"
@@ -203,18 +206,20 @@ def transport(kind: str, batch: int, n_msgs: int) -> dict:
         sock.setsockopt(zmq.RCVHWM, 100_000)
         sock.bind(endpoint)
         role, allowed = "codec-sender", INGEST
+        receive = sock.recv_multipart          # as the daemon receives
     else:
         sock = ctx.socket(zmq.SUB)
         sock.setsockopt(zmq.RCVHWM, 0)
         sock.setsockopt(zmq.SUBSCRIBE, b"bench")
         sock.connect(endpoint)
         role, allowed = "pub-sender", PUBLISH
+        receive = lambda: recv_parts(sock)      # noqa: E731  as Subscriber receives
     child = subprocess.Popen([sys.executable, str(HERE), "--role", role, "--endpoint", endpoint,
                               "--n", str(n_msgs), "--batch", str(batch)], stdout=subprocess.PIPE, text=True)
     got = 0
     t_first = None
     while True:
-        frames = sock.recv_multipart()
+        frames = receive()
         if t_first is None:
             t_first = time.perf_counter()
         if frames[-1] == b"done":

@@ -23,6 +23,9 @@ from actseg.client.rig_core import RigCore
 
 DEFAULT_TIMEOUT = 10.0
 POKE_INTERVAL = 0.2     # seconds between ack requests while waiting for acknowledgements
+# Messages from this size on are sent without copying (pyzmq hands the bytes to libzmq and releases them from a
+# background thread when sent); smaller ones are copied, which is cheaper than that hand-over.
+ZERO_COPY_MIN_BYTES = 65536
 
 
 def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
@@ -42,6 +45,17 @@ def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None, timeou
         sock.setsockopt(zmq.IDENTITY, identity)
 
 
+def _drain_replies(sock: zmq.Socket, pollset: list, core: RigCore) -> None:
+    """Hand every queued reply to the core, without waiting. Runs before every send, and there is usually no
+    reply: a zero-timeout poll says so in ~1 us, where a NOBLOCK receive raising zmq.Again costs ~4 us."""
+    while zmq.zmq_poll(pollset, 0):
+        try:
+            payload = sock.recv(zmq.NOBLOCK)
+        except zmq.Again:
+            return
+        core.on_reply(payload)
+
+
 class _RigBase:
     """What the sync and asyncio rigs share: the socket set-up and the parts without I/O."""
 
@@ -54,6 +68,7 @@ class _RigBase:
         self.sock = self.ctx.socket(zmq.DEALER)
         _configure(self.sock, linger_ms, sndhwm, identity, timeout)
         self.sock.connect(endpoint)
+        self._pollin = [(self.sock, zmq.POLLIN)]     # for zmq_poll (Socket.poll builds a Poller per call)
 
     def unacked_frames(self, stream: str) -> int:
         return self.core.streams[stream].unacked_frames
@@ -78,7 +93,7 @@ class RigPublisher(_RigBase):
     # -- I/O helpers ---------------------------------------------------------------------------------------
     def _send(self, data: bytes) -> None:
         try:
-            self.sock.send(data, copy=len(data) > 65536)
+            self.sock.send(data, copy=len(data) < ZERO_COPY_MIN_BYTES)
         except zmq.Again:
             raise DaemonTimeout(f"the daemon at {self.endpoint} takes no more messages (down or overloaded) "
                                 f"for {self.timeout:g} s") from None
@@ -98,12 +113,7 @@ class RigPublisher(_RigBase):
         self.resend_unacked(stream, answer.next_counter)
 
     def _drain(self) -> None:
-        while True:
-            try:
-                payload = self.sock.recv(zmq.NOBLOCK)
-            except zmq.Again:
-                return
-            self.core.on_reply(payload)
+        _drain_replies(self.sock, self._pollin, self.core)
 
     def _wait(self, ready, what: str, timeout: float | None, poke: str | None = None):
         """Process replies until ready() returns something truthy; DaemonTimeout after `timeout` seconds.
@@ -216,14 +226,10 @@ class AsyncRigPublisher(_RigBase):
                  sndhwm: int = 10_000, identity: bytes | None = None):
         self._connect(endpoint, context, zmq.asyncio.Context, timeout, max_unacked, linger_ms, sndhwm, identity)
         self._raw = zmq.Socket.shadow(self.sock.underlying)   # NOBLOCK drains without a future per message
+        self._pollin = [(self._raw, zmq.POLLIN)]
 
     def _drain(self) -> None:
-        while True:
-            try:
-                payload = self._raw.recv(zmq.NOBLOCK)
-            except zmq.Again:
-                return
-            self.core.on_reply(payload)
+        _drain_replies(self._raw, self._pollin, self.core)
 
     async def _wait(self, ready, what: str, timeout: float | None, poke: str | None = None):
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)

@@ -70,7 +70,12 @@ class RigCore:
             raise ValueError(f"a batch holds 1..{MAX_BATCH_FRAMES} frames and at most {MAX_BATCH_VALUES} values")
         if ts is None:
             ts = np.full(n, time.time())
-        ts = np.ascontiguousarray(np.broadcast_to(np.asarray(ts, dtype=np.float64), (n,)))
+        else:
+            ts = np.asarray(ts, dtype=np.float64)
+            if ts.shape != (n,):     # one timestamp for the batch (broadcast_to is the slow part at one frame)
+                ts = np.ascontiguousarray(np.broadcast_to(ts, (n,)))
+            elif not ts.flags.c_contiguous:
+                ts = np.ascontiguousarray(ts)
         counter = st.next_counter
         data = encode_frames(stream, counter, ts, X)
         st.next_counter += n

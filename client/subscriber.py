@@ -66,6 +66,38 @@ class SequenceTracker:
         self.expected[stream] = max(self.expected.get(stream, 0), seq + 1)
 
 
+_NOBLOCK, _POLLIN = zmq.NOBLOCK, zmq.POLLIN
+_DRAIN_MAX = 4096               # messages taken per wake-up before the caller gets the first one
+
+
+def recv_parts(sock: zmq.Socket, flags: int = 0) -> list[bytes]:
+    """sock.recv_multipart(flags), cheaper for the publisher's two-part messages (topic, payload).
+
+    pyzmq's recv_multipart asks ZMQ_RCVMORE with getsockopt after every part, about 1 us a call (the option is
+    looked up in an enum); a Frame knows it for free. Parts after the second are rare (not ours) and go the
+    ordinary way. The remaining parts of a message are already queued, so `flags` (NOBLOCK) applies to the first."""
+    first = sock.recv(flags, copy=False)
+    if not first.more:
+        return [first.bytes]
+    second = sock.recv(flags, copy=False)
+    if not second.more:
+        return [first.bytes, second.bytes]
+    return [first.bytes, second.bytes, *sock.recv_multipart(flags)]
+
+
+def _drain(sock: zmq.Socket, pollset: list, accept, pending: deque) -> None:
+    """Take what is queued (up to _DRAIN_MAX) without waiting. A zero-timeout poll says when the queue is empty:
+    a NOBLOCK receive would raise zmq.Again instead, which costs ~4x more than the poll."""
+    for _ in range(_DRAIN_MAX):
+        if not zmq.zmq_poll(pollset, 0):
+            return
+        try:
+            parts = recv_parts(sock, _NOBLOCK)
+        except zmq.Again:
+            return
+        accept(parts, pending)
+
+
 def _configure(sock, streams, rcvhwm: int) -> set[bytes] | None:
     sock.setsockopt(zmq.LINGER, 0)
     sock.setsockopt(zmq.RCVHWM, rcvhwm)
@@ -79,29 +111,31 @@ def _configure(sock, streams, rcvhwm: int) -> set[bytes] | None:
 
 
 class _Base:
-    def _accept(self, frames):
-        """Decode one multipart message; returns the items to deliver ([] to skip)."""
+    def _accept(self, frames, pending: deque) -> None:
+        """Decode one multipart message and queue what it delivers on `pending` (nothing to skip it)."""
         if len(frames) != 2:
             self.bad_messages += 1
-            return []
+            return
         topic, payload = frames
         try:
             msg = decode(payload, PUBLISH)
         except ProtocolError:
             self.bad_messages += 1
-            return []
+            return
         if isinstance(msg, DaemonHeartbeat):
             self.last_heartbeat = msg
             self.ready = True
-            return [msg] if self.include_heartbeats else []
+            if self.include_heartbeats:
+                pending.append(msg)
+            return
         if topic != msg.stream.encode() or (self.topics is not None and topic not in self.topics):
-            return []
+            return
         verdict = self.tracker.check(msg.stream, msg.seq)
         if verdict == "stale":
-            return []
-        if isinstance(verdict, SequenceGap):
-            return [verdict, msg] if self.report_gaps else [msg]
-        return [msg]
+            return
+        if type(verdict) is SequenceGap and self.report_gaps:
+            pending.append(verdict)
+        pending.append(msg)
 
     @property
     def gaps(self) -> list[SequenceGap]:
@@ -119,6 +153,7 @@ class Subscriber(_Base):
         self.sock = self.ctx.socket(zmq.SUB)
         self.topics = _configure(self.sock, streams, rcvhwm)
         self.sock.connect(endpoint)
+        self._pollin = [(self.sock, _POLLIN)]    # for zmq_poll: Socket.poll builds a Poller per call
         self.tracker = SequenceTracker()
         self._pending: deque = deque()
         self.bad_messages = 0
@@ -131,17 +166,12 @@ class Subscriber(_Base):
         deadline = None if timeout is None else time.monotonic() + timeout
         while not self._pending:
             if deadline is None:
-                self.sock.poll(flags=zmq.POLLIN)
+                zmq.zmq_poll(self._pollin, -1)
             else:
                 left = deadline - time.monotonic()
-                if left <= 0 or not self.sock.poll(timeout=max(1, int(left * 1000)), flags=zmq.POLLIN):
+                if left <= 0 or not zmq.zmq_poll(self._pollin, max(1, int(left * 1000))):
                     return None
-            for _ in range(4096):   # drain what is queued without waiting again
-                try:
-                    frames = self.sock.recv_multipart(zmq.NOBLOCK)
-                except zmq.Again:
-                    break
-                self._pending.extend(self._accept(frames))
+            _drain(self.sock, self._pollin, self._accept, self._pending)
         return self._pending.popleft()
 
     def __iter__(self):
@@ -154,7 +184,7 @@ class Subscriber(_Base):
         while not self.ready and time.monotonic() < deadline:
             if self.sock.poll(timeout=50, flags=zmq.POLLIN):
                 try:
-                    self._pending.extend(self._accept(self.sock.recv_multipart(zmq.NOBLOCK)))
+                    self._accept(recv_parts(self.sock, zmq.NOBLOCK), self._pending)
                 except zmq.Again:
                     pass
         return self.ready
@@ -206,6 +236,7 @@ class AsyncSubscriber(_Base):
         self.topics = _configure(self.sock, streams, rcvhwm)
         self.sock.connect(endpoint)
         self._raw = zmq.Socket.shadow(self.sock.underlying)
+        self._pollin = [(self._raw, _POLLIN)]
         self.tracker = SequenceTracker()
         self._pending: deque = deque()
         self.bad_messages = 0
@@ -214,12 +245,7 @@ class AsyncSubscriber(_Base):
         self._control = None
 
     def _drain(self) -> None:
-        for _ in range(4096):
-            try:
-                frames = self._raw.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                return
-            self._pending.extend(self._accept(frames))
+        _drain(self._raw, self._pollin, self._accept, self._pending)
 
     async def recv(self, timeout: float | None = None):
         deadline = None if timeout is None else time.monotonic() + timeout

@@ -17,6 +17,7 @@ from actseg.protocol.errors import ErrorCode, ProtocolError
 from actseg.protocol.messages import ALL, Frames, Message, Update
 
 _ABSENT = object()
+_SCHEMA_VERSION = limits.SCHEMA_VERSION
 _MAX_NESTED_ITEMS = 64 * 1024   # msgpack arrays/maps; frames need a handful, lists of streams a few thousand
 
 
@@ -24,10 +25,14 @@ def _no_ext(code, data):
     raise ProtocolError(ErrorCode.WRONG_TYPE, f"msgpack extension type {code} is not used by this protocol")
 
 
+_unpackb = msgpack.unpackb
+_MAX_MESSAGE_BYTES = limits.MAX_MESSAGE_BYTES
+
+
 def _unpack(data: bytes):
-    return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=_no_ext,
-                           max_array_len=_MAX_NESTED_ITEMS, max_map_len=_MAX_NESTED_ITEMS,
-                           timestamp=0)
+    """msgpack -> Python objects, with the options every decode uses (_decode inlines the same call)."""
+    return _unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=_no_ext,
+                    max_array_len=_MAX_NESTED_ITEMS, max_map_len=_MAX_NESTED_ITEMS, timestamp=0)
 
 
 def decode(data: bytes | bytearray | memoryview, allowed: Mapping[str, type[Message]] = ALL) -> Message:
@@ -59,12 +64,13 @@ def peek_reference(data) -> tuple[str | None, str | None, int | None]:
 
 
 def _decode(data, allowed) -> Message:
-    if not isinstance(data, (bytes, bytearray, memoryview)):
+    if type(data) is not bytes and not isinstance(data, (bytes, bytearray, memoryview)):
         raise ProtocolError(ErrorCode.MALFORMED, f"expected bytes, got {type(data).__name__}")
-    if len(data) > limits.MAX_MESSAGE_BYTES:
+    if len(data) > _MAX_MESSAGE_BYTES:
         raise ProtocolError(ErrorCode.TOO_LARGE, f"{len(data)} bytes exceed {limits.MAX_MESSAGE_BYTES}")
     try:
-        obj = _unpack(data)
+        obj = _unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=_no_ext,
+                       max_array_len=_MAX_NESTED_ITEMS, max_map_len=_MAX_NESTED_ITEMS, timestamp=0)
     except ProtocolError:
         raise
     except UnicodeDecodeError:
@@ -74,7 +80,7 @@ def _decode(data, allowed) -> Message:
     if type(obj) is not dict:
         raise ProtocolError(ErrorCode.NOT_A_MAP, f"a message is a map, got {type(obj).__name__}")
     version = obj.get("v")
-    if type(version) is not int or version != limits.SCHEMA_VERSION:
+    if version != _SCHEMA_VERSION or type(version) is not int:
         raise ProtocolError(ErrorCode.UNSUPPORTED_VERSION,
                             f"schema version {str(version)[:20]!r} not supported (this peer speaks v{limits.SCHEMA_VERSION})")
     type_name = obj.get("type")
@@ -114,6 +120,36 @@ def _decode(data, allowed) -> Message:
 _F8 = np.dtype("<f8")
 _ROW_DTYPES = {"<f8": _F8, "<f4": np.dtype("<f4")}
 _STREAM_MATCH = limits.STREAM_ID_RE.fullmatch
+_frombuffer = np.frombuffer
+_MAX_FRAMES, _MAX_DIMS, _MAX_VALUES = limits.MAX_BATCH_FRAMES, limits.MAX_DIMS, limits.MAX_BATCH_VALUES
+_MAX_COUNTER, _MAX_LAG = limits.MAX_COUNTER, limits.MAX_LAG
+_valid_streams: set[str] = set()     # stream ids that passed STREAM_ID_RE (a set lookup is ~8x cheaper)
+
+
+def _stream_ok(stream) -> bool:
+    if type(stream) is not str:
+        return False
+    if stream in _valid_streams:
+        return True
+    if len(stream) > 64 or _STREAM_MATCH(stream) is None:
+        return False
+    if len(_valid_streams) >= 4096:     # bounded: a peer cycling through ids cannot grow it
+        _valid_streams.clear()
+    _valid_streams.add(stream)
+    return True
+
+
+def _finite(data: bytes, itemsize: int, flat: np.ndarray) -> bool:
+    """Whether every little-endian float in `data` (= flat) is finite, exactly.
+
+    A float is NaN or infinite only if its exponent bits are all ones, so its top byte (sign + high exponent bits)
+    is 0x7f or 0xff. The top bytes are a strided slice and two byte searches: ~3x cheaper than a numpy reduction
+    at one frame. Only when some top byte has that value (NaN frames, or |x| >= 2**1009, float32 2**127) does the
+    sum of squares decide (inf or NaN iff some value is, barring overflow, which then takes the generic path)."""
+    top = data[itemsize - 1::itemsize]
+    if 0x7f not in top and 0xff not in top:
+        return True
+    return math.isfinite(flat.dot(flat))
 
 
 def _frames_fast(obj: dict) -> Frames | None:
@@ -125,47 +161,51 @@ def _frames_fast(obj: dict) -> Frames | None:
     if len(obj) != 6:
         return None
     stream, counter, ts, x = obj.get("stream"), obj.get("counter"), obj.get("ts"), obj.get("x")
-    if type(stream) is not str or len(stream) > 64 or _STREAM_MATCH(stream) is None:
+    if type(counter) is not int or counter < 0 or type(ts) is not dict or type(x) is not dict \
+            or len(ts) != 3 or len(x) != 3 or ts.get("dtype") != "<f8" or not _stream_ok(stream):
         return None
-    if type(counter) is not int or counter < 0 or type(ts) is not dict or type(x) is not dict:
-        return None
-    if len(ts) != 3 or len(x) != 3 or ts.get("dtype") != "<f8":
-        return None
-    ts_shape, ts_data, x_shape, x_data = ts.get("shape"), ts.get("data"), x.get("shape"), x.get("data")
-    x_dtype = _ROW_DTYPES.get(x.get("dtype")) if type(x.get("dtype")) is str else None
+    ts_shape, ts_data, x_shape, x_data, x_dtype = ts.get("shape"), ts.get("data"), x.get("shape"), x.get("data"), \
+        x.get("dtype")
+    x_dtype = _ROW_DTYPES.get(x_dtype) if type(x_dtype) is str else None
     if x_dtype is None or type(ts_shape) is not list or type(x_shape) is not list or len(ts_shape) != 1 \
             or len(x_shape) != 2 or type(ts_data) is not bytes or type(x_data) is not bytes:
         return None
     n, rows, cols = ts_shape[0], x_shape[0], x_shape[1]
     if type(n) is not int or type(rows) is not int or type(cols) is not int or n != rows or n < 1 \
-            or n > limits.MAX_BATCH_FRAMES or cols < 1 or cols > limits.MAX_DIMS \
-            or n * cols > limits.MAX_BATCH_VALUES or counter + n - 1 > limits.MAX_COUNTER:
+            or n > _MAX_FRAMES or cols < 1 or cols > _MAX_DIMS or n * cols > _MAX_VALUES \
+            or counter + n - 1 > _MAX_COUNTER:
         return None
-    if len(ts_data) != 8 * n or len(x_data) != n * cols * x_dtype.itemsize:
+    size = x_dtype.itemsize
+    if len(ts_data) != 8 * n or len(x_data) != n * cols * size:
         return None
-    ts_arr = np.frombuffer(ts_data, dtype=_F8)
-    x_flat = np.frombuffer(x_data, dtype=x_dtype)
-    if not math.isfinite(ts_arr.dot(ts_arr)) or not math.isfinite(x_flat.dot(x_flat)):
+    ts_arr = _frombuffer(ts_data, _F8)
+    x_flat = _frombuffer(x_data, x_dtype)
+    if not _finite(ts_data, 8, ts_arr) or not _finite(x_data, size, x_flat):
         return None  # NaN frames are legal: the generic path sorts NaN (allowed) from inf (refused)
     return Frames(stream, counter, ts_arr, x_flat.reshape(rows, cols))
 
 
 def _f8_array(a, max_rows: int, max_cols: int):
-    """(array, rows, cols) of a well-formed <f8 array map of 1 or 2 dims without infinities, else None."""
+    """(array, rows, ndim) of a well-formed <f8 array map of 1 or 2 dims without infinities, else None."""
     if type(a) is not dict or len(a) != 3 or a.get("dtype") != "<f8":
         return None
     shape, data = a.get("shape"), a.get("data")
-    if type(shape) is not list or type(data) is not bytes or not 1 <= len(shape) <= 2:
+    if type(shape) is not list or type(data) is not bytes:
         return None
-    rows = shape[0]
-    cols = shape[1] if len(shape) == 2 else 1
+    ndim = len(shape)
+    if ndim == 1:
+        rows, cols = shape[0], 1
+    elif ndim == 2:
+        rows, cols = shape
+    else:
+        return None
     if type(rows) is not int or type(cols) is not int or not 1 <= rows <= max_rows or not 1 <= cols <= max_cols \
-            or rows * cols > limits.MAX_BATCH_VALUES or len(data) != 8 * rows * cols:
+            or rows * cols > _MAX_VALUES or len(data) != 8 * rows * cols:
         return None
-    flat = np.frombuffer(data, dtype=_F8)
-    if not math.isfinite(flat.dot(flat)):
+    flat = _frombuffer(data, _F8)
+    if not _finite(data, 8, flat):
         return None      # NaN is allowed here, inf is not: the generic path tells them apart
-    return (flat.reshape(rows, cols) if len(shape) == 2 else flat), rows, len(shape)
+    return (flat.reshape(rows, cols) if ndim == 2 else flat), rows, ndim
 
 
 def _update_fast(obj: dict) -> Update | None:
@@ -173,13 +213,11 @@ def _update_fast(obj: dict) -> Update | None:
     if len(obj) != 8:
         return None
     stream, seq, frame, lag = obj.get("stream"), obj.get("seq"), obj.get("frame"), obj.get("lag")
-    if type(stream) is not str or len(stream) > 64 or _STREAM_MATCH(stream) is None:
+    if type(seq) is not int or type(frame) is not int or type(lag) is not int or not 0 <= seq <= _MAX_COUNTER \
+            or not 0 <= frame <= _MAX_COUNTER or not 0 <= lag <= _MAX_LAG or not _stream_ok(stream):
         return None
-    if type(seq) is not int or type(frame) is not int or type(lag) is not int or not 0 <= seq <= limits.MAX_COUNTER \
-            or not 0 <= frame <= limits.MAX_COUNTER or not 0 <= lag <= limits.MAX_LAG:
-        return None
-    p = _f8_array(obj.get("p"), limits.MAX_BATCH_FRAMES, limits.MAX_LAG + 1)
-    ts = _f8_array(obj.get("ts"), limits.MAX_BATCH_FRAMES, 1)
+    p = _f8_array(obj.get("p"), _MAX_FRAMES, _MAX_LAG + 1)
+    ts = _f8_array(obj.get("ts"), _MAX_FRAMES, 1)
     if p is None or ts is None or ts[2] != 1 or ts[1] != p[1] or (p[2] == 2 and p[0].shape[1] != lag + 1):
         return None
     return Update(stream, seq, frame, lag, p[0], ts[0])
@@ -205,16 +243,60 @@ def encode(msg: Message, validate: bool = True) -> bytes:
     return data
 
 
-_packb = msgpack.Packer(use_bin_type=True, use_single_float=False, autoreset=True).pack
+_packer = msgpack.Packer(use_bin_type=True, use_single_float=False, autoreset=True)
+_packb = _packer.pack
+
+# The hot-path encoders below write the canonical bytes as a join of pieces: the parts that depend only on the
+# stream id or on the array shapes are packed once and cached (a rig or a stream sends the same shapes over and
+# over), the counter is packed per message and the array bytes are copied once. Same bytes as packing the map
+# (tests/test_protocol_codec.py compares them), at a third of the cost for one frame.
+_CACHE_MAX = 1024          # entries per piece cache; cleared when full (a peer cycling through shapes or ids)
+_frames_heads: dict[str, bytes] = {}
+_frames_arrays: dict[tuple, tuple[bytes, bytes]] = {}
+_update_heads: dict[str, bytes] = {}
+_update_arrays: dict[tuple, tuple[bytes, bytes]] = {}
+
+
+def _bin_header(nbytes: int) -> bytes:
+    """msgpack's bin 8/16/32 header, as Packer(use_bin_type=True) writes it for a bytes value of that length."""
+    if nbytes < 0x100:
+        return b"\xc4" + nbytes.to_bytes(1, "big")
+    if nbytes < 0x10000:
+        return b"\xc5" + nbytes.to_bytes(2, "big")
+    return b"\xc6" + nbytes.to_bytes(4, "big")
+
+
+def _array_head(name: str, dtype: str, shape: list, nbytes: int) -> bytes:
+    """`name: {dtype, shape, data: <bin header>}`: everything of an array field but its data bytes."""
+    return (_packb(name) + _packer.pack_map_header(3) + _packb("dtype") + _packb(dtype) + _packb("shape")
+            + _packb(shape) + _packb("data") + _bin_header(nbytes))
+
+
+def _remember(cache: dict, key, value):
+    if len(cache) >= _CACHE_MAX:
+        cache.clear()
+    cache[key] = value
+    return value
 
 
 def encode_update(stream: str, seq: int, frame: int, lag: int, p: np.ndarray, ts: np.ndarray) -> bytes:
     """Canonical bytes of an `update` message, equal to encode(Update(...)), for the daemon's hot path.
 
     The caller guarantees p float64 C-contiguous (n,) or (n, lag+1) and ts float64 (n,)."""
-    return _packb({"v": limits.SCHEMA_VERSION, "type": "update", "stream": stream, "seq": seq, "frame": frame,
-                   "lag": lag, "p": {"dtype": "<f8", "shape": list(p.shape), "data": p.tobytes()},
-                   "ts": {"dtype": "<f8", "shape": [ts.shape[0]], "data": ts.tobytes()}})
+    head = _update_heads.get(stream)
+    if head is None:
+        head = _remember(_update_heads, stream, _packer.pack_map_header(8) + _packb("v") + _packb(_SCHEMA_VERSION)
+                         + _packb("type") + _packb("update") + _packb("stream") + _packb(stream) + _packb("seq"))
+    shape = p.shape
+    n = ts.shape[0]
+    key = (lag, shape, n)
+    arrays = _update_arrays.get(key)
+    if arrays is None:
+        arrays = _remember(_update_arrays, key, (
+            _packb("lag") + _packb(lag) + _array_head("p", "<f8", list(shape), 8 * p.size),
+            _array_head("ts", "<f8", [n], 8 * n)))
+    return b"".join((head, _packb(seq), b"\xa5frame", _packb(frame), arrays[0], p.tobytes(), arrays[1],
+                     ts.tobytes()))
 
 
 def encode_frames(stream: str, counter: int, ts: np.ndarray, x: np.ndarray) -> bytes:
@@ -223,8 +305,17 @@ def encode_frames(stream: str, counter: int, ts: np.ndarray, x: np.ndarray) -> b
     The caller (RigPublisher) guarantees the shapes: ts float64 (n,), x float64 or float32 (n, L), C-contiguous,
     little-endian, and a valid stream id; values are not checked here (the daemon checks them).
     """
-    rows, cols = x.shape
-    return _packb({"v": limits.SCHEMA_VERSION, "type": "frames", "stream": stream, "counter": counter,
-                   "ts": {"dtype": "<f8", "shape": [rows], "data": ts.tobytes()},
-                   "x": {"dtype": "<f4" if x.dtype == np.float32 else "<f8", "shape": [rows, cols],
-                         "data": x.tobytes()}})
+    head = _frames_heads.get(stream)
+    if head is None:
+        head = _remember(_frames_heads, stream, _packer.pack_map_header(6) + _packb("v") + _packb(_SCHEMA_VERSION)
+                         + _packb("type") + _packb("frames") + _packb("stream") + _packb(stream) + _packb("counter"))
+    shape = x.shape
+    size = x.itemsize          # 4: float32, 8: float64 (the caller's guarantee)
+    key = (shape, size)
+    arrays = _frames_arrays.get(key)
+    if arrays is None:
+        rows, cols = shape
+        arrays = _remember(_frames_arrays, key, (
+            _array_head("ts", "<f8", [rows], 8 * rows),
+            _array_head("x", "<f4" if size == 4 else "<f8", [rows, cols], rows * cols * size)))
+    return b"".join((head, _packb(counter), arrays[0], ts.tobytes(), arrays[1], x.tobytes()))
