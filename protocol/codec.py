@@ -133,7 +133,7 @@ def _stream_ok(stream) -> bool:
         return True
     if len(stream) > 64 or _STREAM_MATCH(stream) is None:
         return False
-    if len(_valid_streams) >= 4096:     # bounded: a peer cycling through ids cannot grow it
+    if len(_valid_streams) >= 512:      # bounded (~45 kB): a peer cycling through ids cannot grow it
         _valid_streams.clear()
     _valid_streams.add(stream)
     return True

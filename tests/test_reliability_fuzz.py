@@ -62,9 +62,13 @@ class FakePub:
 
     def __init__(self):
         self.sent: list = []
+        self._parts: list = []
 
-    def send_multipart(self, frames, flags=0, copy=True):
-        self.sent.append(tuple(frames))
+    def send(self, data, flags=0, copy=True):
+        self._parts.append(bytes(data))
+        if not flags & zmq.SNDMORE:
+            self.sent.append(tuple(self._parts))
+            self._parts = []
 
 
 def make_daemon(workers: int = 1):
@@ -86,11 +90,11 @@ def pump(d, messages, check=True):
         handled = d._drain_ingest(raw)
         assert handled > 0
         assert time.perf_counter() - started < 5.0 * handled, "a message took seconds to handle"
+    d._flush_outbox()
     if check:
         for frames in raw.sent:
             assert len(frames) == 2 and frames[0] in (b"A", b"B")
             decode(frames[1], REPLY)
-        d._flush_outbox()
         for topic, payload in d._pub_raw.sent:
             msg = decode(payload, PUBLISH)
             assert topic == msg.stream.encode()

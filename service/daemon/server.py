@@ -55,6 +55,7 @@ DRAIN_SECONDS = 0.020         # ... or this much time
 LINGER_MS = 1000              # pending replies/publications get this long to leave at close
 CONTROL_MAX_BYTES = 64 * 1024
 BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
+_SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message of the batch
 
 
@@ -364,7 +365,9 @@ class Daemon:
         while outbox:
             topic, payload, kind, t_received = outbox.popleft()
             try:
-                raw.send_multipart((topic, payload), flags=zmq.NOBLOCK, copy=len(payload) < 8192)
+                # two sends, not send_multipart: that one asks libzmq for options per part (3.7 us vs 1.7 us)
+                raw.send(topic, _SNDMORE_NOBLOCK)
+                raw.send(payload, zmq.NOBLOCK, copy=len(payload) < 65536)
             except zmq.Again:      # PUB drops at the high-water mark instead; kept for safety
                 self.metrics.frames_dropped.labels("publish_hwm").inc()
                 continue
@@ -383,6 +386,7 @@ class Daemon:
         loop = asyncio.get_running_loop()
         wake = self._ingest_wake
         fd = raw.getsockopt(zmq.FD)
+        pollin = [(raw, zmq.POLLIN)]
         loop.add_reader(fd, wake.set)
         try:
             while self._intake_open:
@@ -390,13 +394,13 @@ class Daemon:
                     self._send_durable_acks(raw)
                 if self._outbox:
                     self._flush_outbox()
-                if not raw.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                if not zmq.zmq_poll(pollin, 0):      # (~1 us; getsockopt(EVENTS) ~2 us)
                     await wake.wait()
                     wake.clear()
                     continue
                 self._drain_ingest(raw)
                 self._flush_outbox()
-                if raw.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                if zmq.zmq_poll(pollin, 0):
                     await asyncio.sleep(0)  # more input: give the other tasks a turn between drains
         finally:
             loop.remove_reader(fd)
@@ -409,12 +413,14 @@ class Daemon:
         acks: dict = {}
         handled = 0
         stop_at = time.perf_counter() + DRAIN_SECONDS
-        while handled < DRAIN_BUDGET:
+        empty = False
+        while handled < DRAIN_BUDGET and not empty:
             batch = []
             while len(batch) < BATCH_MAX and handled + len(batch) < DRAIN_BUDGET:
                 try:
                     batch.append((raw.recv_multipart(zmq.NOBLOCK), time.perf_counter()))
-                except zmq.Again:
+                except zmq.Again:      # the queue is empty: this batch is the drain's last (one Again, ~4 us)
+                    empty = True
                     break
             if not batch:
                 break

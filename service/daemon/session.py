@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import math
 import re
+import time
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -142,17 +142,21 @@ def build_segmenter(settings: dict):
                            max_hypotheses=settings["max_hypotheses"], on_nan="missing")
 
 
-@dataclass
 class FramesOutcome:
-    published: list = field(default_factory=list)   # Update then Boundary messages, in seq order
-    accepted: int = 0        # frames from this message used by the engine
-    missing: int = 0         # frames filled in for a counter gap
-    nan_frames: int = 0      # received frames with NaN (missing as a whole, partially observed ones included)
-    partial_frames: int = 0  # received frames with some but not all values NaN
-    duplicates: int = 0
-    late: int = 0
-    warning: SessionError | None = None
-    engine_seconds: float = 0.0
+    """What one frames message did (a plain class with slots: one is made per message)."""
+    __slots__ = ("published", "accepted", "missing", "nan_frames", "partial_frames", "duplicates", "late",
+                 "warning", "engine_seconds")
+
+    def __init__(self):
+        self.published: list = []   # Update then Boundary messages, in seq order
+        self.accepted = 0           # frames from this message used by the engine
+        self.missing = 0            # frames filled in for a counter gap
+        self.nan_frames = 0         # received frames with NaN (missing as a whole, partially observed included)
+        self.partial_frames = 0     # received frames with some but not all values NaN
+        self.duplicates = 0
+        self.late = 0
+        self.warning: SessionError | None = None
+        self.engine_seconds = 0.0
 
 
 class StreamSession:
@@ -210,9 +214,7 @@ class StreamSession:
             late += max(0, min(b, end) - max(a, start))
         return (end - start) - late, late
 
-    def process(self, msg: Frames, clock=None) -> FramesOutcome:
-        import time
-        clock = clock or time.perf_counter
+    def process(self, msg: Frames, clock=time.perf_counter) -> FramesOutcome:
         x, ts, counter = msg.x, msg.ts, msg.counter
         n = x.shape[0]
         if x.shape[1] != self.dims:
@@ -247,23 +249,28 @@ class StreamSession:
             raise SessionError(ErrorCode.GAP_TOO_LARGE,
                                f"counter {counter} jumps {gap} frames ahead of {self.next_counter} "
                                f"(at most {self.limits.max_gap_frames} are filled in as missing)", counter)
-        if ts[0] < self.last_ts or (ts.shape[0] > 1 and bool((np.diff(ts) < 0).any())):
+        first_ts = float(ts[0])
+        if first_ts < self.last_ts or (ts.shape[0] > 1 and bool((np.diff(ts) < 0).any())):
             raise SessionError(ErrorCode.TIMESTAMPS_BACKWARDS,
-                               f"timestamps decrease (previous {self.last_ts!r}, batch starts {float(ts[0])!r})",
+                               f"timestamps decrease (previous {self.last_ts!r}, batch starts {first_ts!r})",
                                counter)
         X = x if x.dtype == np.float64 else x.astype(np.float64)
         ts_all = ts
         if gap:
             X = np.vstack([np.full((gap, self.dims), np.nan), X])
             ts_all = np.concatenate([np.full(gap, np.nan), ts])
-        nan_rows = np.isnan(x).any(axis=1) if not math.isfinite(float(x.sum())) else None
-        if nan_rows is not None:
+        flat = x.reshape(-1)
+        finite = math.isfinite(flat.dot(flat))    # False for any NaN (an overflow only takes the slow path)
+        if not finite:
+            nan_rows = np.isnan(x).any(axis=1)
             out.nan_frames = int(nan_rows.sum())
             out.partial_frames = int((nan_rows & ~np.isnan(x).all(axis=1)).sum())
         t0 = self.t
         started = clock()
         try:
-            Q = self.seg.run(X)
+            # frames are finite (the codec refuses inf) or NaN: checked there and here, so the engine's own
+            # check of the block is skipped when they are all finite
+            Q = self.seg.run(X) if not finite or gap else self.seg.run_finite(X)
         except Exception as exc:   # the engine checked the block before touching its state, or it is corrupt
             raise SessionError(ErrorCode.INTERNAL, f"engine failed: {type(exc).__name__}: {exc}", counter,
                                fatal=True) from exc
@@ -274,10 +281,10 @@ class StreamSession:
         if gap:
             self.filled.append((self.next_counter, counter))
         self.next_counter = counter + x.shape[0]
-        self.last_ts = float(ts[-1])
+        self.last_ts = first_ts if ts.shape[0] == 1 else float(ts[-1])
         self.frames_received += x.shape[0]
         out.accepted, out.missing = x.shape[0], gap
-        p = Q if self.all_lags else np.ascontiguousarray(Q[:, self.lag])
+        p = Q if self.all_lags else Q[:, self.lag].copy()
         out.published.append(Update(self.stream, self._next_seq(), t0, self.lag, p, ts_all))
         out.published.extend(self._boundaries(self.policy.feed(t0, Q)))
         self.last_q = Q[-1].copy()

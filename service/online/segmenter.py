@@ -141,6 +141,13 @@ class OnlineSegmenter:
         """
         return self._absorb(self._check_block(X))
 
+    def run_finite(self, X: np.ndarray) -> np.ndarray:
+        """run() for a block its caller has checked already (the daemon's sessions): float64, C-contiguous,
+        shape (T, dims), every value finite. Skips run()'s own pass over the values; same numbers."""
+        if X.dtype != np.float64 or X.ndim != 2 or X.shape[1] != self.model.dims or not X.flags.c_contiguous:
+            return self.run(X)
+        return self._absorb(X)
+
     def _absorb(self, X: np.ndarray) -> np.ndarray:
         Q = np.empty((X.shape[0], self.lag + 1))
         fused = getattr(self.model, "filter_block", None) if self.use_compiled else None
