@@ -83,8 +83,11 @@ def role_pub_sender(endpoint: str, n_msgs: int, batch: int) -> None:
     time.sleep(1.0)        # slow joiner
     p, ts = np.random.default_rng(0).random(batch), np.zeros(batch)
     t0 = time.perf_counter()
+    more = zmq.SNDMORE | zmq.NOBLOCK
     for i in range(n_msgs):
-        s.send_multipart([b"bench", encode_update("bench", i, i * batch, 30, p, ts)])
+        data = encode_update("bench", i, i * batch, 30, p, ts)
+        s.send(b"bench", more)                                  # as the daemon publishes (_flush_outbox)
+        s.send(data, zmq.NOBLOCK, copy=len(data) < 65536)
     elapsed = time.perf_counter() - t0
     s.send_multipart([b"bench", b"done"])
     print(json.dumps({"send_s": elapsed}), flush=True)
@@ -247,12 +250,15 @@ def engine_cost(max_h: int) -> float:
     return (time.perf_counter() - t0) / 900 * 1e6
 
 
-def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: Path) -> dict:
+def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: Path, transport: str = "tcp") -> dict:
     from actseg.client.daemon_process import DaemonProcess
     cfg = {"limits": {"max_streams": max(256, streams), "publish_hwm": 0, "stream_idle_timeout": 0.0},
            "events": {"policy": os.environ.get("ACTSEG_BENCH_EVENT_POLICY", "detector")},
            "engine": {"workers": int(os.environ.get("ACTSEG_BENCH_ENGINE_WORKERS", "0"))},
            "heartbeat": {"interval": 0.2}, "log": {"level": "warning"}}
+    if transport == "ipc":      # Unix domain sockets: the same machine without the TCP stack
+        for name in ("ingest", "publish", "control"):
+            cfg[name] = f"ipc://{tmp}/{name}-{streams}.sock"
     with DaemonProcess(cfg) as d:
         sub_out = tmp / f"sub{streams}.json"
         sub = subprocess.Popen([sys.executable, str(HERE), "--role", "subscriber", "--endpoint", d.publish,
@@ -319,6 +325,8 @@ def main() -> int:
     ap.add_argument("--max-hypotheses", type=int, default=256, help="engine hypotheses per stream (default 256)")
     ap.add_argument("--rig-processes", type=int, default=1, help="rig client processes (default 1)")
     ap.add_argument("--p99-target", type=float, default=5.0, help="ms (default 5)")
+    ap.add_argument("--transport", choices=("tcp", "ipc"), default="tcp",
+                    help="tcp (127.0.0.1, default) or ipc (Unix domain sockets) between the processes")
     ap.add_argument("--quick", action="store_true", help="short runs: 4 s, streams 10,50")
     args = ap.parse_args()
 
@@ -363,12 +371,12 @@ def main() -> int:
     print()
 
     print(f"## Streams through one daemon (L={L}, order {ORDER}, {FPS:g} Hz each, {args.seconds:g} s, "
-          f"max_hypotheses {args.max_hypotheses}, {args.rig_processes} rig processes, 1 subscriber)\n")
+          f"max_hypotheses {args.max_hypotheses}, {args.rig_processes} rig processes, 1 subscriber, {args.transport})\n")
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"actseg-bench-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)
     rows, best = [], 0
     for k in counts:
-        r = streams_run(k, args.seconds, args.max_hypotheses, args.rig_processes, tmp)
+        r = streams_run(k, args.seconds, args.max_hypotheses, args.rig_processes, tmp, args.transport)
         ok = (r["processed"] == r["sent"] and r["dropped"] == 0 and r["gaps"] == 0 and r["updates"] == r["sent"]
               and r["p99_ms"] <= args.p99_target)
         best = k if ok and k > best else best

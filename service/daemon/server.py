@@ -54,6 +54,9 @@ DRAIN_BUDGET = 512            # messages per wake-up before yielding to the othe
 DRAIN_SECONDS = 0.020         # ... or this much time
 LINGER_MS = 1000              # pending replies/publications get this long to leave at close
 CONTROL_MAX_BYTES = 64 * 1024
+# A batch fans out to the engine threads only from this many messages: handing work to a thread costs a few
+# microseconds of CPU and GIL traffic per message, which a lightly loaded daemon (small batches) need not pay.
+PARALLEL_MIN_JOBS = 2
 BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message of the batch
@@ -564,7 +567,7 @@ class Daemon:
             return
         jobs = list(pending)
         pending.clear()
-        if self.pool.workers > 1 and len(jobs) > 1:
+        if self.pool.workers > 1 and len(jobs) >= PARALLEL_MIN_JOBS:
             groups: dict = {}
             for job in jobs:
                 groups.setdefault(id(job[3]), []).append(job)
