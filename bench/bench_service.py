@@ -123,16 +123,17 @@ def role_rigs(ingest: str, streams: int, seconds: float, first: int, max_h: int,
     late = 0.0
     j = 0
     total = due.size
+    due_sorted, order = due[order].tolist(), order.tolist()     # plain floats and ints: cheaper per send
     while j < total:
         now = time.monotonic()
-        nxt = due[order[j]]
+        nxt = due_sorted[j]
         if nxt > now:
             time.sleep(nxt - now)
             now = time.monotonic()
-        while j < total and due[order[j]] <= now:
+        while j < total and due_sorted[j] <= now:
             idx = order[j]
-            i, k = divmod(int(idx), streams)
-            late = max(late, now - due[idx])
+            i, k = divmod(idx, streams)
+            late = max(late, now - due_sorted[j])
             rigs[k].send(names[k], data[k][i], ts=time.time())
             sent += 1
             j += 1
