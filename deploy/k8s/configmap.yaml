@@ -64,6 +64,20 @@ data:
     publish_hwm = 10000                # PUB send high-water mark: a slow subscriber loses messages, not ingest
     stream_idle_timeout = 60.0         # seconds without frames or heartbeats before a stream is closed
 
+    # --- Boundary events --------------------------------------------------------------------------------------
+    # "detector" (default): events open early, are revised under one id and settle at the stream's lag;
+    # "threshold": frame t-D is announced when q_t(D) >= threshold. keep_recent: events kept per stream for snapshots.
+    [events]
+    policy = "detector"
+    threshold = 0.5
+    keep_recent = 256
+
+    # --- Daemon heartbeat -------------------------------------------------------------------------------------
+    # Seconds between daemon_heartbeat messages on the publish socket (topic "$daemon"); subscribers use them to
+    # see a live daemon when no stream is open.
+    [heartbeat]
+    interval = 1.0
+
     # --- Engine threads ---------------------------------------------------------------------------------------
     # Streams run their engines in parallel on this many threads (the compiled kernel releases the GIL; each stream
     # stays on one thread). 0: one per CPU the daemon may use (its affinity mask, e.g. a container's cpuset).
