@@ -121,3 +121,21 @@ def test_batched_drains_on_two_engine_threads_equal_one_message_at_a_time_inline
     assert any(b"error" in r for _p, r in serial[0])          # the refusals are part of what is compared
     assert threaded[0] == serial[0]
     assert threaded[1] == serial[1]
+
+
+def test_batch_sizes_are_counted():
+    from tests.test_daemon_metrics import samples
+    messages = _session_messages(np.random.default_rng(3), n_streams=2, frames=40)
+    d = make_daemon(2)
+    d._ingest_raw.inbox.extend([list(m) for m in messages])
+    while d._ingest_raw.inbox:
+        d._drain_ingest(d._ingest_raw)
+    d.pool.close()
+    got = samples(d.metrics)
+    count = got[("actseg_ingest_batch_messages_count", ())]
+    total = got[("actseg_ingest_batch_messages_sum", ())]
+    assert total == len(messages) and count == -(-len(messages) // 64)   # all queued: full batches of 64
+    last = len(messages) % 64                                              # ... and the rest
+    assert 0 < last <= 32
+    assert got[("actseg_ingest_batch_messages_bucket", (("le", "32.0"),))] == 1
+    assert got[("actseg_ingest_batch_messages_bucket", (("le", "64.0"),))] == count

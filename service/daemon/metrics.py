@@ -111,6 +111,12 @@ class Metrics:
                                               "From receiving a frames message to publishing its update",
                                               buckets=LATENCY_BUCKETS, registry=r)
         self.engine_seconds = Tally("actseg_engine_seconds", "Time spent in the engine", registry=r)
+        self.engine_threads = Gauge("actseg_engine_threads", "Threads the streams' engines run on ([engine] workers)",
+                                    registry=r)
+        self.ingest_batch = TallyHistogram("actseg_ingest_batch_messages",
+                                           "Messages taken per batch by the pipeline: batches grow when the daemon "
+                                           "falls behind (one message per batch when it keeps up)",
+                                           buckets=(1, 2, 4, 8, 16, 32, 64), registry=r)
         self.ingest_connections = Tally("actseg_ingest_connection_events",
                                         "Ingest socket connection events (a peer that sends more than "
                                         "max_message_bytes is disconnected by libzmq)", ["event"], registry=r)

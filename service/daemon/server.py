@@ -197,6 +197,7 @@ class Daemon:
             finish_leftovers(self.cfg.record_dir)
         self._warm_up()
         self.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
+        self.metrics.engine_threads.set(self.pool.workers)
         self._restore()
         # Everything loaded so far (numpy, scipy, numba, the engine) lives as long as the daemon: move it out of
         # the cyclic collector's reach, so that a full collection scans only what the streams allocate (a full
@@ -428,6 +429,7 @@ class Daemon:
             if not batch:
                 break
             handled += len(batch)
+            self.metrics.ingest_batch.observe(len(batch))
             pending: list = []
             for frames, t_received in batch:
                 if len(frames) != 2:
