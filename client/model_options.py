@@ -35,7 +35,7 @@ def replay_speed(text: str):
     return value
 
 
-def add_model_options(parser: argparse.ArgumentParser) -> None:
+def add_model_options(parser: argparse.ArgumentParser, max_hypotheses: bool = True) -> None:
     g = parser.add_argument_group("model (left out: the daemon's defaults; with --local the built-in ones)")
     g.add_argument("--order", type=int, default=None, help="polynomial order K of each segment (default 3)")
     g.add_argument("--noise-sd", type=_noise_sd, default=None, metavar="SD[,SD...]",
@@ -46,8 +46,9 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--hazard", type=float, default=None,
                    help="P(a segment ends after a frame) (default 1/120: 1 s mean at 120 Hz)")
     g.add_argument("--lag", type=int, default=None, help="published boundary probabilities q_t(D) at lag D (default 30)")
-    g.add_argument("--max-hypotheses", type=int, default=None,
-                   help="run-length hypotheses kept per stream (default 256)")
+    if max_hypotheses:
+        g.add_argument("--max-hypotheses", type=int, default=None,
+                       help="run-length hypotheses kept per stream (default 256)")
 
 
 def model_settings(args) -> dict:
