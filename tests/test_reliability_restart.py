@@ -130,14 +130,16 @@ def test_sigterm_drains_writes_a_final_checkpoint_and_exits_0_within_the_deadlin
            "heartbeat": {"interval": 0.1}}
     ctx = quick_reconnect_context()
     first = DaemonProcess(cfg, args=args).start()
-    second = None
+    second = sub = None
     msgs = []
     try:
         sub = Subscriber(eps["publish"], ["calm"], context=ctx, report_gaps=True)
         assert sub.wait_ready(10)
         rig = RigPublisher(eps["ingest"], timeout=30)
         rig.open("calm", dims, DT, lag=LAG, max_hypotheses=R_big)
-        for i in range(0, 2000, 10):                    # ~0.8 s of engine work queued at once, no flush
+        rig.send_batch("calm", X[:10], np.arange(10) * DT)
+        rig.flush("calm", timeout=30)                   # the daemon has the stream's first frames for certain
+        for i in range(10, 2000, 10):                   # ~0.8 s of engine work queued at once, no flush
             rig.send_batch("calm", X[i:i + 10], np.arange(i, i + 10) * DT)
         t0 = time.monotonic()
         code = first.stop(timeout=drain + 10)          # SIGTERM
@@ -170,6 +172,8 @@ def test_sigterm_drains_writes_a_final_checkpoint_and_exits_0_within_the_deadlin
         first.kill()
         if second is not None:
             second.stop()
+        if sub is not None:
+            sub.close()                                # (again: an open socket would make term() wait forever)
         ctx.term()
     assert closed.frames == T
     Q = OnlineSegmenter(GaussWishartPoly(dims=dims, order=3, dt=DT), lag=LAG, max_hypotheses=R_big).run(X)
