@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from actseg.service import GaussWishartPoly, OnlineSegmenter
+from machine import cpu_model  # bench/machine.py (this script's folder is on sys.path)
 
 BENCH_DIR = Path(__file__).resolve().parent
 REPO = BENCH_DIR.parent
@@ -308,17 +309,6 @@ def run_peers(python: Path, dims, frames: int, streams: dict, time_limit: float,
 
 
 # ---- machine and report -------------------------------------------------------------------------------------
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _actseg_version() -> str:
     try:
         out = subprocess.run(["git", "-C", str(REPO), "describe", "--always", "--dirty"], capture_output=True,

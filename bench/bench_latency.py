@@ -376,14 +376,10 @@ def figure(results: dict, path: Path, args) -> None:
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     import os
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+    from machine import cpu_model
+    return f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def main(argv=None) -> int:

@@ -17,6 +17,7 @@ import numpy as np
 from actseg.service import GaussWishartPoly
 from actseg.service.offline import BayesianBinning, RenewalSmoother
 from actseg.service.offline.table import build_table
+from machine import cpu_model  # bench/machine.py (this script's folder is on sys.path)
 
 
 def synthetic(T, L, fps, rng):
@@ -30,17 +31,6 @@ def synthetic(T, L, fps, rng):
         X[a:b] = c[0] + c[1] * t + c[2] * t ** 2 + c[3] * t ** 3
         a = b
     return X + rng.normal(0, 0.02, X.shape)
-
-
-def cpu_name():
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def timed(fn):
@@ -92,7 +82,7 @@ def main():
     _, t_traj = timed(lambda: res.predictive_trajectory(X))
     t_cli = cli_seconds(X, 1 / args.fps)
 
-    print(f"machine: {cpu_name()} x{os.cpu_count()}, {platform.python_implementation()} "
+    print(f"machine: {cpu_model()} x{os.cpu_count()}, {platform.python_implementation()} "
           f"{platform.python_version()}, numpy {np.__version__}")
     print(f"T={args.T} L={args.L} order={args.order} Lmax={Lmax} frames ({args.max_seg_s} s) M_max={args.M}")
     rows = [

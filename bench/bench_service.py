@@ -251,6 +251,26 @@ def engine_cost(max_h: int) -> float:
     return (time.perf_counter() - t0) / 900 * 1e6
 
 
+def engine_round_robin(streams: int, max_h: int, frames: int = 300) -> tuple[float, float]:
+    """(us per frame, MB of engine state) when `streams` segmenters take one frame each in turn, as in the
+    daemon: with enough streams their states no longer fit in cache and every frame is fetched from memory."""
+    from actseg.service import GaussWishartPoly, OnlineSegmenter
+    from actseg.service.daemon.session import engine_bytes
+    model = GaussWishartPoly(dims=L, order=ORDER, dt=1 / FPS)
+    segs = [OnlineSegmenter(model, hazard=1 / 120, lag=30, max_hypotheses=max_h, on_nan="missing")
+            for _ in range(streams)]
+    data = [motion(400 + frames, k) for k in range(streams)]
+    for seg, X in zip(segs, data):
+        seg.run(X[:400])                       # past the ramp-up: max_hypotheses in use
+    t0 = time.perf_counter()
+    for i in range(400, 400 + frames):
+        for seg, X in zip(segs, data):
+            seg.run(X[i:i + 1])
+    us = (time.perf_counter() - t0) / (frames * streams) * 1e6
+    mb = streams * engine_bytes({"dims": L, "order": ORDER, "max_hypotheses": max_h, "lag": 30}) / 2**20
+    return us, mb
+
+
 def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: Path, transport: str = "tcp") -> dict:
     from actseg.client.daemon_process import DaemonProcess
     cfg = {"limits": {"max_streams": max(256, streams), "publish_hwm": 0, "stream_idle_timeout": 0.0},
@@ -369,6 +389,10 @@ def main() -> int:
     eng = engine_cost(args.max_hypotheses)
     print(table(["max_hypotheses", "us per frame", "frames/s one core", "120 Hz streams one core"],
                 [(args.max_hypotheses, f"{eng:.1f}", f"{1e6 / eng:.0f}", f"{1e6 / eng / FPS:.1f}")]))
+    print()
+    print(f"Streams taking turns, one frame each (engine state of all of them against the cache):\n")
+    rr = [(k, *engine_round_robin(k, args.max_hypotheses)) for k in ((1, 10) if args.quick else (1, 20, 30, 50))]
+    print(table(["streams", "engine state MB", "us per frame"], [(k, f"{mb:.0f}", f"{us:.0f}") for k, us, mb in rr]))
     print()
 
     print(f"## Streams through one daemon (L={L}, order {ORDER}, {FPS:g} Hz each, {args.seconds:g} s, "

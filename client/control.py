@@ -22,11 +22,13 @@ def _answer(payload: bytes):
     return msg
 
 
-class ControlClient:
-    def __init__(self, endpoint: str, *, context: zmq.Context | None = None, timeout: float = 5.0):
+class _ControlBase:
+    """What the sync and asyncio clients share: the DEALER, re-made after a timeout, and closing."""
+
+    def __init__(self, endpoint: str, context, context_type, timeout: float):
         self.endpoint, self.timeout = endpoint, timeout
         self._own_ctx = context is None
-        self.ctx = context or zmq.Context()
+        self.ctx = context or context_type()
         self.sock = None
         self._connect()
 
@@ -36,6 +38,16 @@ class ControlClient:
         self.sock = self.ctx.socket(zmq.DEALER)
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.connect(self.endpoint)
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+        if self._own_ctx:
+            self.ctx.term()
+
+
+class ControlClient(_ControlBase):
+    def __init__(self, endpoint: str, *, context: zmq.Context | None = None, timeout: float = 5.0):
+        super().__init__(endpoint, context, zmq.Context, timeout)
 
     def request(self, msg, timeout: float | None = None):
         self.sock.send_multipart([b"", encode(msg)])
@@ -59,11 +71,6 @@ class ControlClient:
     def snapshot(self, stream: str, timeout: float | None = None):
         return self.request(SnapshotRequest(stream), timeout)
 
-    def close(self) -> None:
-        self.sock.close(linger=0)
-        if self._own_ctx:
-            self.ctx.term()
-
     def __enter__(self):
         return self
 
@@ -71,20 +78,9 @@ class ControlClient:
         self.close()
 
 
-class AsyncControlClient:
+class AsyncControlClient(_ControlBase):
     def __init__(self, endpoint: str, *, context: zmq.asyncio.Context | None = None, timeout: float = 5.0):
-        self.endpoint, self.timeout = endpoint, timeout
-        self._own_ctx = context is None
-        self.ctx = context or zmq.asyncio.Context()
-        self.sock = None
-        self._connect()
-
-    def _connect(self) -> None:
-        if self.sock is not None:
-            self.sock.close(linger=0)
-        self.sock = self.ctx.socket(zmq.DEALER)
-        self.sock.setsockopt(zmq.LINGER, 0)
-        self.sock.connect(self.endpoint)
+        super().__init__(endpoint, context, zmq.asyncio.Context, timeout)
 
     async def request(self, msg, timeout: float | None = None):
         await self.sock.send_multipart([b"", encode(msg)])
@@ -107,8 +103,3 @@ class AsyncControlClient:
 
     async def snapshot(self, stream: str, timeout: float | None = None):
         return await self.request(SnapshotRequest(stream), timeout)
-
-    def close(self) -> None:
-        self.sock.close(linger=0)
-        if self._own_ctx:
-            self.ctx.term()

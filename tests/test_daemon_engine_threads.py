@@ -58,8 +58,9 @@ def test_a_failing_lane_is_raised_on_the_caller_after_every_lane_finished():
 
 
 def test_resolve_workers():
+    import os
     assert resolve_workers(3) == 3
-    assert resolve_workers(0) >= 1
+    assert resolve_workers(0) == len(os.sched_getaffinity(0))            # 0: one per CPU this process may use
 
 
 def _session_messages(rng, n_streams=5, frames=60):

@@ -48,10 +48,10 @@ def test_the_command_reports_and_recommends():
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "180 frames" in out.stdout and "8 channels" in out.stdout
-    assert "smallest within 1e-09: max_hypotheses = 400" in out.stdout or \
-        "smallest within 1e-09: max_hypotheses = 8" in out.stdout
-    lines = [line.split() for line in out.stdout.splitlines() if line.strip().startswith("400")]
-    assert float(lines[0][1]) == 0.0                                       # 400 >= 180 frames: exact
+    rows = {line.split()[0]: float(line.split()[1]) for line in out.stdout.splitlines()
+            if line.strip().split()[0] in ("8", "400")}
+    assert rows["400"] == 0.0 and rows["8"] > 1e-6                          # 400 >= 180 frames: exact; 8 is not
+    assert "smallest within 1e-09: max_hypotheses = 400" in out.stdout
     none = subprocess.run(cmd[:-1] + ["--candidates", "2", "--tolerance", "0", "--quiet"], capture_output=True,
                           text=True, timeout=300)
     assert none.returncode == 2 and "no count up to 2" in none.stdout

@@ -26,11 +26,10 @@ def _counts(text: str) -> tuple[int, ...]:
 
 
 def run(args) -> int:
-    import numpy as np
-
     from actseg.client.commands.segment import _progress, _Stages
     from actseg.client.readers import load_recording
-    from actseg.service import GaussWishartPoly
+    from actseg.service.calibration import make_model
+    from actseg.service.daemon.config import ModelDefaults
     from actseg.service.daemon.session import engine_bytes
     from actseg.service.online.pruning import compare_with_exact, smallest_within
 
@@ -43,14 +42,14 @@ def run(args) -> int:
     if X.shape[0] < 2 or X.shape[1] == 0:
         print(f"actseg hypotheses: {args.input}: too few frames or no channels", file=sys.stderr)
         return 1
-    order = 3 if args.order is None else args.order
-    noise = 0.05 if args.noise_sd is None else args.noise_sd
-    lag = 30 if args.lag is None else args.lag
-    hazard = 1 / 120 if args.hazard is None else args.hazard
+    d = ModelDefaults()                  # a setting left out: what the daemon would use
+
+    def given(value, default):
+        return default if value is None else value
+    order, lag, hazard = given(args.order, d.order), given(args.lag, d.lag), given(args.hazard, d.hazard)
     try:
-        model = GaussWishartPoly(dims=X.shape[1], order=order, dt=rec.dt,
-                                 coef_var=160.0 if args.coef_var is None else args.coef_var, nu=args.nu,
-                                 noise_sd=np.asarray(noise, dtype=float) if np.ndim(noise) else noise)
+        model = make_model(X.shape[1], rec.dt, order, given(args.noise_sd, d.noise_sd),
+                           given(args.coef_var, d.coef_var), given(args.nu, d.nu))
     except (ValueError, TypeError) as e:
         print(f"actseg hypotheses: {e}", file=sys.stderr)
         return 1

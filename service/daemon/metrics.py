@@ -28,7 +28,7 @@ class Tally:
         self.value = 0.0
         self.children: dict = {}
         if registry is not None:
-            registry.register(_Collector(self))
+            registry.register(self)     # a collector: the registry calls collect() at scrape time
 
     def inc(self, amount: float = 1.0) -> None:
         self.value += amount
@@ -60,7 +60,7 @@ class TallyHistogram:
         self.counts = [0] * (len(self.bounds) + 1)      # the last one: above every bound (+Inf)
         self.sum = 0.0
         if registry is not None:
-            registry.register(_Collector(self))
+            registry.register(self)
 
     def observe(self, value: float) -> None:
         self.counts[bisect_left(self.bounds, value)] += 1
@@ -74,14 +74,6 @@ class TallyHistogram:
         family = HistogramMetricFamily(self.name, self.doc)
         family.add_metric([], buckets, self.sum)
         yield family
-
-
-class _Collector:
-    def __init__(self, metric):
-        self.metric = metric
-
-    def collect(self):
-        return self.metric.collect()
 
 
 class Metrics:

@@ -54,9 +54,6 @@ DRAIN_BUDGET = 512            # messages per wake-up before yielding to the othe
 DRAIN_SECONDS = 0.020         # ... or this much time
 LINGER_MS = 1000              # pending replies/publications get this long to leave at close
 CONTROL_MAX_BYTES = 64 * 1024
-# A batch fans out to the engine threads only from this many messages: handing work to a thread costs a few
-# microseconds of CPU and GIL traffic per message, which a lightly loaded daemon (small batches) need not pay.
-PARALLEL_MIN_JOBS = 2
 BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message of the batch
@@ -475,12 +472,6 @@ class Daemon:
         self.metrics.errors_sent.labels(ErrorCode(code).name).inc()
         self._reply(raw, envelope, ErrorMessage(int(code), message[:1024], ref_type, stream, counter))
 
-    def _handle_ingest(self, envelope: list, payload: bytes, t_received: float, acks: dict) -> None:
-        """One message, start to finish (the batch path is _drain_ingest)."""
-        pending: list = []
-        self._intake(envelope, payload, t_received, acks, pending)
-        self._run_pending(self._ingest_raw, pending, acks)
-
     def _intake(self, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list) -> None:
         """Decode one message. Frames for an open stream join `pending`; anything else is handled at once, after
         the pending frames (so that every peer sees its replies in the order of its messages)."""
@@ -569,16 +560,11 @@ class Daemon:
             return
         jobs = list(pending)
         pending.clear()
-        if self.pool.workers > 1 and len(jobs) >= PARALLEL_MIN_JOBS:
-            groups: dict = {}
-            for job in jobs:
-                groups.setdefault(id(job[3]), []).append(job)
-            if len(groups) > 1:
-                self.pool.run_lanes(_process_lane, spread(list(groups.values()), self.pool.workers))
-            else:
-                _process_lane(jobs)
-        else:
-            _process_lane(jobs)
+        groups: dict = {}
+        for job in jobs:
+            groups.setdefault(id(job[3]), []).append(job)
+        # one stream (or one engine thread) is one lane, which run_lanes runs inline: no hand-off
+        self.pool.run_lanes(_process_lane, spread(list(groups.values()), self.pool.workers))
         for job in jobs:
             self._finish_frames(raw, job, acks)
 
