@@ -95,8 +95,10 @@ def _session_messages(rng, n_streams=5, frames=60):
     return msgs
 
 
-def _run(messages, workers: int, one_at_a_time: bool):
+def _run(messages, workers: int, one_at_a_time: bool, prepare=None):
     d = make_daemon(workers)
+    if prepare is not None:
+        prepare(d)
     raw = d._ingest_raw
     replies, published = [], []
     chunks = [[m] for m in messages] if one_at_a_time else [messages]
@@ -140,3 +142,42 @@ def test_batch_sizes_are_counted():
     assert 0 < last <= 32
     assert got[("actseg_ingest_batch_messages_bucket", (("le", "32.0"),))] == 1
     assert got[("actseg_ingest_batch_messages_bucket", (("le", "64.0"),))] == count
+
+
+def _fail_engine_of(stream: str, on_call: int):
+    """A `prepare` for _run: the engine of `stream` raises on its `on_call`-th block (once the stream is open)."""
+    def prepare(d):
+        original = d._on_open
+
+        def on_open(raw, envelope, msg):
+            original(raw, envelope, msg)
+            session = d.sessions.get(msg.stream)
+            if msg.stream == stream and session is not None:
+                calls = [0]
+                run_finite = session.seg.run_finite
+
+                def failing(X):
+                    calls[0] += 1
+                    if calls[0] == on_call:
+                        raise FloatingPointError("injected engine failure")
+                    return run_finite(X)
+                session.seg.run_finite = failing
+        d._on_open = on_open
+    return prepare
+
+
+def test_a_stream_whose_engine_fails_ends_the_same_way_whatever_the_batch_size(monkeypatch):
+    """The failure is in one batch; the stream's later frames, in the same batch or the next ones, are refused
+    (as for a stream that is not open) exactly as one message at a time would refuse them."""
+    import actseg.service.daemon.server as server
+    messages = [m for m in _session_messages(np.random.default_rng(11), n_streams=3, frames=30)
+                if b"heartbeat" not in m[1]]
+    serial = _run(messages, workers=1, one_at_a_time=True, prepare=_fail_engine_of("s1", 9))
+    for batch in (2, 3, 7, 64):
+        monkeypatch.setattr(server, "BATCH_MAX", batch)
+        batched = _run(messages, workers=2, one_at_a_time=False, prepare=_fail_engine_of("s1", 9))
+        assert batched[0] == serial[0], batch
+        assert batched[1] == serial[1], batch
+    refusals = [decode(r, REPLY) for _p, r in serial[0] if b"error" in r]
+    assert [m.code for m in refusals if "engine failed" in m.message] == [500]      # ErrorCode.INTERNAL, once
+    assert sum("is not open" in m.message and m.stream == "s1" for m in refusals) >= 5
