@@ -140,12 +140,17 @@ def lag_step(logw, runlen, n, t, log_h, ring, out):
             pr[r] += math.exp(logw[j])
     top = D if D < t else t
     for d in range(D + 1):
-        out[d] = 0.0
+        out[d] = pr[d] if d <= top else 0.0
+    # out[d] = pr[d] + sum_{r<d} pr[r] u_{t-r-1}(d-r-1), the terms added in increasing r for every d (r outer:
+    # one ring row per r, and no integer modulo in the inner loop; the same additions in the same order)
+    for r in range(top):
+        u_row = ring[(t - r - 1) % D]
+        p = pr[r]
+        for d in range(r + 1, top + 1):
+            out[d] += p * u_row[d - r - 1]
     for d in range(top + 1):
-        acc = pr[d]
-        for r in range(d):
-            acc += pr[r] * ring[(t - r - 1) % D, d - r - 1]
-        out[d] = acc if acc < 1.0 else 1.0   # a probability: rounding can leave it an ulp above 1
+        if not out[d] < 1.0:
+            out[d] = 1.0   # a probability: rounding can leave it an ulp above 1
     if D == 0:
         return
     row = t % D
@@ -165,9 +170,11 @@ def lag_step(logw, runlen, n, t, log_h, ring, out):
             ph[r] = pr[r] * math.exp(log_h[rr]) / z
     u = np.zeros(D + 1)   # computed aside: with r = D-1 the recursion reads the row it replaces
     for d in range(top + 1):
-        acc = ph[d]
-        for r in range(d):
-            acc += ph[r] * ring[(t - r - 1) % D, d - r - 1]
-        u[d] = acc
+        u[d] = ph[d]
+    for r in range(top):  # as for out above
+        u_row = ring[(t - r - 1) % D]
+        p = ph[r]
+        for d in range(r + 1, top + 1):
+            u[d] += p * u_row[d - r - 1]
     for d in range(D + 1):
         ring[row, d] = u[d]

@@ -35,6 +35,9 @@ class FilterArrays(NamedTuple):
     log_threshold: float
 
 
+_new_filter_arrays = tuple.__new__
+
+
 class BoundaryUpdate:
     """What one frame tells us.
 
@@ -118,6 +121,7 @@ class OnlineSegmenter:
         self.log_evidence = 0.0
         self.pruned_mass = 0.0     # total posterior probability dropped by pruning (0 when exact)
         self.missing_frames = 0
+        self._totals = np.zeros(3)  # scratch for the compiled path's running sums (see _absorb)
 
     # ---- one frame ----------------------------------------------------------------------------------------
     def update(self, x) -> BoundaryUpdate:
@@ -157,13 +161,20 @@ class OnlineSegmenter:
             return Q
         done = 0
         # running sums continue inside the kernel, so that the result does not depend on how frames are blocked
-        totals = np.array([self.log_evidence, self.pruned_mass, 0.0])
-        while done < X.shape[0]:
+        totals = self._totals
+        totals[0], totals[1], totals[2] = self.log_evidence, self.pruned_mass, 0.0
+        T = X.shape[0]
+        while done < T:
             if self.n + 1 > self._logw.shape[0]:
                 self._grow(2 * self._logw.shape[0])
-            arrays = FilterArrays(self._logw, self._runlen, self._rel, self._logpred, self._moves, self._ring,
-                                  self.n, self.t, self._log_h, self._log_1mh, self.max_keep, self._log_threshold)
-            self.n, k = fused(self._stats, X[done:], arrays, Q[done:], totals)
+            # (tuple.__new__: a namedtuple's own constructor costs a microsecond a call here, the daemon's hot path)
+            arrays = _new_filter_arrays(FilterArrays, (self._logw, self._runlen, self._rel, self._logpred,
+                                        self._moves, self._ring, self.n, self.t, self._log_h, self._log_1mh,
+                                        self.max_keep, self._log_threshold))
+            if done:
+                self.n, k = fused(self._stats, X[done:], arrays, Q[done:], totals)
+            else:
+                self.n, k = fused(self._stats, X, arrays, Q, totals)
             self.t += k
             done += k
         self.log_evidence = float(totals[0])
