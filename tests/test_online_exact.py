@@ -109,3 +109,16 @@ def test_negative_binomial_hazard_has_the_stated_mean_and_minimum():
     assert np.all(h[:11] == 0) and h[11] > 0
     assert pmf.sum() == pytest.approx(1.0, abs=1e-9)
     assert (pmf * (r + 1)).sum() == pytest.approx(60.0, rel=1e-6)
+
+
+def test_exp_without_underflow_calls_is_math_exp_exactly():
+    """recursion._exp skips glibc's slow underflow path below -746; it must give math.exp's value everywhere."""
+    import math
+    from actseg.service.online.recursion import _exp
+    xs = [0.0, -1.0, 1.5, 700.0, -700.0, -708.39, -708.4, -740.0, -745.0, -745.13, -745.1332, -745.14, -745.2,
+          -745.99, -746.0, -746.01, -800.0, -1e5, -math.inf]
+    xs += list(np.linspace(-760.0, -730.0, 3001))
+    for x in xs:
+        assert _exp(x) == math.exp(x), x
+    assert math.isnan(_exp(math.nan))         # a NaN must still show, not turn into 0
+    assert _exp(-745.0) > 0.0 and _exp(-746.0) == 0.0

@@ -11,6 +11,17 @@ import numpy as np
 from numba import njit
 
 
+# exp(x) is exactly 0.0 in double precision for x < -745.14, but glibc's exp takes a slow path for every such
+# underflow (it sets errno): improbable hypotheses (log weights of -1000 and below are common) made a third of
+# lag_step's and reweight's time. _exp gives the same value without the call.
+_EXP_ZERO_BELOW = -746.0
+
+
+@njit(cache=True, inline="always")
+def _exp(x):
+    return 0.0 if x < _EXP_ZERO_BELOW else math.exp(x)   # (NaN still goes to exp: it must show)
+
+
 @njit(cache=True)
 def _logsumexp(a, n):
     m = -math.inf
@@ -21,7 +32,7 @@ def _logsumexp(a, n):
         return m
     acc = 0.0
     for j in range(n):
-        acc += math.exp(a[j] - m)
+        acc += _exp(a[j] - m)
     return m + math.log(acc)
 
 
@@ -51,7 +62,7 @@ def reweight(logw, runlen, n, logpred, log_h, log_1mh):
             acc = 0.0
             for j in range(n):
                 r = runlen[j] if runlen[j] < last else last
-                acc += math.exp(logw[j] + log_h[r] - m)
+                acc += _exp(logw[j] + log_h[r] - m)
             log_change = m + math.log(acc)
     for j in range(n):
         r = runlen[j] if runlen[j] < last else last
@@ -95,7 +106,7 @@ def prune(logw, runlen, n, max_keep, log_threshold, moves):
     j = 0
     while j < n:
         if logw[j] < log_threshold and j != best:
-            dropped += math.exp(logw[j])
+            dropped += _exp(logw[j])
             if best == n - 1:
                 best = j      # the most probable slot is about to move into j
             n_moves = _remove(logw, runlen, n, j, moves, n_moves)
@@ -107,7 +118,7 @@ def prune(logw, runlen, n, max_keep, log_threshold, moves):
         for k in range(n):
             if logw[k] < logw[worst]:
                 worst = k
-        dropped += math.exp(logw[worst])
+        dropped += _exp(logw[worst])
         n_moves = _remove(logw, runlen, n, worst, moves, n_moves)
         n -= 1
     if dropped > 0.0:
@@ -137,15 +148,17 @@ def lag_step(logw, runlen, n, t, log_h, ring, out):
     for j in range(n):
         r = runlen[j]
         if r <= D:
-            pr[r] += math.exp(logw[j])
+            pr[r] += _exp(logw[j])
     top = D if D < t else t
     for d in range(D + 1):
         out[d] = pr[d] if d <= top else 0.0
     # out[d] = pr[d] + sum_{r<d} pr[r] u_{t-r-1}(d-r-1), the terms added in increasing r for every d (r outer:
     # one ring row per r, and no integer modulo in the inner loop; the same additions in the same order)
     for r in range(top):
-        u_row = ring[(t - r - 1) % D]
         p = pr[r]
+        if p == 0.0:
+            continue      # adds exactly nothing (u is in [0, 1])
+        u_row = ring[(t - r - 1) % D]
         for d in range(r + 1, top + 1):
             out[d] += p * u_row[d - r - 1]
     for d in range(top + 1):
@@ -162,12 +175,12 @@ def lag_step(logw, runlen, n, t, log_h, ring, out):
     z = 0.0
     for j in range(n):
         r = runlen[j] if runlen[j] < last else last
-        z += math.exp(logw[j] + log_h[r])
+        z += _exp(logw[j] + log_h[r])
     ph = np.zeros(D + 1)
     if z > 0.0:
         for r in range(D + 1):
             rr = r if r < last else last
-            ph[r] = pr[r] * math.exp(log_h[rr]) / z
+            ph[r] = pr[r] * _exp(log_h[rr]) / z
     u = np.zeros(D + 1)   # computed aside: with r = D-1 the recursion reads the row it replaces
     for d in range(top + 1):
         u[d] = ph[d]
