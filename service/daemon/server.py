@@ -174,7 +174,9 @@ class Daemon:
         from actseg.service.daemon.events import make_policy
         Q = seg.run(np.zeros((3, 2)))
         for kind in ("detector", "threshold"):
-            make_policy(2, 0.5, 0.01, kind).feed(0, Q)
+            policy = make_policy(2, 0.5, 0.01, kind)
+            policy.feed(0, Q)
+            policy.flush(Q.shape[0] - 1, Q[-1])    # the first stream to close would compile it otherwise
 
     async def serve(self) -> int:
         loop = asyncio.get_running_loop()
