@@ -181,10 +181,16 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
             reg_logc, out):
     """Score and absorb one frame into hypotheses 0..n-1 (see the module docstring for the maths).
 
-    xs[:, h] is slot h's frame, w[h] 1.0 if it is observed, 0.0 if missing (then xs[:, h] must be 0).
-    Every loop nest over all hypotheses runs with the slot innermost (unit stride) and without branches, so
-    it vectorises. A missing frame enters with weight 0: zero prediction error leaves W exactly unchanged.
-    The S x S work is done only for hypotheses outside the gain table (see GaussWishartPoly.__init__).
+    xs[:, h] is slot h's frame, or xs has one column: the same frame for every slot (the online case, which
+    then reads one number per channel instead of an L x n copy). w[h] is 1.0 if slot h's frame is observed,
+    0.0 if missing (then its frame must be 0). Every loop nest over all hypotheses runs with the slot
+    innermost (unit stride) and without branches, so it vectorises. A missing frame enters with weight 0:
+    zero prediction error leaves W exactly unchanged. The S x S work is done only for hypotheses outside the
+    gain table (see GaussWishartPoly.__init__).
+
+    Each hypothesis goes through exactly the same floating-point operations in the same order as the plain
+    column-by-column loops (tests/test_gw_kernel_speed_equivalence.py holds the two to the same bits); only
+    the order in which the hypotheses' (independent) work is interleaved was chosen for speed.
     """
     S = Y.shape[0]
     L = Y.shape[1]
@@ -196,7 +202,10 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
     v = np.empty((L, n))
     a0 = np.empty(n)
     a_run = np.empty(n)
-    beta = np.empty(n)
+    pivot0 = np.empty(n)
+    beta0 = np.empty(n)
+    pivot1 = np.empty(n)
+    beta1 = np.empty(n)
     own = np.empty(n, dtype=np.int64)
     n_own = 0
 
@@ -243,50 +252,82 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
         a_run[h] = a0[h]
     # v = (x - Y^T g) * w: the prediction error (0 if missing);
     # Y += tau x^T in the same pass (after its old value has been used).
+    shared = xs.shape[1] == 1
     for l in range(L):
-        for h in range(n):
-            v[l, h] = xs[l, h]
-        for s in range(S):
+        if shared:
+            x = xs[l, 0]
             for h in range(n):
-                y_old = Y[s, l, h]
-                v[l, h] -= y_old * g[s, h]
-                Y[s, l, h] = y_old + tau[s, h] * xs[l, h]
+                v[l, h] = x
+            for s in range(S):
+                for h in range(n):
+                    y_old = Y[s, l, h]
+                    v[l, h] -= y_old * g[s, h]
+                    Y[s, l, h] = y_old + tau[s, h] * x
+        else:
+            for h in range(n):
+                v[l, h] = xs[l, h]
+            for s in range(S):
+                for h in range(n):
+                    y_old = Y[s, l, h]
+                    v[l, h] -= y_old * g[s, h]
+                    Y[s, l, h] = y_old + tau[s, h] * xs[l, h]
         for h in range(n):
             v[l, h] *= w[h]
     # W = L D L^T (unit lower L, diagonal D, packed with D on the diagonal) gets the rank-one update
     # W' = W + a z z^T, z = x - Y^T g, a = 1/c, by Gill, Golub, Murray & Saunders (1974), method C: no square
     # roots, one division per column. It also yields the quadratic form: a_final = a * prod_k d_k / d_k', so
     # |W'|/|W| = a / a_final = 1 + e^T W^-1 e / c (the matrix determinant lemma): no separate solve.
-    # Rows go in pairs so that a column's p and beta are loaded once for two rows.
-    for k in range(L):
+    # Per column k: d_k' = d_k + a p^2 (p = z_k), beta = p a / d_k', a *= d_k / d_k', and every row i > k
+    # takes z_i -= p L_ik, L_ik += beta z_i. The update is bound by memory traffic (W is 0.95 MB at L=30,
+    # n=256), so columns go in pairs: one pass over h does both pivots of the pair and row k+1 under column
+    # k, then each row below the pair takes both columns' updates in one pass (z_i stays in a register in
+    # between), which halves the passes over v. The pivots are copied to arrays of their own so that a row
+    # loop never reads one row of v while writing another (rows LLVM cannot prove distinct).
+    # Measured at L=30, n=257 and kept out: blocks of 4 columns or 2 x 2 (no faster), hypotheses in chunks
+    # that keep v in L1 (slower: short loops, worse prefetch), 512-bit vectors (slower).
+    k = 0
+    while k + 1 < L:
+        d0 = diag_offset(k, L)
+        d1 = diag_offset(k + 1, L)
+        for h in range(n):
+            a = a_run[h]
+            p = v[k, h]
+            d_old = W[d0, h]
+            d_new = d_old + a * p * p
+            rd = 1.0 / d_new
+            b = p * a * rd
+            a = a * d_old * rd
+            W[d0, h] = d_new
+            z = v[k + 1, h] - p * W[d0 + 1, h]     # row k+1 under column k: the pivot of column k+1
+            W[d0 + 1, h] += b * z
+            pivot0[h] = p
+            beta0[h] = b
+            d_old = W[d1, h]
+            d_new = d_old + a * z * z
+            rd = 1.0 / d_new
+            beta1[h] = z * a * rd
+            a_run[h] = a * d_old * rd
+            W[d1, h] = d_new
+            pivot1[h] = z
+        for i in range(k + 2, L):
+            r0 = d0 + i - k
+            r1 = d1 + i - k - 1
+            for h in range(n):
+                z = v[i, h] - pivot0[h] * W[r0, h]
+                W[r0, h] += beta0[h] * z
+                z = z - pivot1[h] * W[r1, h]
+                W[r1, h] += beta1[h] * z
+                v[i, h] = z
+        k += 2
+    if k < L:   # odd L: the last column alone (no rows below it)
         dk = diag_offset(k, L)
         for h in range(n):
             d_old = W[dk, h]
             p = v[k, h]
             d_new = d_old + a_run[h] * p * p
             rd = 1.0 / d_new
-            beta[h] = p * a_run[h] * rd
             a_run[h] = a_run[h] * d_old * rd
             W[dk, h] = d_new
-        i = k + 1
-        while i + 1 < L:
-            a = dk + i - k
-            for h in range(n):
-                p = v[k, h]
-                b = beta[h]
-                z0 = v[i, h] - p * W[a, h]
-                z1 = v[i + 1, h] - p * W[a + 1, h]
-                v[i, h] = z0
-                v[i + 1, h] = z1
-                W[a, h] += b * z0
-                W[a + 1, h] += b * z1
-            i += 2
-        if i < L:
-            a = dk + i - k
-            for h in range(n):
-                z0 = v[i, h] - v[k, h] * W[a, h]
-                v[i, h] = z0
-                W[a, h] += beta[h] * z0
     n_table = lgamma_table.shape[0]
     half_l = 0.5 * L
     for h in range(n):
@@ -363,13 +404,11 @@ def gw_leave_table(Bc, nobs, own_B, n, reg_chol):
 @njit(cache=True)
 def gw_step_shared(W, logdetW, Bc, Y, nobs, own_B, n, x, rel, dt, nu, lgamma_table, reg_chol, reg_g, reg_c,
                    reg_logc, out):
-    """The online case: the same observed frame x (L,) for slots 0..n-1."""
+    """The online case: the same observed frame x (L,) for slots 0..n-1 (gw_core reads its one column)."""
     L = x.shape[0]
-    xs = np.empty((L, n))
+    xs = np.empty((L, 1))
     for l in range(L):
-        xl = x[l]
-        for h in range(n):
-            xs[l, h] = xl
+        xs[l, 0] = x[l]
     gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, np.ones(n), rel, dt, nu, lgamma_table, reg_chol, reg_g, reg_c,
             reg_logc, out)
 
