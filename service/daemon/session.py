@@ -142,6 +142,9 @@ def build_segmenter(settings: dict):
                            max_hypotheses=settings["max_hypotheses"], on_nan="missing")
 
 
+_add_reduce = np.add.reduce
+
+
 class FramesOutcome:
     """What one frames message did (a plain class with slots: one is made per message)."""
     __slots__ = ("published", "accepted", "missing", "nan_frames", "partial_frames", "duplicates", "late",
@@ -259,8 +262,10 @@ class StreamSession:
         if gap:
             X = np.vstack([np.full((gap, self.dims), np.nan), X])
             ts_all = np.concatenate([np.full(gap, np.nan), ts])
-        flat = x.reshape(-1)
-        finite = math.isfinite(flat.dot(flat))    # False for any NaN (an overflow only takes the slow path)
+        # False for any NaN (an overflow only takes the slow path). A ufunc reduction, not a dot: numpy's dot
+        # releases the GIL even for 30 numbers, and an engine thread then waited up to the interpreter's
+        # switch interval (5 ms) to get it back from the loop thread: 15% of the daemon's time at 50 streams.
+        finite = math.isfinite(_add_reduce(x, axis=None))
         if not finite:
             nan_rows = np.isnan(x).any(axis=1)
             out.nan_frames = int(nan_rows.sum())

@@ -166,7 +166,7 @@ class _OpenEvent:
         self.frame, self.p, self.revision, self.confirmed = start, 0.0, -1, False
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def free_mass(owner: np.ndarray, latest: np.ndarray, i0: int, i1: int) -> float:
     """sum of latest[i] over the unowned frames i0 <= i < i1, added in order (bitwise np.cumsum's last value)."""
     total = 0.0
@@ -176,7 +176,7 @@ def free_mass(owner: np.ndarray, latest: np.ndarray, i0: int, i1: int) -> float:
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _run_length_head_into(q, history, row_len, t, W, p) -> None:
     """``run_length_head`` into p[:W], history flat (row s at [s * row_len, (s + 1) * row_len)): no allocation,
     the compiled path calls it every frame."""
@@ -286,7 +286,7 @@ def _row(table, k, cols):
     return table[k * cols:(k + 1) * cols]
 
 
-@njit(types.float64(_F1, types.int64, types.int64), cache=True, nogil=True)
+@njit(types.float64(_F1, types.int64, types.int64), cache=True)
 def _pairwise_block(x: np.ndarray, i0: int, n: int) -> float:
     """numpy's float64 sum of a contiguous run of n <= 128 values (below 8 in order, else 8 accumulators)."""
     if n < 8:
@@ -315,7 +315,7 @@ def _pairwise_block(x: np.ndarray, i0: int, n: int) -> float:
     return res
 
 
-@njit(types.float64(_F1, types.int64, types.int64), cache=True, nogil=True)
+@njit(types.float64(_F1, types.int64, types.int64), cache=True)
 def _pairwise_sum(x: np.ndarray, i0: int, n: int) -> float:
     """sum of x[i0:i0+n] exactly as numpy's float64 ``sum`` adds a contiguous run (pairwise summation,
     numpy/_core/src/umath/loops_utils.h.src): a run of <= 128 is one block (``_pairwise_block``), a longer one
@@ -353,14 +353,14 @@ def _pairwise_sum(x: np.ndarray, i0: int, n: int) -> float:
             value = left_sum[top] + value
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _clamp01(x: float) -> float:
     """min(1.0, max(0.0, x)) with Python's argument order (what the old code computed)."""
     x = x if x > 0.0 else 0.0
     return x if x < 1.0 else 1.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _argmax(x: np.ndarray, i0: int, i1: int) -> int:
     """np.argmax(x[i0:i1]): the first largest value (the first NaN if any)."""
     k, best = 0, x[i0]
@@ -375,7 +375,7 @@ def _argmax(x: np.ndarray, i0: int, i1: int) -> int:
     return k
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _scan_candidate(t, lag, window, on, base, latest, owner, csum):
     """The heaviest candidate span (a, b) centred in [t - D, t] if its mass reaches on_threshold, else (-1, -1).
 
@@ -417,7 +417,7 @@ def _scan_candidate(t, lag, window, on, base, latest, owner, csum):
     return g0 + ka, g0 + kb
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _free_run(f, lo, hi, base, owner):
     """The run (a, b) of unowned frames in [lo, hi] that contains f, else (-1, -1)."""
     if f < 1 or owner[f - base] != _FREE:
@@ -437,7 +437,7 @@ def _claim(owner, base, a, b, who):
         owner[g] = who
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _open_or_move(a, b, window, on, state, latest, owner, events, event_p):
     """The first open event that opened within W frames of span [a, b] and whose mass has fallen below
     on_threshold moves there; otherwise [a, b] opens a new event (appended: rows stay in opening order)."""
@@ -461,7 +461,7 @@ def _open_or_move(a, b, window, on, state, latest, owner, events, event_p):
 
 
 @njit(types.void(types.int64, types.int64, types.boolean, types.boolean, _I1, _F1, _F1, _I1, _F1, _I1, _F1),
-      cache=True, nogil=True)
+      cache=True)
 def _publish(k, t, final, force, state, fl, latest, events, event_p, pubs, pub_p):
     """Appends open event k's publication to pubs if it is due: final, forced (opened or moved now), its first,
     or its frame / p / confirmation changed enough since it was last published."""
@@ -485,7 +485,7 @@ def _publish(k, t, final, force, state, fl, latest, events, event_p, pubs, pub_p
     state[_I_N_PUBS] = j + 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _step(q, rl, t, state):
     """Frame t (the body of ``BoundaryEventDetector.feed``): its publications are appended to pubs.
     rl: trigger="recent"'s P(r_t = r) from the engine; empty: recover them from q (a flag would be a constant
@@ -547,7 +547,10 @@ def _step(q, rl, t, state):
     state[_I_N_OPEN] = kept
 
 
-@njit(cache=True, nogil=True)
+# The compiled detector keeps the GIL (no nogil=True): a call takes about a microsecond, and an engine thread
+# that let go of the GIL here had to wait for the event-loop thread to give it back, up to the interpreter's
+# switch interval, once per message.
+@njit(cache=True)
 def _feed_rows(Q, first_frame, state):
     """Frames first_frame + i for the rows i of Q, while the publication table has room for a frame's worth;
     returns the number of publications (state[_I_ROWS_DONE]: the rows done, Q.shape[0] unless it filled up)."""
@@ -562,7 +565,7 @@ def _feed_rows(Q, first_frame, state):
     return state[_I_N_PUBS]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _feed_frame(q, t, state):
     """One frame (trigger="recent" recovers P(r_t = r) from q); returns the number of publications."""
     state[_I_N_PUBS] = 0
@@ -570,7 +573,7 @@ def _feed_frame(q, t, state):
     return state[_I_N_PUBS]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _feed_frame_rl(q, rl, t, state):
     """One frame with the engine's run-length probabilities rl (trigger="recent"; not empty)."""
     state[_I_N_PUBS] = 0
@@ -578,7 +581,7 @@ def _feed_frame_rl(q, rl, t, state):
     return state[_I_N_PUBS]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _flush_open(t, state):
     """Publishes every open event as final (emitted at frame t) and closes them; returns the count."""
     fl, latest, owner, events, event_p, pubs, pub_p, history, scratch = _carve(state)
