@@ -314,6 +314,11 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
                       if line.startswith("actseg_frames_dropped_total{"))
         daemon_lat = d.metric("actseg_publish_latency_seconds_sum") / max(1.0, d.metric(
             "actseg_publish_latency_seconds_count"))
+        # the engine's time per frame inside the daemon (threads contending for memory show here) and how many
+        # messages each pipeline batch held (batches grow as the daemon falls behind)
+        engine_us = d.metric("actseg_engine_seconds_total") / max(1.0, frames_in) * 1e6
+        batch = d.metric("actseg_ingest_batch_messages_sum") / max(1.0, d.metric(
+            "actseg_ingest_batch_messages_count"))
     sent = sum(json.loads(o.read_text())["sent"] for o in outs)
     rig_cpu = sum(json.loads(o.read_text())["cpu_s"] for o in outs) / wall
     send_delay = max(json.loads(o.read_text())["max_send_delay_s"] for o in outs)
@@ -324,7 +329,8 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
             "p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
             "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
             "max_ms": float(lat.max()) if lat.size else float("nan"),
-            "daemon_cpu": cpu / wall, "rig_cpu": rig_cpu, "sub_cpu": s["cpu_s"] / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3}
+            "daemon_cpu": cpu / wall, "rig_cpu": rig_cpu, "sub_cpu": s["cpu_s"] / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3,
+            "engine_us": engine_us, "batch": batch}
 
 
 def table(headers, rows) -> str:
@@ -407,13 +413,17 @@ def main() -> int:
         best = k if ok and k > best else best
         rows.append((k, r["sent"], r["processed"], r["dropped"], r["gaps"], f"{r['p50_ms']:.2f}",
                      f"{r['p99_ms']:.2f}", f"{r['max_ms']:.2f}", f"{100 * r['daemon_cpu']:.0f}%", f"{100 * r['rig_cpu']:.0f}%", f"{100 * r['sub_cpu']:.0f}%",
-                     f"{r['daemon_mean_publish_ms']:.3f}", f"{r['rig_send_delay_ms']:.1f}", "yes" if ok else "NO"))
+                     f"{r['daemon_mean_publish_ms']:.3f}", f"{r['engine_us']:.0f}", f"{r['batch']:.1f}",
+                     f"{r['rig_send_delay_ms']:.1f}", "yes" if ok else "NO"))
         print(f"  ... {k} streams done", file=sys.stderr, flush=True)
     print(table(["streams", "frames sent", "processed", "dropped", "seq gaps", "p50 ms", "p99 ms", "max ms",
-                 "daemon CPU", "rigs CPU", "subscriber CPU", "daemon recv->publish ms (mean)", "rig max send delay ms", "sustained"], rows))
+                 "daemon CPU", "rigs CPU", "subscriber CPU", "daemon recv->publish ms (mean)",
+                 "daemon engine us/frame", "messages per batch", "rig max send delay ms", "sustained"], rows))
     print(f"\nlatency = rig timestamp just before send -> subscriber receipt of the update (same host clock), "
           f"each stream's first {WARMUP_FRAMES} frames excluded; sustained = nothing dropped, no gaps, every update "
-          f"received, p99 <= {args.p99_target:g} ms.")
+          f"received, p99 <= {args.p99_target:g} ms. Daemon engine us/frame = the daemon's "
+          f"actseg_engine_seconds_total over its frames (engine threads slow each other down when both read "
+          f"state from memory); messages per batch = actseg_ingest_batch_messages (sum over count).")
     print(f"\nMost streams sustained: {best}   (load average after: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())})")
     return 0
