@@ -30,7 +30,7 @@ _MAX_MESSAGE_BYTES = limits.MAX_MESSAGE_BYTES
 
 
 def _unpack(data: bytes):
-    """msgpack -> Python objects, with the options every decode uses (_decode inlines the same call)."""
+    """msgpack -> Python objects, with the options (and size limits) every decode uses."""
     return _unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=_no_ext,
                     max_array_len=_MAX_NESTED_ITEMS, max_map_len=_MAX_NESTED_ITEMS, timestamp=0)
 
@@ -69,8 +69,7 @@ def _decode(data, allowed) -> Message:
     if len(data) > _MAX_MESSAGE_BYTES:
         raise ProtocolError(ErrorCode.TOO_LARGE, f"{len(data)} bytes exceed {limits.MAX_MESSAGE_BYTES}")
     try:
-        obj = _unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=_no_ext,
-                       max_array_len=_MAX_NESTED_ITEMS, max_map_len=_MAX_NESTED_ITEMS, timestamp=0)
+        obj = _unpack(data)
     except ProtocolError:
         raise
     except UnicodeDecodeError:

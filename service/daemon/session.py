@@ -263,8 +263,8 @@ class StreamSession:
             X = np.vstack([np.full((gap, self.dims), np.nan), X])
             ts_all = np.concatenate([np.full(gap, np.nan), ts])
         # False for any NaN (an overflow only takes the slow path). A ufunc reduction, not a dot: numpy's dot
-        # releases the GIL even for 30 numbers, and an engine thread then waited up to the interpreter's
-        # switch interval (5 ms) to get it back from the loop thread: 15% of the daemon's time at 50 streams.
+        # releases the GIL even for 30 numbers, and the engine thread then has to win it back from the loop
+        # thread (a py-spy profile at 50 streams had 15% of its samples waiting on that line).
         finite = math.isfinite(_add_reduce(x, axis=None))
         if not finite:
             nan_rows = np.isnan(x).any(axis=1)

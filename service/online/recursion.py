@@ -185,8 +185,10 @@ def lag_step(logw, runlen, n, t, log_h, ring, out):
     for d in range(top + 1):
         u[d] = ph[d]
     for r in range(top):  # as for out above
-        u_row = ring[(t - r - 1) % D]
         p = ph[r]
+        if p == 0.0:
+            continue
+        u_row = ring[(t - r - 1) % D]
         for d in range(r + 1, top + 1):
             u[d] += p * u_row[d - r - 1]
     for d in range(D + 1):

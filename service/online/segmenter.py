@@ -171,10 +171,7 @@ class OnlineSegmenter:
             arrays = _new_filter_arrays(FilterArrays, (self._logw, self._runlen, self._rel, self._logpred,
                                         self._moves, self._ring, self.n, self.t, self._log_h, self._log_1mh,
                                         self.max_keep, self._log_threshold))
-            if done:
-                self.n, k = fused(self._stats, X[done:], arrays, Q[done:], totals)
-            else:
-                self.n, k = fused(self._stats, X, arrays, Q, totals)
+            self.n, k = fused(self._stats, X[done:], arrays, Q[done:], totals)
             self.t += k
             done += k
         self.log_evidence = float(totals[0])
