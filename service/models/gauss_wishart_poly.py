@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit
 from scipy.special import gammaln, multigammaln
 
+from ..online.lane_jobs import lane_job_start
 from ..online.recursion import lag_step, prune, reweight
 from .base import ObservationModel, Stats
 from .packed import diag_offset, pack_lower, unpack_lower
@@ -136,6 +137,17 @@ class GaussWishartPoly(ObservationModel):
                                self._reg_chol, self._reg_g, self._reg_c, self._reg_logc,
                                f.logw, f.runlen, f.rel, f.logpred, f.moves, f.ring, f.n, f.t, f.log_h, f.log_1mh,
                                f.max_keep, f.log_threshold, Q, totals)
+
+    def lane_handle(self, stats: Stats, arrays) -> tuple:
+        """One stream's entry for gw_filter_lane: its statistics, this model's tables and the segmenter's
+        arrays (arrays: the segmenter's LaneArrays), in the order the kernel reads them."""
+        return (stats["W"], stats["logdetW"], stats["B"], stats["Y"], stats["n"], stats["own_B"],
+                self._W0, self._logdetW0, self._B0, self._Y0, self.dt, self.nu, self._lgamma_table,
+                self._reg_chol, self._reg_g, self._reg_c, self._reg_logc, *arrays)
+
+    @staticmethod
+    def lane_kernel(handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals) -> None:
+        gw_filter_lane(handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals)
 
     def scatter_matrix(self, stats: Stats, slot: int) -> np.ndarray:
         """W = V^-1 + U of one hypothesis, rebuilt from its L D L^T factors (for tests and diagnostics)."""
@@ -489,3 +501,26 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, own_B, W0, logdetW0, B0, Y0, dt,
         if missing:
             totals[2] += 1.0
     return n, T
+
+
+@njit(cache=True, nogil=True)
+def gw_filter_lane(handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals):
+    """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: online/lane.py).
+
+    Job j runs stream handles[index[j]] (a lane_handle tuple) over the frames Xflat[xoff[j]:xoff[j+1]] (rows of
+    L values) and writes q into Qflat[qoff[j]:qoff[j+1]] (rows of D+1).
+    """
+    for j in range(index.shape[0]):
+        h = handles[index[j]]
+        L = h[9].shape[1]
+        width = h[22].shape[1]
+        n, t0, go = lane_job_start(j, prev, nt, totals, xoff, L)
+        if not go:
+            continue
+        X = Xflat[xoff[j]:xoff[j + 1]].reshape(((xoff[j + 1] - xoff[j]) // L, L))
+        Q = Qflat[qoff[j]:qoff[j + 1]].reshape(((qoff[j + 1] - qoff[j]) // width, width))
+        n, k = gw_filter_block(X, h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8], h[9], h[10], h[11],
+                               h[12], h[13], h[14], h[15], h[16], h[17], h[18], h[19], h[20], h[21], h[22],
+                               n, t0, h[23], h[24], h[25], h[26], Q, totals[j])
+        nt[j, 0] = n
+        nt[j, 2] = k

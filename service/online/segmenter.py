@@ -38,6 +38,20 @@ class FilterArrays(NamedTuple):
 _new_filter_arrays = tuple.__new__
 
 
+class LaneArrays(NamedTuple):
+    """The segmenter's part of a model's lane_handle (FilterArrays without the per-call n and t)."""
+    logw: np.ndarray
+    runlen: np.ndarray
+    rel: np.ndarray
+    logpred: np.ndarray
+    moves: np.ndarray
+    ring: np.ndarray
+    log_h: np.ndarray
+    log_1mh: np.ndarray
+    max_keep: int
+    log_threshold: float
+
+
 class BoundaryUpdate:
     """What one frame tells us.
 
@@ -178,6 +192,45 @@ class OnlineSegmenter:
         self.pruned_mass = float(totals[1])
         self.missing_frames += int(totals[2])
         return Q
+
+    # ---- many streams in one compiled call (lane.py) ---------------------------------------------------------
+    @property
+    def lane_kernel(self):
+        """The model's compiled many-stream kernel, or None (then run() it is)."""
+        if not self.use_compiled or getattr(self.model, "filter_block", None) is None:
+            return None
+        return self.model.lane_kernel
+
+    def lane_handle(self) -> tuple:
+        """This stream's entry for lane_kernel. It holds the arrays themselves: valid until _grow replaces
+        them (lane_key changes then)."""
+        return self.model.lane_handle(self._stats, LaneArrays(self._logw, self._runlen, self._rel, self._logpred,
+                                                              self._moves, self._ring, self._log_h,
+                                                              self._log_1mh, self.max_keep, self._log_threshold))
+
+    @property
+    def lane_key(self) -> int:
+        return id(self._logw)
+
+    def lane_begin(self, nt: np.ndarray, totals: np.ndarray) -> None:
+        """Write this stream's (n, t) and running sums into a lane job's rows (as _absorb does for its kernel)."""
+        nt[0], nt[1], nt[2] = self.n, self.t, 0
+        totals[0], totals[1], totals[2] = self.log_evidence, self.pruned_mass, 0.0
+
+    def lane_end(self, nt: np.ndarray, totals: np.ndarray, X: np.ndarray, Q: np.ndarray) -> None:
+        """Take back a lane job's results (lane_jobs.py); frames the kernel left undone (unbounded mode with its
+        slots full) run here."""
+        if nt[0] < 0:                 # not run: an earlier job of this stream stopped early
+            Q[:] = self._absorb(X)
+            return
+        self.n = int(nt[0])
+        done = int(nt[2])
+        self.t += done
+        self.log_evidence = float(totals[0])
+        self.pruned_mass = float(totals[1])
+        self.missing_frames += int(totals[2])
+        if done < X.shape[0]:
+            Q[done:] = self._absorb(X[done:])
 
     def run_length_probs(self) -> np.ndarray:
         n = self.n

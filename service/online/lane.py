@@ -1,0 +1,170 @@
+"""Many streams' frames through their online filters in one compiled call that holds no GIL.
+
+The daemon runs a batch of messages from many streams. Calling each stream's kernel from Python costs a GIL
+hand-off per message: the engine thread gives the GIL up for the kernel and must win it back from the event
+loop's thread after every call, and while the loop thread runs Python that takes up to a switch interval
+(5 ms). Here a whole batch (a "lane" of jobs) is one call: the engine thread takes the GIL twice per batch.
+
+Each stream's arrays are registered once in a numba typed List (``LaneRegistry``; registering costs a few
+microseconds, building a typed List per batch would cost ~30 us a stream). The per-batch inputs are flat
+arrays: the jobs' frames one after another, their offsets, and each job's (n, t) and running sums, which
+``OnlineSegmenter.lane_begin``/``lane_end`` read and write exactly as ``_absorb`` does, so a lane gives the
+numbers ``run()`` gives, to the bit (tests/test_online_lane.py).
+
+A model takes part by setting ``lane_kernel`` and ``lane_handle`` (models/base.py); streams whose model does
+not are run with ``run()`` by ``LaneBatch`` too, in their order.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .segmenter import OnlineSegmenter
+
+
+class _Kind:
+    """The registered handles of one lane kernel: a typed List with reusable slots."""
+
+    def __init__(self, kernel, first: tuple):
+        import numba
+        from numba import typed
+
+        self.kernel = kernel
+        self.item_type = numba.typeof(first)
+        self.handles = typed.List.empty_list(self.item_type)
+        self.free: list[int] = []
+        # a freed slot must not keep a closed stream's arrays alive: it holds empty arrays of the same types
+        self.placeholder = tuple(np.empty((0,) * a.ndim, dtype=a.dtype) if isinstance(a, np.ndarray) else a
+                                 for a in first)
+
+
+class LaneRegistry:
+    """Per segmenter: its slot in its kernel's typed List (registered on first use, again after a grow)."""
+
+    def __init__(self):
+        self._kinds: dict = {}
+        self._slots: dict = {}     # id(segmenter) -> (segmenter, kind, slot, lane_key)
+
+    def slot(self, seg: OnlineSegmenter):
+        """(kind, slot) for this segmenter, or None when its model has no lane kernel (it runs with run())."""
+        entry = self._slots.get(id(seg))
+        if entry is not None and entry[0] is seg and entry[3] == seg.lane_key:
+            return entry[1], entry[2]
+        kernel = seg.lane_kernel
+        if kernel is None:
+            return None
+        handle = seg.lane_handle()
+        kind = self._kinds.get(kernel)
+        if kind is None:
+            kind = self._kinds[kernel] = _Kind(kernel, handle)
+        if entry is not None and entry[0] is seg:
+            slot = entry[2]                      # re-registered after a grow: same slot, new arrays
+        elif kind.free:
+            slot = kind.free.pop()
+        else:
+            slot = len(kind.handles)
+            kind.handles.append(kind.placeholder)
+        import numba
+        if numba.typeof(handle) != kind.item_type:   # e.g. another array layout: this stream runs with run()
+            kind.free.append(slot)
+            return None
+        kind.handles[slot] = handle
+        self._slots[id(seg)] = (seg, kind, slot, seg.lane_key)
+        return kind, slot
+
+    def release(self, seg: OnlineSegmenter) -> None:
+        entry = self._slots.pop(id(seg), None)
+        if entry is not None and entry[0] is seg:
+            _seg, kind, slot, _key = entry
+            kind.handles[slot] = kind.placeholder
+            kind.free.append(slot)
+
+    def __len__(self) -> int:
+        return len(self._slots)
+
+
+class LaneBatch:
+    """Frames of many streams: ``add`` and ``prepare`` on the loop thread, ``run`` on an engine thread (for a
+    kernel's jobs one compiled call without the GIL; the GIL only to enter and leave it), ``finish`` back on the
+    loop thread. Then ``results[k]`` is job k's q block (T, D+1) or the exception that stopped it.
+
+    The jobs of one stream are added in their order, and prepare() reads each stream's (n, t): no other batch
+    with the same streams may be running, or waiting to be finished, when it is called.
+    """
+
+    def __init__(self, registry: LaneRegistry):
+        self.registry = registry
+        self.jobs: list = []       # (segmenter, X, (kind, slot) or None)
+        self.results: list = []
+        self._calls: list = []     # (kind, its jobs' indices, then the kernel's inputs)
+
+    def add(self, seg: OnlineSegmenter, X: np.ndarray) -> None:
+        """X: float64, C-contiguous (T, dims), finite or NaN for missing rows (the engine's check is done)."""
+        self.jobs.append((seg, X, self.registry.slot(seg)))
+
+    def __len__(self) -> int:
+        return len(self.jobs)
+
+    def prepare(self) -> None:
+        """One kernel call per kind of model, over its jobs in order (a stream's jobs all go to the same call:
+        streams are independent, so the calls and the jobs without a kernel may run in any order)."""
+        self.results = [None] * len(self.jobs)
+        by_kind: dict = {}
+        for k, (_seg, _X, where) in enumerate(self.jobs):
+            if where is not None:
+                by_kind.setdefault(where[0], []).append(k)
+        self._calls = [self._inputs(kind, ks) for kind, ks in by_kind.items()]
+
+    def _inputs(self, kind: _Kind, ks: list) -> tuple:
+        group = [self.jobs[k] for k in ks]
+        m = len(group)
+        index = np.empty(m, dtype=np.int64)
+        prev = np.full(m, -1, dtype=np.int64)
+        xoff = np.zeros(m + 1, dtype=np.int64)
+        qoff = np.zeros(m + 1, dtype=np.int64)
+        nt = np.zeros((m, 3), dtype=np.int64)
+        totals = np.zeros((m, 3))
+        last: dict = {}
+        for k, (seg, X, where) in enumerate(group):
+            index[k] = where[1]
+            xoff[k + 1] = xoff[k] + X.size
+            qoff[k + 1] = qoff[k] + X.shape[0] * (seg.lag + 1)
+            p = last.get(id(seg))
+            if p is None:
+                seg.lane_begin(nt[k], totals[k])
+            else:
+                prev[k] = p            # the kernel continues from job p's state (lane_jobs.py)
+            last[id(seg)] = k
+        Xflat = np.concatenate([X.reshape(-1) for _s, X, _w in group]) if m > 1 else group[0][1].reshape(-1)
+        return kind, ks, index, prev, Xflat, xoff, np.empty(qoff[m]), qoff, nt, totals
+
+    def run(self) -> None:
+        """The engine work (on an engine thread)."""
+        results = self.results
+        for kind, ks, index, prev, Xflat, xoff, Qflat, qoff, nt, totals in self._calls:
+            try:
+                kind.kernel(kind.handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals)
+            except Exception as exc:     # nothing says how far it got: every stream of the call is suspect
+                for k in ks:
+                    results[k] = exc
+        for k, (seg, X, where) in enumerate(self.jobs):
+            if where is None:
+                try:
+                    results[k] = seg.run(X)
+                except Exception as exc:   # its stream's state may be corrupt: the caller ends the stream
+                    results[k] = exc
+
+    def finish(self) -> None:
+        """Hand the kernels' results back to the segmenters (on the loop thread, after run)."""
+        results = self.results
+        for _kind, ks, index, prev, Xflat, xoff, Qflat, qoff, nt, totals in self._calls:
+            for r, k in enumerate(ks):
+                if isinstance(results[k], Exception):
+                    continue
+                seg, X, _where = self.jobs[k]
+                Q = Qflat[qoff[r]:qoff[r + 1]].reshape(X.shape[0], seg.lag + 1)
+                try:
+                    seg.lane_end(nt[r], totals[r], X, Q)
+                    results[k] = Q
+                except Exception as exc:
+                    results[k] = exc
+        self._calls = []
