@@ -155,6 +155,7 @@ def _fail_engine_of(stream: str, on_call: int):
             if msg.stream == stream and session is not None:
                 calls = [0]
                 run_finite = session.seg.run_finite
+                session.seg.use_compiled = False     # so that its lane runs it with run_finite (the same numbers)
 
                 def failing(X):
                     calls[0] += 1

@@ -81,7 +81,7 @@ def test_a_failing_stream_without_a_kernel_stops_only_itself():
     registry = LaneRegistry()
     good = OnlineSegmenter(GaussWishartPoly(2), lag=2, max_hypotheses=8)
     bad = OnlineSegmenter(GaussWishartPolyReference(2), lag=2, max_hypotheses=8)
-    bad.run = lambda X: (_ for _ in ()).throw(FloatingPointError("injected"))
+    bad.run_finite = lambda X: (_ for _ in ()).throw(FloatingPointError("injected"))
     alone = OnlineSegmenter(GaussWishartPoly(2), lag=2, max_hypotheses=8)
     batch = LaneBatch(registry)
     X = np.zeros((3, 2))
@@ -94,3 +94,22 @@ def test_a_failing_stream_without_a_kernel_stops_only_itself():
     assert isinstance(batch.results[1], FloatingPointError)
     np.testing.assert_array_equal(batch.results[0], alone.run(X))
     np.testing.assert_array_equal(batch.results[2], alone.run(X + 1))
+
+
+def test_a_kernel_call_that_raises_fails_every_job_of_that_call_and_no_other():
+    registry = LaneRegistry()
+    a, b = (OnlineSegmenter(GaussWishartPoly(2), lag=2, max_hypotheses=8) for _ in range(2))
+    other = OnlineSegmenter(GaussWishartPolyReference(2), lag=2, max_hypotheses=8)
+    kind, _slot = registry.slot(a)
+
+    def broken(*args):
+        raise MemoryError("injected")
+    kind.kernel = broken
+    batch = LaneBatch(registry)
+    for seg in (a, other, b):
+        batch.add(seg, np.zeros((2, 2)))
+    batch.prepare()
+    batch.run()
+    batch.finish()
+    assert isinstance(batch.results[0], MemoryError) and isinstance(batch.results[2], MemoryError)
+    assert batch.results[1].shape == (2, 3) and (a.t, b.t, other.t) == (0, 0, 2)

@@ -1,12 +1,14 @@
 """Engine threads: the frames of one drain, run on every core, each stream on exactly one thread.
 
-The Gauss-Wishart kernel (gw_filter_block) releases the GIL, so streams can run their engines in parallel
-threads while the Python around them (decoding, events, publishing) takes turns. The pipeline task receives a
-batch of messages, the batch's frames are grouped by stream, the streams are spread over `workers` lanes (the
-pipeline thread runs lane 0 itself, helper threads the others), and the task waits until every lane is done
-(fork-join). Nothing else changes hands: sockets, metrics and replies stay on the event-loop thread, a stream's
-messages run in arrival order on one thread, and no two threads ever touch the same stream. A drain that holds
-one stream only (a lightly loaded daemon) runs inline with no hand-off at all.
+The pipeline task receives a batch of messages and admits them (StreamSession.admit); the batch's frames are
+grouped by stream and the streams spread over `workers` lanes. Each lane is a LaneBatch
+(service/online/lane.py): ONE compiled call that runs all its streams' frames and holds no GIL. The pipeline
+thread runs lane 0 itself, helper threads the others, and the task waits until every lane is done
+(fork-join); then it publishes (StreamSession.finish). A helper takes the GIL twice per batch (to enter and to
+leave its call), not per message: per message, it would wait for the pipeline thread's Python each time.
+Nothing else changes hands: sockets, metrics, sessions and replies stay on the event-loop thread, a
+stream's messages run in arrival order in one lane, and no two threads ever touch the same stream. A drain
+that holds one stream only (a lightly loaded daemon) runs inline with no hand-off at all.
 """
 from __future__ import annotations
 

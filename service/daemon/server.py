@@ -11,7 +11,8 @@ separate publish task cost one more event-loop round trip per message, about a f
 one message per wake-up). Other tasks that publish (idle timeouts, daemon heartbeats) queue their messages and
 wake it; the control task owns the control ROUTER, the monitor task the sockets' monitors (monitor.py).
 The pipeline reads messages in batches; a batch's frames run on the engine threads ([engine] workers, one per
-CPU by default; engine_pool.py), each stream on one thread, while the sockets stay with the pipeline task.
+CPU by default; engine_pool.py), each stream on one thread and each thread's streams in one compiled call
+(service/online/lane.py), while the sockets stay with the pipeline task.
 Malformed input is answered with an error, counted, logged (rate-limited) and never reaches an engine; a
 stream's refused or failing input touches no other stream. With [curve] all three sockets are Curve servers
 behind an allow-list of client keys (auth.py).
@@ -41,7 +42,9 @@ from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.monitor import SocketMonitors
 from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
 from actseg.service.daemon.sdnotify import SystemdNotifier
-from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings, same_settings
+from actseg.service.daemon.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
+                                           same_settings)
+from actseg.service.online.lane import LaneBatch, LaneRegistry
 
 log = logging.getLogger("actseg.daemon")
 # "ready" (with the bound endpoints) and "stopped" are logged whatever the configured level: supervisors and
@@ -56,24 +59,15 @@ LINGER_MS = 1000              # pending replies/publications get this long to le
 CONTROL_MAX_BYTES = 64 * 1024
 BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
-_SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message of the batch
+_SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
 
 
-def _process_lane(jobs: list) -> None:
-    """Run each job's frames through its stream's engine, in order (on an engine thread or the loop thread).
-    Touches only the jobs' own sessions; a refusal is stored in the job and reported by the loop thread."""
-    failed: set = set()
-    for job in jobs:
-        session = job[3]
-        if id(session) in failed:
-            job[4] = _SKIPPED
-            continue
-        try:
-            job[4] = session.process(job[1])
-        except SessionError as exc:
-            job[4] = exc
-            if exc.fatal:
-                failed.add(id(session))
+def _run_lane(batch: LaneBatch) -> None:
+    """One lane of a batch (on an engine thread or the loop thread): one compiled call for all its streams,
+    which holds the GIL only to enter and leave it (service/online/lane.py)."""
+    started = time.perf_counter()
+    batch.run()
+    batch.seconds = time.perf_counter() - started
 
 
 class RateLimitedLog:
@@ -134,6 +128,7 @@ class Daemon:
         self.curve = None                      # auth.CurveServer when [curve] is configured
         self.monitors = SocketMonitors(self.metrics, self._ratelog.warning)
         self.pool = EnginePool(1)              # serve() starts the configured engine threads
+        self.lanes = LaneRegistry()            # every stream's engine arrays, for the engine threads' lane calls
 
     # ------------------------------------------------------------------------------------------ lifecycle
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
@@ -173,6 +168,14 @@ class Daemon:
                                "max_hypotheses": 4, "all_lags": False, "first_counter": 0})
         from actseg.service.daemon.events import make_policy
         Q = seg.run(np.zeros((3, 2)))
+        # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for
+        # its item type in every process: about a second, which the first flight would otherwise stall on)
+        batch = LaneBatch(self.lanes)
+        batch.add(seg, np.zeros((3, 2)))
+        batch.prepare()
+        batch.run()
+        batch.finish()
+        self.lanes.release(seg)
         for kind in ("detector", "threshold"):
             policy = make_policy(2, 0.5, 0.01, kind)
             policy.feed(0, Q)
@@ -195,6 +198,7 @@ class Daemon:
         if self.cfg.record_dir:
             finish_leftovers(self.cfg.record_dir)
         self._warm_up()
+        self.pool.close()
         self.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
         self.metrics.engine_threads.set(self.pool.workers)
         self._restore()
@@ -495,7 +499,11 @@ class Daemon:
         if isinstance(msg, Frames):
             session = self.sessions.get(msg.stream)
             if session is not None:
-                pending.append([envelope, msg, t_received, session, None])
+                try:
+                    out = session.admit(msg)
+                except SessionError as exc:
+                    out = exc
+                pending.append([envelope, msg, t_received, session, out])
                 return
             self._run_pending(raw, pending, acks)
             self._frames_for_unknown_stream(raw, envelope, msg)
@@ -564,9 +572,32 @@ class Daemon:
         pending.clear()
         groups: dict = {}
         for job in jobs:
-            groups.setdefault(id(job[3]), []).append(job)
+            out = job[4]
+            if type(out) is FramesOutcome and out.work is not None:    # (not a refusal, not all duplicates)
+                groups.setdefault(id(job[3]), []).append(job)
+        lanes = []
+        for lane_jobs in spread(list(groups.values()), self.pool.workers) if groups else []:
+            batch = LaneBatch(self.lanes)
+            for job in lane_jobs:
+                batch.add(job[3].seg, job[4].work.X)
+            batch.prepare()
+            batch.owners = lane_jobs
+            lanes.append(batch)
         # one stream (or one engine thread) is one lane, which run_lanes runs inline: no hand-off
-        self.pool.run_lanes(_process_lane, spread(list(groups.values()), self.pool.workers))
+        self.pool.run_lanes(_run_lane, lanes)
+        for batch in lanes:
+            self.metrics.engine_seconds.inc(batch.seconds)
+            batch.finish()
+            failed: set = set()
+            for job, result in zip(batch.owners, batch.results):
+                session, out = job[3], job[4]
+                if id(session) in failed:
+                    job[4] = _SKIPPED        # after its stream's failure: refused as for a stream not open
+                elif isinstance(result, Exception):
+                    job[4] = session.engine_failed(result, out.work.counter)
+                    failed.add(id(session))
+                else:
+                    session.finish(out, result)
         for job in jobs:
             self._finish_frames(raw, job, acks)
 
@@ -591,7 +622,6 @@ class Daemon:
         if out.accepted:
             self.frames_in += out.accepted
             m.frames_in.inc(out.accepted)
-            m.engine_seconds.inc(out.engine_seconds)
         if out.missing:
             m.sequence_gaps.inc()
             m.missing_frames.inc(out.missing)
@@ -643,6 +673,7 @@ class Daemon:
         self.activity.pop(stream, None)
         if session is None:
             return
+        self.lanes.release(session.seg)
         try:
             self._publish(session.close(reason), None)
         except Exception:   # a failing recorder must not take the daemon down

@@ -145,10 +145,19 @@ def build_segmenter(settings: dict):
 _add_reduce = np.add.reduce
 
 
+class Admitted:
+    """A frames message's engine work (StreamSession.admit): X the block the engine runs (a gap's missing rows
+    first), t0 the stream's frame index of its first row; what finish needs to publish and record it."""
+    __slots__ = ("X", "ts_all", "x", "ts", "counter", "t0", "gap")
+
+    def __init__(self, X, ts_all, x, ts, counter, t0, gap):
+        self.X, self.ts_all, self.x, self.ts, self.counter, self.t0, self.gap = X, ts_all, x, ts, counter, t0, gap
+
+
 class FramesOutcome:
     """What one frames message did (a plain class with slots: one is made per message)."""
     __slots__ = ("published", "accepted", "missing", "nan_frames", "partial_frames", "duplicates", "late",
-                 "warning", "engine_seconds")
+                 "warning", "engine_seconds", "work")
 
     def __init__(self):
         self.published: list = []   # Update then Boundary messages, in seq order
@@ -160,6 +169,7 @@ class FramesOutcome:
         self.late = 0
         self.warning: SessionError | None = None
         self.engine_seconds = 0.0
+        self.work: Admitted | None = None   # the engine's part, from admit to finish
 
 
 class StreamSession:
@@ -184,7 +194,8 @@ class StreamSession:
         self.frames_received = 0
         self.closed = False
         self.last_ack = -math.inf                # monotonic time of the last ack sent (the daemon throttles acks)
-        self.t = 0                               # the stream's next frame index (frames absorbed by the engine)
+        self.t = 0                               # the stream's next frame index (frames admitted for the engine)
+        self.finished = 0                        # frames whose results are published (= t between flights)
         # checkpoints (the daemon's CheckpointStore writes them; see server.py)
         self.awaiting_resume = False             # restored: a counter gap means frames lost in the crash
         self.frames_since_checkpoint = 0
@@ -200,9 +211,9 @@ class StreamSession:
 
     @property
     def frames(self) -> int:
-        """Frames the engine has absorbed (received and filled in); counted here, the BRIEF's engine API has no
-        frame counter."""
-        return self.t
+        """Frames the engine has absorbed and published (received and filled in); counted here, the BRIEF's engine
+        API has no frame counter."""
+        return self.finished
 
     def opened_message(self) -> StreamOpened:
         s = self.settings
@@ -218,6 +229,29 @@ class StreamSession:
         return (end - start) - late, late
 
     def process(self, msg: Frames, clock=time.perf_counter) -> FramesOutcome:
+        """admit, the engine, finish: one message from start to end (`actseg replay --local`, the tests)."""
+        out = self.admit(msg)
+        work = out.work
+        if work is not None:
+            started = clock()
+            try:
+                Q = self.seg.run_finite(work.X)
+            except Exception as exc:   # the engine checked the block before touching its state, or it is corrupt
+                raise self.engine_failed(exc, work.counter) from exc
+            out.engine_seconds = clock() - started
+            self.finish(out, Q)
+        return out
+
+    def engine_failed(self, exc: Exception, counter: int) -> SessionError:
+        return SessionError(ErrorCode.INTERNAL, f"engine failed: {type(exc).__name__}: {exc}", counter, fatal=True)
+
+    def admit(self, msg: Frames) -> FramesOutcome:
+        """Everything about a frames message but the engine: checks, counters, gaps and timestamps. A refusal
+        raises SessionError and changes nothing. Otherwise the counters move on at once (so that the stream's
+        next message can be admitted while the engine still runs this one) and ``out.work`` says what the
+        engine must run; ``finish`` then publishes its result. The daemon admits a batch's messages, runs their
+        engines together on its engine threads (service/daemon/engine_pool.py), then finishes them; a stream's
+        messages are admitted, run and finished in their order."""
         x, ts, counter = msg.x, msg.ts, msg.counter
         n = x.shape[0]
         if x.shape[1] != self.dims:
@@ -263,23 +297,23 @@ class StreamSession:
             X = np.vstack([np.full((gap, self.dims), np.nan), X])
             ts_all = np.concatenate([np.full(gap, np.nan), ts])
         # False for any NaN (an overflow only takes the slow path). A ufunc reduction, not a dot: numpy's dot
-        # releases the GIL even for 30 numbers, and the engine thread then has to win it back from the loop
+        # releases the GIL even for 30 numbers, and an engine thread then has to win it back from the loop
         # thread (a py-spy profile at 50 streams had 15% of its samples waiting on that line).
         finite = math.isfinite(_add_reduce(x, axis=None))
         if not finite:
             nan_rows = np.isnan(x).any(axis=1)
             out.nan_frames = int(nan_rows.sum())
             out.partial_frames = int((nan_rows & ~np.isnan(x).all(axis=1)).sum())
-        t0 = self.t
-        started = clock()
-        try:
-            # frames are finite (the codec refuses inf) or NaN: checked there and here, so the engine's own
-            # check of the block is skipped when they are all finite
-            Q = self.seg.run(X) if not finite or gap else self.seg.run_finite(X)
-        except Exception as exc:   # the engine checked the block before touching its state, or it is corrupt
-            raise SessionError(ErrorCode.INTERNAL, f"engine failed: {type(exc).__name__}: {exc}", counter,
-                               fatal=True) from exc
-        out.engine_seconds = clock() - started
+        if not finite or gap:
+            # the engine's own check of the block (partially observed rows become missing ones); frames are
+            # finite or NaN (the codec refuses inf), so when they are all finite it is skipped
+            try:
+                X = self.seg._check_block(X)
+            except Exception as exc:
+                raise self.engine_failed(exc, counter) from exc
+        elif not X.flags.c_contiguous:
+            X = np.ascontiguousarray(X)
+        out.work = Admitted(X, ts_all, x, ts, counter, self.t, gap)
         self.t += X.shape[0]
         self.frames_since_checkpoint += X.shape[0]
         self.awaiting_resume = False
@@ -289,13 +323,18 @@ class StreamSession:
         self.last_ts = first_ts if ts.shape[0] == 1 else float(ts[-1])
         self.frames_received += x.shape[0]
         out.accepted, out.missing = x.shape[0], gap
-        p = Q if self.all_lags else Q[:, self.lag].copy()
-        out.published.append(Update(self.stream, self._next_seq(), t0, self.lag, p, ts_all))
-        out.published.extend(self._boundaries(self.policy.feed(t0, Q)))
-        self.last_q = Q[-1].copy()
-        if self.recorder is not None:
-            self.recorder.append(counter, ts, x)
         return out
+
+    def finish(self, out: FramesOutcome, Q: np.ndarray) -> None:
+        """The engine's q block for ``out.work``: the update, boundary events and recording."""
+        work = out.work
+        p = Q if self.all_lags else Q[:, self.lag].copy()
+        out.published.append(Update(self.stream, self._next_seq(), work.t0, self.lag, p, work.ts_all))
+        out.published.extend(self._boundaries(self.policy.feed(work.t0, Q)))
+        self.last_q = Q[-1].copy()
+        self.finished = work.t0 + Q.shape[0]
+        if self.recorder is not None:
+            self.recorder.append(work.counter, work.ts, work.x)
 
     def _boundaries(self, events) -> list[Boundary]:
         msgs = []
@@ -316,9 +355,10 @@ class StreamSession:
         if self.closed:
             return []
         self.closed = True
-        last = self.t - 1
+        last = self.finished - 1        # (a stream that ends because its engine failed: frames admitted after
+                                        # the failure never ran)
         msgs = self._boundaries(self.policy.flush(last, self.last_q)) if last >= 0 else []
-        msgs.append(StreamClosed(self.stream, self._next_seq(), self.t, reason))
+        msgs.append(StreamClosed(self.stream, self._next_seq(), self.finished, reason))
         if self.recorder is not None:
             self.recorder.finish()
             self.recorder = None
@@ -371,7 +411,7 @@ class StreamSession:
         self.last_ts = float(state["last_ts"])
         self.seq = int(state["seq"])
         self.frames_received = int(state["frames_received"])
-        self.t = int(state["t"])
+        self.t = self.finished = int(state["t"])
         last_q = np.asarray(state["last_q"], dtype=float)
         self.last_q = last_q.copy() if last_q.size else None
         self.recent.extend(json.loads(str(state["recent"])))

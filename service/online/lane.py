@@ -149,7 +149,7 @@ class LaneBatch:
         for k, (seg, X, where) in enumerate(self.jobs):
             if where is None:
                 try:
-                    results[k] = seg.run(X)
+                    results[k] = seg.run_finite(X)
                 except Exception as exc:   # its stream's state may be corrupt: the caller ends the stream
                     results[k] = exc
 
