@@ -35,6 +35,8 @@ def spread(groups: Sequence[list], lanes: int) -> list[list]:
     """Assign groups (one stream's work each, kept whole and in order) to at most `lanes` lanes, largest first,
     each to the lane with the least work so far (longest-processing-time rule). Returns the non-empty lanes."""
     lanes = max(1, min(lanes, len(groups)))
+    if lanes == 1:
+        return [[item for group in groups for item in group]]
     out: list[list] = [[] for _ in range(lanes)]
     load = [0] * lanes
     for group in sorted(groups, key=len, reverse=True):

@@ -53,8 +53,8 @@ class ObservationModel(ABC):
         """Closed-form log marginal likelihood of X (N, L) as ONE segment (NaN rows are missing frames)."""
 
     # ---- optional: many streams' online filtering in one compiled call (service/online/lane.py) ---------------
-    # A model with a compiled filter may set ``lane_kernel(handles, index, prev, Xflat, xoff, Qflat, qoff, nt,
-    # totals)`` (online/lane_jobs.py says what these are) and implement ``lane_handle(stats, arrays) -> tuple``;
+    # A model with a compiled filter may set ``lane_kernel(handles, jobs, Xflat, Qflat, totals)``
+    # (online/lane_jobs.py says what these are) and implement ``lane_handle(stats, arrays) -> tuple``;
     # without them the daemon runs its streams one call each, with the same numbers.
     lane_kernel = None
 

@@ -146,8 +146,8 @@ class GaussWishartPoly(ObservationModel):
                 self._reg_chol, self._reg_g, self._reg_c, self._reg_logc, *arrays)
 
     @staticmethod
-    def lane_kernel(handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals) -> None:
-        gw_filter_lane(handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals)
+    def lane_kernel(handles, jobs, Xflat, Qflat, totals) -> None:
+        gw_filter_lane(handles, jobs, Xflat, Qflat, totals)
 
     def scatter_matrix(self, stats: Stats, slot: int) -> np.ndarray:
         """W = V^-1 + U of one hypothesis, rebuilt from its L D L^T factors (for tests and diagnostics)."""
@@ -504,23 +504,23 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, own_B, W0, logdetW0, B0, Y0, dt,
 
 
 @njit(cache=True, nogil=True)
-def gw_filter_lane(handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals):
-    """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: online/lane.py).
+def gw_filter_lane(handles, jobs, Xflat, Qflat, totals):
+    """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: online/lane_jobs.py).
 
-    Job j runs stream handles[index[j]] (a lane_handle tuple) over the frames Xflat[xoff[j]:xoff[j+1]] (rows of
-    L values) and writes q into Qflat[qoff[j]:qoff[j+1]] (rows of D+1).
+    Job j runs stream handles[jobs[j, SLOT]] (a lane_handle tuple) over its frames in Xflat (rows of L values)
+    and writes its q rows (D+1 values) into Qflat.
     """
-    for j in range(index.shape[0]):
-        h = handles[index[j]]
+    for j in range(jobs.shape[0]):
+        h = handles[jobs[j, 0]]
         L = h[9].shape[1]
         width = h[22].shape[1]
-        n, t0, go = lane_job_start(j, prev, nt, totals, xoff, L)
+        n, t0, go = lane_job_start(j, jobs, totals, L)
         if not go:
             continue
-        X = Xflat[xoff[j]:xoff[j + 1]].reshape(((xoff[j + 1] - xoff[j]) // L, L))
-        Q = Qflat[qoff[j]:qoff[j + 1]].reshape(((qoff[j + 1] - qoff[j]) // width, width))
+        X = Xflat[jobs[j, 2]:jobs[j, 3]].reshape(((jobs[j, 3] - jobs[j, 2]) // L, L))
+        Q = Qflat[jobs[j, 4]:jobs[j, 5]].reshape(((jobs[j, 5] - jobs[j, 4]) // width, width))
         n, k = gw_filter_block(X, h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8], h[9], h[10], h[11],
                                h[12], h[13], h[14], h[15], h[16], h[17], h[18], h[19], h[20], h[21], h[22],
                                n, t0, h[23], h[24], h[25], h[26], Q, totals[j])
-        nt[j, 0] = n
-        nt[j, 2] = k
+        jobs[j, 6] = n
+        jobs[j, 8] = k

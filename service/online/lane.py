@@ -7,9 +7,9 @@ loop's thread after every call, and while the loop thread runs Python that takes
 
 Each stream's arrays are registered once in a numba typed List (``LaneRegistry``; registering costs a few
 microseconds, building a typed List per batch would cost ~30 us a stream). The per-batch inputs are flat
-arrays: the jobs' frames one after another, their offsets, and each job's (n, t) and running sums, which
-``OnlineSegmenter.lane_begin``/``lane_end`` read and write exactly as ``_absorb`` does, so a lane gives the
-numbers ``run()`` gives, to the bit (tests/test_online_lane.py).
+arrays: the jobs' frames one after another, a table of offsets with each job's (n, t), and its running
+sums (lane_jobs.py), which ``prepare`` and ``OnlineSegmenter.lane_end`` read and write exactly as ``_absorb``
+does, so a lane gives the numbers ``run()`` gives, to the bit (tests/test_online_lane.py).
 
 A model takes part by setting ``lane_kernel`` and ``lane_handle`` (models/base.py); streams whose model does
 not are run with ``run()`` by ``LaneBatch`` too, in their order.
@@ -115,34 +115,34 @@ class LaneBatch:
         self._calls = [self._inputs(kind, ks) for kind, ks in by_kind.items()]
 
     def _inputs(self, kind: _Kind, ks: list) -> tuple:
-        group = [self.jobs[k] for k in ks]
-        m = len(group)
-        index = np.empty(m, dtype=np.int64)
-        prev = np.full(m, -1, dtype=np.int64)
-        xoff = np.zeros(m + 1, dtype=np.int64)
-        qoff = np.zeros(m + 1, dtype=np.int64)
-        nt = np.zeros((m, 3), dtype=np.int64)
-        totals = np.zeros((m, 3))
+        """The call's tables (lane_jobs.py), built as Python lists and converted once: numpy's per-element
+        writes would cost more than the rest of a small batch's bookkeeping."""
+        rows, sums, blocks = [], [], []
         last: dict = {}
-        for k, (seg, X, where) in enumerate(group):
-            index[k] = where[1]
-            xoff[k + 1] = xoff[k] + X.size
-            qoff[k + 1] = qoff[k] + X.shape[0] * (seg.lag + 1)
-            p = last.get(id(seg))
-            if p is None:
-                seg.lane_begin(nt[k], totals[k])
-            else:
-                prev[k] = p            # the kernel continues from job p's state (lane_jobs.py)
-            last[id(seg)] = k
-        Xflat = np.concatenate([X.reshape(-1) for _s, X, _w in group]) if m > 1 else group[0][1].reshape(-1)
-        return kind, ks, index, prev, Xflat, xoff, np.empty(qoff[m]), qoff, nt, totals
+        x = q = 0
+        for r, k in enumerate(ks):
+            seg, X, where = self.jobs[k]
+            x_end = x + X.size
+            q_end = q + X.shape[0] * (seg.lag + 1)
+            p = last.get(id(seg), -1)
+            if p < 0:
+                rows.append((where[1], -1, x, x_end, q, q_end, seg.n, seg.t, 0))
+                sums.append((seg.log_evidence, seg.pruned_mass, 0.0))
+            else:                        # the kernel continues from job p's state (lane_jobs.py)
+                rows.append((where[1], p, x, x_end, q, q_end, 0, 0, 0))
+                sums.append((0.0, 0.0, 0.0))
+            last[id(seg)] = r
+            blocks.append(X.reshape(-1))
+            x, q = x_end, q_end
+        Xflat = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
+        return kind, ks, np.array(rows, dtype=np.int64), Xflat, np.empty(q), np.array(sums, dtype=np.float64)
 
     def run(self) -> None:
         """The engine work (on an engine thread)."""
         results = self.results
-        for kind, ks, index, prev, Xflat, xoff, Qflat, qoff, nt, totals in self._calls:
+        for kind, ks, jobs, Xflat, Qflat, totals in self._calls:
             try:
-                kind.kernel(kind.handles, index, prev, Xflat, xoff, Qflat, qoff, nt, totals)
+                kind.kernel(kind.handles, jobs, Xflat, Qflat, totals)
             except Exception as exc:     # nothing says how far it got: every stream of the call is suspect
                 for k in ks:
                     results[k] = exc
@@ -156,14 +156,14 @@ class LaneBatch:
     def finish(self) -> None:
         """Hand the kernels' results back to the segmenters (on the loop thread, after run)."""
         results = self.results
-        for _kind, ks, index, prev, Xflat, xoff, Qflat, qoff, nt, totals in self._calls:
-            for r, k in enumerate(ks):
+        for _kind, ks, jobs, _Xflat, Qflat, totals in self._calls:
+            for k, row, sums in zip(ks, jobs.tolist(), totals.tolist()):
                 if isinstance(results[k], Exception):
                     continue
                 seg, X, _where = self.jobs[k]
-                Q = Qflat[qoff[r]:qoff[r + 1]].reshape(X.shape[0], seg.lag + 1)
+                Q = Qflat[row[4]:row[5]].reshape(X.shape[0], seg.lag + 1)
                 try:
-                    seg.lane_end(nt[r], totals[r], X, Q)
+                    seg.lane_end(row[6], row[8], sums[0], sums[1], sums[2], X, Q)
                     results[k] = Q
                 except Exception as exc:
                     results[k] = exc

@@ -1,12 +1,14 @@
 """The compiled bookkeeping every model's lane kernel shares (see lane.py for the whole picture).
 
 A lane call runs jobs j = 0..m-1 in order. Its inputs, built by lane.LaneBatch.prepare:
-    index[j]   the stream's slot in the kernel's typed List of handles
-    prev[j]    the call's previous job of the same stream, or -1 (then nt[j] holds the stream's own state)
-    Xflat      every job's frames, one after another; job j's are Xflat[xoff[j]:xoff[j+1]] (rows of L values)
-    Qflat      room for q; job j's block is Qflat[qoff[j]:qoff[j+1]] (rows of D+1)
-    nt[j]      before: (n, t, 0) of the stream; after: (n after the job, t before it, frames done); n = -1 for a
-               job that did not run because an earlier job of its stream stopped early (unbounded slots full)
+    jobs[j]    int64 row: SLOT, PREV, X0, X1, Q0, Q1, N, T, DONE (the column names below)
+               SLOT       the stream's slot in the kernel's typed List of handles
+               PREV       the call's previous job of the same stream, or -1 (then N, T hold the stream's state)
+               X0, X1     the job's frames are Xflat[X0:X1] (rows of L values)
+               Q0, Q1     its q block is Qflat[Q0:Q1] (rows of D+1)
+               N, T, DONE before: the stream's (n, t) and 0; after: n after the job, t before it, frames done;
+                          N = -1 for a job that did not run because an earlier job of its stream stopped early
+                          (unbounded slots full)
     totals[j]  running sums as for gw_filter_block: log evidence, pruned mass (carried from job to job of a
                stream) and missing frames (per job)
 """
@@ -14,23 +16,26 @@ from __future__ import annotations
 
 from numba import njit
 
+SLOT, PREV, X0, X1, Q0, Q1, N, T, DONE = range(9)
+COLUMNS = 9
+
 
 @njit(cache=True, inline="always")
-def lane_job_start(j, prev, nt, totals, xoff, L):
+def lane_job_start(j, jobs, totals, L):
     """(n, t, run?) for job j, continuing from the call's previous job of the same stream."""
-    p = prev[j]
+    p = jobs[j, 1]
     if p < 0:
-        nt[j, 2] = 0
-        return nt[j, 0], nt[j, 1], True
-    frames_p = (xoff[p + 1] - xoff[p]) // L
-    if nt[p, 0] < 0 or nt[p, 2] < frames_p:     # the stream's state is not where this job starts
-        nt[j, 0] = -1
-        nt[j, 1] = 0
-        nt[j, 2] = 0
+        jobs[j, 8] = 0
+        return jobs[j, 6], jobs[j, 7], True
+    frames_p = (jobs[p, 3] - jobs[p, 2]) // L
+    if jobs[p, 6] < 0 or jobs[p, 8] < frames_p:     # the stream's state is not where this job starts
+        jobs[j, 6] = -1
+        jobs[j, 7] = 0
+        jobs[j, 8] = 0
         return 0, 0, False
-    nt[j, 1] = nt[p, 1] + nt[p, 2]
-    nt[j, 2] = 0
+    jobs[j, 7] = jobs[p, 7] + jobs[p, 8]
+    jobs[j, 8] = 0
     totals[j, 0] = totals[p, 0]
     totals[j, 1] = totals[p, 1]
     totals[j, 2] = 0.0
-    return nt[p, 0], nt[j, 1], True
+    return jobs[p, 6], jobs[j, 7], True

@@ -212,23 +212,18 @@ class OnlineSegmenter:
     def lane_key(self) -> int:
         return id(self._logw)
 
-    def lane_begin(self, nt: np.ndarray, totals: np.ndarray) -> None:
-        """Write this stream's (n, t) and running sums into a lane job's rows (as _absorb does for its kernel)."""
-        nt[0], nt[1], nt[2] = self.n, self.t, 0
-        totals[0], totals[1], totals[2] = self.log_evidence, self.pruned_mass, 0.0
-
-    def lane_end(self, nt: np.ndarray, totals: np.ndarray, X: np.ndarray, Q: np.ndarray) -> None:
-        """Take back a lane job's results (lane_jobs.py); frames the kernel left undone (unbounded mode with its
-        slots full) run here."""
-        if nt[0] < 0:                 # not run: an earlier job of this stream stopped early
+    def lane_end(self, n: int, done: int, log_evidence: float, pruned_mass: float, missing: float,
+                 X: np.ndarray, Q: np.ndarray) -> None:
+        """Take back a lane job's results (lane_jobs.py: n, frames done and the running sums, as _absorb does
+        for its kernel); frames the kernel left undone (unbounded mode with its slots full) run here."""
+        if n < 0:                     # not run: an earlier job of this stream stopped early
             Q[:] = self._absorb(X)
             return
-        self.n = int(nt[0])
-        done = int(nt[2])
+        self.n = n
         self.t += done
-        self.log_evidence = float(totals[0])
-        self.pruned_mass = float(totals[1])
-        self.missing_frames += int(totals[2])
+        self.log_evidence = log_evidence
+        self.pruned_mass = pruned_mass
+        self.missing_frames += int(missing)
         if done < X.shape[0]:
             Q[done:] = self._absorb(X[done:])
 
