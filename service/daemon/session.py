@@ -76,11 +76,11 @@ def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict
 def engine_bytes(settings: dict) -> int:
     """Memory the engine allocates for a stream: per run-length hypothesis the Gauss-Wishart statistics
     (8 * (L(L+1)/2 + S(S+1)/2 + S*L + 2) bytes, S = order + 1) plus 16 bytes of weights, for max_hypotheses + 1
-    slots, and the D x (D+1) lag table. An open asking for more than limits.max_stream_bytes is refused, so that
+    slots (the statistics' rounded up to a multiple of 4), and the D x (D+1) lag table. An open asking for more than limits.max_stream_bytes is refused, so that
     one message cannot make the daemon allocate gigabytes (dims 512 with 4096 hypotheses would be 4 GB)."""
     L, S, R, D = settings["dims"], settings["order"] + 1, settings["max_hypotheses"], settings["lag"]
-    per_hypothesis = 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2) + 16
-    return (R + 1) * per_hypothesis + 8 * max(D, 1) * (D + 1)
+    slots = -(-(R + 1) // 4) * 4
+    return slots * 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2) + (R + 1) * 16 + 8 * max(D, 1) * (D + 1)
 
 
 def same_settings(a: dict, b: dict) -> bool:

@@ -52,6 +52,28 @@ LGAMMA_TABLE_SIZE = 8192   # segments longer than this (68 s at 120 Hz) call lga
 REGULAR_TABLE_SIZE = 2048  # fully observed segments up to this many frames use tabulated gains
 
 
+SLOT_MULTIPLE = 4        # slots per row rounded up to this, rows starting on 32-byte boundaries (see _slot_rows)
+
+
+def slot_capacity(capacity: int) -> int:
+    return -(-int(capacity) // SLOT_MULTIPLE) * SLOT_MULTIPLE
+
+
+def _slot_rows(prior: np.ndarray, H: int) -> np.ndarray:
+    """The prior repeated over H slots (last axis), in memory that starts on a 64-byte boundary. With H a
+    multiple of 4 every row of slots then starts on a 32-byte boundary, so the kernel's 256-bit loads never
+    straddle two cache lines. At L = 30 with 257 slots (rows of 2056 bytes) the aligned rows were 2-3% faster
+    (50 streams taking turns: 134.7 against 137.7 us a frame, four interleaved runs; one stream 80.4 against
+    83.9). The numbers are the same bits (tests/test_gw_kernel_speed_equivalence.py)."""
+    shape = prior.shape[:-1] + (H,)
+    size = int(np.prod(shape))
+    buf = np.empty(size + 8)
+    start = (-buf.ctypes.data % 64) // 8
+    out = buf[start:start + size].reshape(shape)
+    out[...] = prior
+    return out
+
+
 class GaussWishartPoly(ObservationModel):
     name = "gauss_wishart_poly"
 
@@ -101,12 +123,12 @@ class GaussWishartPoly(ObservationModel):
 
     # ---- statistics -----------------------------------------------------------------------------------
     def new_stats(self, capacity: int) -> Stats:
-        H = int(capacity)
+        H = slot_capacity(capacity)
         return {
-            "W": np.repeat(self._W0[:, None], H, axis=1),
+            "W": _slot_rows(self._W0[:, None], H),
             "logdetW": np.full(H, self._logdetW0),
-            "B": np.repeat(self._B0[:, None], H, axis=1),
-            "Y": np.repeat(self._Y0[:, :, None], H, axis=2),
+            "B": _slot_rows(self._B0[:, None], H),
+            "Y": _slot_rows(self._Y0[:, :, None], H),
             "n": np.zeros(H),
             "own_B": np.zeros(H),   # 1.0: B holds this hypothesis' own factor; 0.0: it is read from the table
         }

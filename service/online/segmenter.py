@@ -4,6 +4,7 @@ State (all of it, see ``get_state``): the model's rolling statistics for each ru
 hypotheses' log posterior weights and run lengths, the lag table of the last D frames' q vectors, the frame
 counter and the running log evidence. Memory per stream with ``max_hypotheses=R``:
     (R + 1) * (model bytes per hypothesis + 16) + 8 * D * (D + 1) bytes
+(a model may round its slots up: Gauss-Wishart to a multiple of 4, so that its rows start aligned)
 e.g. Gauss-Wishart, L = 30, order 3, R = 256, D = 30: about 1.25 MB. ``max_hypotheses=None`` keeps every
 hypothesis (exact; memory grows linearly with the stream).
 """
