@@ -21,6 +21,7 @@ def test_spread_keeps_each_group_whole_and_in_order_and_balances_the_lanes():
         lane = holder[0]
         assert [lane.index(x) for x in g] == sorted(lane.index(x) for x in g)   # order kept
     assert spread([["x"]], 4) == [["x"]]               # never more lanes than groups
+    assert spread(groups, 1) == [[x for g in groups for x in g]]   # one lane: everything, in arrival order
     assert len(spread(groups, 8)) == 5
 
 

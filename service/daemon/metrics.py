@@ -102,7 +102,9 @@ class Metrics:
         self.publish_latency = TallyHistogram("actseg_publish_latency_seconds",
                                               "From receiving a frames message to publishing its update",
                                               buckets=LATENCY_BUCKETS, registry=r)
-        self.engine_seconds = Tally("actseg_engine_seconds", "Time spent in the engine", registry=r)
+        self.engine_seconds = Tally("actseg_engine_seconds",
+                                    "Seconds the engine threads spent running streams' frames (summed over them)",
+                                    registry=r)
         self.engine_threads = Gauge("actseg_engine_threads", "Threads the streams' engines run on ([engine] workers)",
                                     registry=r)
         self.ingest_batch = TallyHistogram("actseg_ingest_batch_messages",
