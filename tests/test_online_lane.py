@@ -96,20 +96,66 @@ def test_a_failing_stream_without_a_kernel_stops_only_itself():
     np.testing.assert_array_equal(batch.results[2], alone.run(X + 1))
 
 
-def test_a_kernel_call_that_raises_fails_every_job_of_that_call_and_no_other():
+def test_a_kernel_that_raises_fails_only_the_stream_it_stopped_in():
+    """Jobs before the failing one keep their results, jobs it never reached run with run_finite (the same
+    numbers), and only the failing job's stream is refused, here and in its later jobs of the call."""
+    from actseg.service.models.gauss_wishart_poly import gw_filter_lane
+    from actseg.service.online.lane_jobs import RUNNING
+    rng = np.random.default_rng(3)
+    m = GaussWishartPoly(2, order=1)
+    names = ("a", "b", "c")
+    laned = {k: OnlineSegmenter(m, lag=3, max_hypotheses=8) for k in names}
+    alone = {k: OnlineSegmenter(m, lag=3, max_hypotheses=8) for k in names}
     registry = LaneRegistry()
-    a, b = (OnlineSegmenter(GaussWishartPoly(2), lag=2, max_hypotheses=8) for _ in range(2))
-    other = OnlineSegmenter(GaussWishartPolyReference(2), lag=2, max_hypotheses=8)
-    kind, _slot = registry.slot(a)
+    for k in names:                                     # some history first, through a lane that works
+        X = rng.normal(size=(20, 2))
+        batch = LaneBatch(registry)
+        batch.add(laned[k], X)
+        batch.prepare()
+        batch.run()
+        batch.finish()
+        alone[k].run(X)
+    kind = registry.slot(laned["a"])[0]
+
+    def stops_in_job_1(handles, jobs, Xflat, Qflat, totals):
+        gw_filter_lane(handles, jobs[:1], Xflat, Qflat, totals[:1])    # job 0 completes
+        jobs[1, 8] = RUNNING                                             # job 1 raises half-way
+        raise MemoryError("injected")
+    real = kind.kernel
+    kind.kernel = stops_in_job_1
+    order = ["a", "b", "c", "b", "a"]
+    blocks = [rng.normal(size=(int(rng.integers(1, 4)), 2)) for _ in order]
+    batch = LaneBatch(registry)
+    for k, X in zip(order, blocks):
+        batch.add(laned[k], X)
+    batch.prepare()
+    batch.run()
+    batch.finish()
+    kind.kernel = real
+    got = batch.results
+    assert isinstance(got[1], MemoryError) and isinstance(got[3], MemoryError)      # stream b only
+    for i in (0, 2, 4):                                                               # a, c, a: exact
+        np.testing.assert_array_equal(got[i], alone[order[i]].run(blocks[i]))
+    for k in ("a", "c"):
+        _same(laned[k], alone[k])
+
+
+def test_a_kernel_that_raises_before_any_job_costs_no_stream():
+    registry = LaneRegistry()
+    segs = [OnlineSegmenter(GaussWishartPoly(2), lag=2, max_hypotheses=8) for _ in range(2)]
+    ref = [OnlineSegmenter(GaussWishartPoly(2), lag=2, max_hypotheses=8) for _ in range(2)]
+    kind, _slot = registry.slot(segs[0])
 
     def broken(*args):
         raise MemoryError("injected")
     kind.kernel = broken
     batch = LaneBatch(registry)
-    for seg in (a, other, b):
-        batch.add(seg, np.zeros((2, 2)))
+    X = np.arange(8.0).reshape(4, 2) / 10
+    for seg in segs:
+        batch.add(seg, X)
     batch.prepare()
     batch.run()
     batch.finish()
-    assert isinstance(batch.results[0], MemoryError) and isinstance(batch.results[2], MemoryError)
-    assert batch.results[1].shape == (2, 3) and (a.t, b.t, other.t) == (0, 0, 2)
+    for got, seg, r in zip(batch.results, segs, ref):
+        np.testing.assert_array_equal(got, r.run(X))
+        _same(seg, r)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .lane_jobs import NOT_STARTED, RUNNING
 from .segmenter import OnlineSegmenter
 
 
@@ -96,6 +97,7 @@ class LaneBatch:
         self.jobs: list = []       # (segmenter, X, (kind, slot) or None)
         self.results: list = []
         self._calls: list = []     # (kind, its jobs' indices, then the kernel's inputs)
+        self._failures: dict = {}  # id(a call's job table) -> the exception its kernel raised
 
     def add(self, seg: OnlineSegmenter, X: np.ndarray) -> None:
         """X: float64, C-contiguous (T, dims), finite or NaN for missing rows (the engine's check is done)."""
@@ -126,10 +128,10 @@ class LaneBatch:
             q_end = q + X.shape[0] * (seg.lag + 1)
             p = last.get(id(seg), -1)
             if p < 0:
-                rows.append((where[1], -1, x, x_end, q, q_end, seg.n, seg.t, 0))
+                rows.append((where[1], -1, x, x_end, q, q_end, seg.n, seg.t, NOT_STARTED))
                 sums.append((seg.log_evidence, seg.pruned_mass, 0.0))
             else:                        # the kernel continues from job p's state (lane_jobs.py)
-                rows.append((where[1], p, x, x_end, q, q_end, 0, 0, 0))
+                rows.append((where[1], p, x, x_end, q, q_end, 0, 0, NOT_STARTED))
                 sums.append((0.0, 0.0, 0.0))
             last[id(seg)] = r
             blocks.append(X.reshape(-1))
@@ -143,9 +145,8 @@ class LaneBatch:
         for kind, ks, jobs, Xflat, Qflat, totals in self._calls:
             try:
                 kind.kernel(kind.handles, jobs, Xflat, Qflat, totals)
-            except Exception as exc:     # nothing says how far it got: every stream of the call is suspect
-                for k in ks:
-                    results[k] = exc
+            except Exception as exc:     # finish() tells the job it stopped in from those it did or never reached
+                self._failures[id(jobs)] = exc
         for k, (seg, X, where) in enumerate(self.jobs):
             if where is None:
                 try:
@@ -154,17 +155,29 @@ class LaneBatch:
                     results[k] = exc
 
     def finish(self) -> None:
-        """Hand the kernels' results back to the segmenters (on the loop thread, after run)."""
+        """Hand the kernels' results back to the segmenters (on the loop thread, after run). When a kernel raised,
+        only the stream of the job it stopped in fails: the jobs before it are complete, and the jobs it never
+        reached run here with run_finite() (their streams' state is where the call found it)."""
         results = self.results
         for _kind, ks, jobs, _Xflat, Qflat, totals in self._calls:
+            failure = self._failures.get(id(jobs))
+            failed: set = set()
             for k, row, sums in zip(ks, jobs.tolist(), totals.tolist()):
                 if isinstance(results[k], Exception):
                     continue
                 seg, X, _where = self.jobs[k]
-                Q = Qflat[row[4]:row[5]].reshape(X.shape[0], seg.lag + 1)
                 try:
-                    seg.lane_end(row[6], row[8], sums[0], sums[1], sums[2], X, Q)
-                    results[k] = Q
+                    if row[8] == RUNNING:
+                        failed.add(id(seg))
+                        results[k] = failure
+                    elif row[8] == NOT_STARTED:
+                        results[k] = failure if id(seg) in failed else seg.run_finite(X)
+                    else:
+                        Q = Qflat[row[4]:row[5]].reshape(X.shape[0], seg.lag + 1)
+                        seg.lane_end(row[6], row[8], sums[0], sums[1], sums[2], X, Q)
+                        results[k] = Q
                 except Exception as exc:
+                    failed.add(id(seg))
                     results[k] = exc
         self._calls = []
+        self._failures = {}

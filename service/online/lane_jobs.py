@@ -6,9 +6,10 @@ A lane call runs jobs j = 0..m-1 in order. Its inputs, built by lane.LaneBatch.p
                PREV       the call's previous job of the same stream, or -1 (then N, T hold the stream's state)
                X0, X1     the job's frames are Xflat[X0:X1] (rows of L values)
                Q0, Q1     its q block is Qflat[Q0:Q1] (rows of D+1)
-               N, T, DONE before: the stream's (n, t) and 0; after: n after the job, t before it, frames done;
-                          N = -1 for a job that did not run because an earlier job of its stream stopped early
-                          (unbounded slots full)
+               N, T, DONE before: the stream's (n, t) and DONE = NOT_STARTED; after: n after the job, t before
+                          it, frames done; N = -1 for a job that did not run because an earlier job of its
+                          stream stopped early (unbounded slots full). A job that raised is left RUNNING, the
+                          jobs after it NOT_STARTED: the caller knows exactly which streams a failure touched.
     totals[j]  running sums as for gw_filter_block: log evidence, pruned mass (carried from job to job of a
                stream) and missing frames (per job)
 """
@@ -18,6 +19,7 @@ from numba import njit
 
 SLOT, PREV, X0, X1, Q0, Q1, N, T, DONE = range(9)
 COLUMNS = 9
+NOT_STARTED, RUNNING = -1, -2      # DONE of a job the call never reached, of the job it stopped in
 
 
 @njit(cache=True, inline="always")
@@ -25,7 +27,7 @@ def lane_job_start(j, jobs, totals, L):
     """(n, t, run?) for job j, continuing from the call's previous job of the same stream."""
     p = jobs[j, 1]
     if p < 0:
-        jobs[j, 8] = 0
+        jobs[j, 8] = -2            # RUNNING until the kernel writes the frames done
         return jobs[j, 6], jobs[j, 7], True
     frames_p = (jobs[p, 3] - jobs[p, 2]) // L
     if jobs[p, 6] < 0 or jobs[p, 8] < frames_p:     # the stream's state is not where this job starts
@@ -34,7 +36,7 @@ def lane_job_start(j, jobs, totals, L):
         jobs[j, 8] = 0
         return 0, 0, False
     jobs[j, 7] = jobs[p, 7] + jobs[p, 8]
-    jobs[j, 8] = 0
+    jobs[j, 8] = -2
     totals[j, 0] = totals[p, 0]
     totals[j, 1] = totals[p, 1]
     totals[j, 2] = 0.0
