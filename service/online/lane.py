@@ -98,6 +98,8 @@ class LaneBatch:
         self.results: list = []
         self._calls: list = []     # (kind, its jobs' indices, then the kernel's inputs)
         self._failures: dict = {}  # id(a call's job table) -> the exception its kernel raised
+        self.owners: list | None = None   # the caller's own record of each job (the daemon: its messages)
+        self.seconds = 0.0                # the caller's measure of run()
 
     def add(self, seg: OnlineSegmenter, X: np.ndarray) -> None:
         """X: float64, C-contiguous (T, dims), finite or NaN for missing rows (the engine's check is done)."""
