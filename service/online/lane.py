@@ -5,14 +5,15 @@ hand-off per message: the engine thread gives the GIL up for the kernel and must
 loop's thread after every call, and while the loop thread runs Python that takes up to a switch interval
 (5 ms). Here a whole batch (a "lane" of jobs) is one call: the engine thread takes the GIL twice per batch.
 
-Each stream's arrays are registered once in a numba typed List (``LaneRegistry``; registering costs a few
-microseconds, building a typed List per batch would cost ~30 us a stream). The per-batch inputs are flat
+Each stream's arrays are registered once in a numba typed List (``LaneRegistry``; registering costs about a
+quarter of a millisecond, most of it numba typing the handle, once per stream; building a typed List per batch
+would cost ~30 us a stream). The per-batch inputs are flat
 arrays: the jobs' frames one after another, a table of offsets with each job's (n, t), and its running
 sums (lane_jobs.py), which ``prepare`` and ``OnlineSegmenter.lane_end`` read and write exactly as ``_absorb``
 does, so a lane gives the numbers ``run()`` gives, to the bit (tests/test_online_lane.py).
 
 A model takes part by setting ``lane_kernel`` and ``lane_handle`` (models/base.py); streams whose model does
-not are run with ``run()`` by ``LaneBatch`` too, in their order.
+not are run with ``run_finite()`` by ``LaneBatch`` too, in their order.
 """
 from __future__ import annotations
 
