@@ -47,7 +47,7 @@ def test_a_lane_of_many_streams_equals_each_stream_run_alone(max_h):
             if X.shape[0] == 0:
                 continue
             t[k] += X.shape[0]
-            X = laned[k]._check_block(X)
+            X = laned[k].check_block(X)
             batch.add(laned[k], X)
             expected.append(lone[k].run(X))
         batch.prepare()

@@ -169,7 +169,7 @@ class Daemon:
         from actseg.service.daemon.events import make_policy
         Q = seg.run(np.zeros((3, 2)))
         # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for
-        # its item type in every process: about a second, which the first flight would otherwise stall on)
+        # its item type in every process: about a second, which the first batch would otherwise stall on)
         batch = LaneBatch(self.lanes)
         batch.add(seg, np.zeros((3, 2)))
         batch.prepare()

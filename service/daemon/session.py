@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import re
-import time
 from collections import deque
 
 import numpy as np
@@ -76,11 +75,13 @@ def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict
 def engine_bytes(settings: dict) -> int:
     """Memory the engine allocates for a stream: per run-length hypothesis the Gauss-Wishart statistics
     (8 * (L(L+1)/2 + S(S+1)/2 + S*L + 2) bytes, S = order + 1) plus 16 bytes of weights, for max_hypotheses + 1
-    slots (the statistics' rounded up to a multiple of 4), and the D x (D+1) lag table. An open asking for more than limits.max_stream_bytes is refused, so that
-    one message cannot make the daemon allocate gigabytes (dims 512 with 4096 hypotheses would be 4 GB)."""
+    slots (the statistics' rounded up: slot_capacity), and the D x (D+1) lag table. An open asking for more than
+    limits.max_stream_bytes is refused, so that one message cannot make the daemon allocate gigabytes (dims 512
+    with 4096 hypotheses would be 4 GB)."""
+    from actseg.service.models.gauss_wishart_poly import slot_capacity
     L, S, R, D = settings["dims"], settings["order"] + 1, settings["max_hypotheses"], settings["lag"]
-    slots = -(-(R + 1) // 4) * 4
-    return slots * 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2) + (R + 1) * 16 + 8 * max(D, 1) * (D + 1)
+    statistics = slot_capacity(R + 1) * 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2)
+    return statistics + (R + 1) * 16 + 8 * max(D, 1) * (D + 1)
 
 
 def same_settings(a: dict, b: dict) -> bool:
@@ -148,16 +149,16 @@ _add_reduce = np.add.reduce
 class Admitted:
     """A frames message's engine work (StreamSession.admit): X the block the engine runs (a gap's missing rows
     first), t0 the stream's frame index of its first row; what finish needs to publish and record it."""
-    __slots__ = ("X", "ts_all", "x", "ts", "counter", "t0", "gap")
+    __slots__ = ("X", "ts_all", "x", "ts", "counter", "t0")
 
-    def __init__(self, X, ts_all, x, ts, counter, t0, gap):
-        self.X, self.ts_all, self.x, self.ts, self.counter, self.t0, self.gap = X, ts_all, x, ts, counter, t0, gap
+    def __init__(self, X, ts_all, x, ts, counter, t0):
+        self.X, self.ts_all, self.x, self.ts, self.counter, self.t0 = X, ts_all, x, ts, counter, t0
 
 
 class FramesOutcome:
     """What one frames message did (a plain class with slots: one is made per message)."""
     __slots__ = ("published", "accepted", "missing", "nan_frames", "partial_frames", "duplicates", "late",
-                 "warning", "engine_seconds", "work")
+                 "warning", "work")
 
     def __init__(self):
         self.published: list = []   # Update then Boundary messages, in seq order
@@ -168,7 +169,6 @@ class FramesOutcome:
         self.duplicates = 0
         self.late = 0
         self.warning: SessionError | None = None
-        self.engine_seconds = 0.0
         self.work: Admitted | None = None   # the engine's part, from admit to finish
 
 
@@ -195,7 +195,7 @@ class StreamSession:
         self.closed = False
         self.last_ack = -math.inf                # monotonic time of the last ack sent (the daemon throttles acks)
         self.t = 0                               # the stream's next frame index (frames admitted for the engine)
-        self.finished = 0                        # frames whose results are published (= t between flights)
+        self.finished = 0                        # frames whose results are published (= t between batches)
         # checkpoints (the daemon's CheckpointStore writes them; see server.py)
         self.awaiting_resume = False             # restored: a counter gap means frames lost in the crash
         self.frames_since_checkpoint = 0
@@ -228,17 +228,15 @@ class StreamSession:
             late += max(0, min(b, end) - max(a, start))
         return (end - start) - late, late
 
-    def process(self, msg: Frames, clock=time.perf_counter) -> FramesOutcome:
+    def process(self, msg: Frames) -> FramesOutcome:
         """admit, the engine, finish: one message from start to end (`actseg replay --local`, the tests)."""
         out = self.admit(msg)
         work = out.work
         if work is not None:
-            started = clock()
             try:
                 Q = self.seg.run_finite(work.X)
             except Exception as exc:   # the engine checked the block before touching its state, or it is corrupt
                 raise self.engine_failed(exc, work.counter) from exc
-            out.engine_seconds = clock() - started
             self.finish(out, Q)
         return out
 
@@ -308,12 +306,12 @@ class StreamSession:
             # the engine's own check of the block (partially observed rows become missing ones); frames are
             # finite or NaN (the codec refuses inf), so when they are all finite it is skipped
             try:
-                X = self.seg._check_block(X)
+                X = self.seg.check_block(X)
             except Exception as exc:
                 raise self.engine_failed(exc, counter) from exc
         elif not X.flags.c_contiguous:
             X = np.ascontiguousarray(X)
-        out.work = Admitted(X, ts_all, x, ts, counter, self.t, gap)
+        out.work = Admitted(X, ts_all, x, ts, counter, self.t)
         self.t += X.shape[0]
         self.frames_since_checkpoint += X.shape[0]
         self.awaiting_resume = False

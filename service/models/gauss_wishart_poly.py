@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit
 from scipy.special import gammaln, multigammaln
 
+from ..online import lane_jobs as job   # the lane job table's columns (job.SLOT, ...)
 from ..online.lane_jobs import lane_job_start
 from ..online.recursion import lag_step, prune, reweight
 from .base import ObservationModel, Stats
@@ -63,8 +64,8 @@ def _slot_rows(prior: np.ndarray, H: int) -> np.ndarray:
     """The prior repeated over H slots (last axis), in memory that starts on a 64-byte boundary. With H a
     multiple of 4 every row of slots then starts on a 32-byte boundary, so the kernel's 256-bit loads never
     straddle two cache lines. At L = 30 with 257 slots (rows of 2056 bytes) the aligned rows were 2-3% faster
-    (50 streams taking turns: 134.7 against 137.7 us a frame, four interleaved runs; one stream 80.4 against
-    83.9). The numbers are the same bits (tests/test_gw_kernel_speed_equivalence.py)."""
+    in an A/B of the two layouts (50 streams taking turns: 134.7 against 137.7 us a frame, four interleaved
+    runs; one stream 80.4 against 83.9). The numbers are the same bits (tests/test_gw_kernel_speed_equivalence.py)."""
     shape = prior.shape[:-1] + (H,)
     size = int(np.prod(shape))
     buf = np.empty(size + 8)
@@ -529,20 +530,21 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, own_B, W0, logdetW0, B0, Y0, dt,
 def gw_filter_lane(handles, jobs, Xflat, Qflat, totals):
     """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: online/lane_jobs.py).
 
-    Job j runs stream handles[jobs[j, SLOT]] (a lane_handle tuple) over its frames in Xflat (rows of L values)
+    Job j runs stream handles[jobs[j, job.SLOT]] (a lane_handle tuple) over its frames in Xflat (rows of L values)
     and writes its q rows (D+1 values) into Qflat.
     """
     for j in range(jobs.shape[0]):
-        h = handles[jobs[j, 0]]
+        h = handles[jobs[j, job.SLOT]]
         L = h[9].shape[1]
         width = h[22].shape[1]
         n, t0, go = lane_job_start(j, jobs, totals, L)
         if not go:
             continue
-        X = Xflat[jobs[j, 2]:jobs[j, 3]].reshape(((jobs[j, 3] - jobs[j, 2]) // L, L))
-        Q = Qflat[jobs[j, 4]:jobs[j, 5]].reshape(((jobs[j, 5] - jobs[j, 4]) // width, width))
+        x0, x1, q0, q1 = jobs[j, job.X0], jobs[j, job.X1], jobs[j, job.Q0], jobs[j, job.Q1]
+        X = Xflat[x0:x1].reshape(((x1 - x0) // L, L))
+        Q = Qflat[q0:q1].reshape(((q1 - q0) // width, width))
         n, k = gw_filter_block(X, h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8], h[9], h[10], h[11],
                                h[12], h[13], h[14], h[15], h[16], h[17], h[18], h[19], h[20], h[21], h[22],
                                n, t0, h[23], h[24], h[25], h[26], Q, totals[j])
-        jobs[j, 6] = n
-        jobs[j, 8] = k
+        jobs[j, job.N] = n
+        jobs[j, job.DONE] = k

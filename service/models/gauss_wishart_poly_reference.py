@@ -15,8 +15,7 @@ from scipy.special import gammaln
 
 class GaussWishartPolyReference(GaussWishartPoly):
     name = "gauss_wishart_poly_reference"
-    filter_block = None   # always the generic (Python-orchestrated) path
-    lane_kernel = None
+    filter_block = None   # always the generic (Python-orchestrated) path (and so no lane kernel either)
 
     def new_stats(self, capacity: int) -> Stats:
         H = int(capacity)

@@ -17,9 +17,11 @@ not are run with ``run_finite()`` by ``LaneBatch`` too, in their order.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
+from numba import typed
 
-from .lane_jobs import NOT_STARTED, RUNNING
+from .lane_jobs import DONE, N, NOT_STARTED, Q0, Q1, RUNNING
 from .segmenter import OnlineSegmenter
 
 
@@ -27,9 +29,6 @@ class _Kind:
     """The registered handles of one lane kernel: a typed List with reusable slots."""
 
     def __init__(self, kernel, first: tuple):
-        import numba
-        from numba import typed
-
         self.kernel = kernel
         self.item_type = numba.typeof(first)
         self.handles = typed.List.empty_list(self.item_type)
@@ -40,16 +39,18 @@ class _Kind:
 
 
 class LaneRegistry:
-    """Per segmenter: its slot in its kernel's typed List (registered on first use, again after a grow)."""
+    """Per segmenter: its slot in its kernel's typed List (registered on first use, again after a grow). An
+    entry holds the segmenter, so its id stays its own until release()."""
 
     def __init__(self):
         self._kinds: dict = {}
         self._slots: dict = {}     # id(segmenter) -> (segmenter, kind, slot, lane_key)
 
     def slot(self, seg: OnlineSegmenter):
-        """(kind, slot) for this segmenter, or None when its model has no lane kernel (it runs with run())."""
+        """(kind, slot) for this segmenter, or None when its model has no lane kernel (it runs with
+        run_finite())."""
         entry = self._slots.get(id(seg))
-        if entry is not None and entry[0] is seg and entry[3] == seg.lane_key:
+        if entry is not None and entry[3] == seg.lane_key:
             return entry[1], entry[2]
         kernel = seg.lane_kernel
         if kernel is None:
@@ -58,24 +59,23 @@ class LaneRegistry:
         kind = self._kinds.get(kernel)
         if kind is None:
             kind = self._kinds[kernel] = _Kind(kernel, handle)
-        if entry is not None and entry[0] is seg:
+        elif numba.typeof(handle) != kind.item_type:   # e.g. another array layout: it runs with run_finite()
+            self.release(seg)
+            return None
+        if entry is not None:
             slot = entry[2]                      # re-registered after a grow: same slot, new arrays
         elif kind.free:
             slot = kind.free.pop()
         else:
             slot = len(kind.handles)
             kind.handles.append(kind.placeholder)
-        import numba
-        if numba.typeof(handle) != kind.item_type:   # e.g. another array layout: this stream runs with run()
-            kind.free.append(slot)
-            return None
         kind.handles[slot] = handle
         self._slots[id(seg)] = (seg, kind, slot, seg.lane_key)
         return kind, slot
 
     def release(self, seg: OnlineSegmenter) -> None:
         entry = self._slots.pop(id(seg), None)
-        if entry is not None and entry[0] is seg:
+        if entry is not None:
             _seg, kind, slot, _key = entry
             kind.handles[slot] = kind.placeholder
             kind.free.append(slot)
@@ -150,12 +150,17 @@ class LaneBatch:
                 kind.kernel(kind.handles, jobs, Xflat, Qflat, totals)
             except Exception as exc:     # finish() tells the job it stopped in from those it did or never reached
                 self._failures[id(jobs)] = exc
+        failed: dict = {}     # id(segmenter) -> its failing job
         for k, (seg, X, where) in enumerate(self.jobs):
             if where is None:
+                if id(seg) in failed:
+                    results[k] = results[failed[id(seg)]]
+                    continue
                 try:
                     results[k] = seg.run_finite(X)
                 except Exception as exc:   # its stream's state may be corrupt: the caller ends the stream
                     results[k] = exc
+                    failed[id(seg)] = k
 
     def finish(self) -> None:
         """Hand the kernels' results back to the segmenters (on the loop thread, after run). When a kernel raised,
@@ -170,14 +175,14 @@ class LaneBatch:
                     continue
                 seg, X, _where = self.jobs[k]
                 try:
-                    if row[8] == RUNNING:
+                    if row[DONE] == RUNNING:
                         failed.add(id(seg))
                         results[k] = failure
-                    elif row[8] == NOT_STARTED:
+                    elif row[DONE] == NOT_STARTED:
                         results[k] = failure if id(seg) in failed else seg.run_finite(X)
                     else:
-                        Q = Qflat[row[4]:row[5]].reshape(X.shape[0], seg.lag + 1)
-                        seg.lane_end(row[6], row[8], sums[0], sums[1], sums[2], X, Q)
+                        Q = Qflat[row[Q0]:row[Q1]].reshape(X.shape[0], seg.lag + 1)
+                        seg.lane_end(row[N], row[DONE], sums[0], sums[1], sums[2], X, Q)
                         results[k] = Q
                 except Exception as exc:
                     failed.add(id(seg))

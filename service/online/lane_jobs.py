@@ -18,26 +18,25 @@ from __future__ import annotations
 from numba import njit
 
 SLOT, PREV, X0, X1, Q0, Q1, N, T, DONE = range(9)
-COLUMNS = 9
 NOT_STARTED, RUNNING = -1, -2      # DONE of a job the call never reached, of the job it stopped in
 
 
 @njit(cache=True, inline="always")
 def lane_job_start(j, jobs, totals, L):
     """(n, t, run?) for job j, continuing from the call's previous job of the same stream."""
-    p = jobs[j, 1]
+    p = jobs[j, PREV]
     if p < 0:
-        jobs[j, 8] = -2            # RUNNING until the kernel writes the frames done
-        return jobs[j, 6], jobs[j, 7], True
-    frames_p = (jobs[p, 3] - jobs[p, 2]) // L
-    if jobs[p, 6] < 0 or jobs[p, 8] < frames_p:     # the stream's state is not where this job starts
-        jobs[j, 6] = -1
-        jobs[j, 7] = 0
-        jobs[j, 8] = 0
+        jobs[j, DONE] = RUNNING    # until the kernel writes the frames done
+        return jobs[j, N], jobs[j, T], True
+    frames_p = (jobs[p, X1] - jobs[p, X0]) // L
+    if jobs[p, N] < 0 or jobs[p, DONE] < frames_p:     # the stream's state is not where this job starts
+        jobs[j, N] = -1
+        jobs[j, T] = 0
+        jobs[j, DONE] = 0
         return 0, 0, False
-    jobs[j, 7] = jobs[p, 7] + jobs[p, 8]
-    jobs[j, 8] = -2
+    jobs[j, T] = jobs[p, T] + jobs[p, DONE]
+    jobs[j, DONE] = RUNNING
     totals[j, 0] = totals[p, 0]
     totals[j, 1] = totals[p, 1]
     totals[j, 2] = 0.0
-    return jobs[p, 6], jobs[j, 7], True
+    return jobs[p, N], jobs[j, T], True

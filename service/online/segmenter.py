@@ -20,27 +20,8 @@ from ..models.base import ObservationModel
 from .recursion import lag_step, prune, reweight
 
 
-class FilterArrays(NamedTuple):
-    """What a model's compiled ``filter_block(stats, X, arrays, Q, totals)`` works on (see gw_filter_block)."""
-    logw: np.ndarray
-    runlen: np.ndarray
-    rel: np.ndarray
-    logpred: np.ndarray
-    moves: np.ndarray
-    ring: np.ndarray
-    n: int
-    t: int
-    log_h: np.ndarray
-    log_1mh: np.ndarray
-    max_keep: int
-    log_threshold: float
-
-
-_new_filter_arrays = tuple.__new__
-
-
 class LaneArrays(NamedTuple):
-    """The segmenter's part of a model's lane_handle (FilterArrays without the per-call n and t)."""
+    """The segmenter's arrays and bounds a model's compiled filter reads (the last part of a lane_handle)."""
     logw: np.ndarray
     runlen: np.ndarray
     rel: np.ndarray
@@ -51,6 +32,13 @@ class LaneArrays(NamedTuple):
     log_1mh: np.ndarray
     max_keep: int
     log_threshold: float
+
+
+# What a model's compiled ``filter_block(stats, X, arrays, Q, totals)`` works on (see gw_filter_block): the
+# LaneArrays and the call's n (active hypotheses) and t (index of its first frame).
+FilterArrays = NamedTuple("FilterArrays", [*LaneArrays.__annotations__.items(), ("n", int), ("t", int)])
+
+_new_tuple = tuple.__new__   # a namedtuple's own constructor costs a microsecond a call
 
 
 class BoundaryUpdate:
@@ -158,7 +146,7 @@ class OnlineSegmenter:
 
         Exactly the numbers update() gives frame by frame. The whole block is checked before any frame is used.
         """
-        return self._absorb(self._check_block(X))
+        return self._absorb(self.check_block(X))
 
     def run_finite(self, X: np.ndarray) -> np.ndarray:
         """run() for a block its caller has checked already (the daemon's sessions): float64, C-contiguous,
@@ -182,10 +170,7 @@ class OnlineSegmenter:
         while done < T:
             if self.n + 1 > self._logw.shape[0]:
                 self._grow(2 * self._logw.shape[0])
-            # (tuple.__new__: a namedtuple's own constructor costs a microsecond a call here, the daemon's hot path)
-            arrays = _new_filter_arrays(FilterArrays, (self._logw, self._runlen, self._rel, self._logpred,
-                                        self._moves, self._ring, self.n, self.t, self._log_h, self._log_1mh,
-                                        self.max_keep, self._log_threshold))
+            arrays = _new_tuple(FilterArrays, (*self._lane_arrays(), self.n, self.t))
             self.n, k = fused(self._stats, X[done:], arrays, Q[done:], totals)
             self.t += k
             done += k
@@ -197,7 +182,8 @@ class OnlineSegmenter:
     # ---- many streams in one compiled call (lane.py) ---------------------------------------------------------
     @property
     def lane_kernel(self):
-        """The model's compiled many-stream kernel, or None (then run() it is)."""
+        """The model's compiled many-stream kernel (the many-stream form of its filter_block), or None (then
+        run_finite() it is)."""
         if not self.use_compiled or getattr(self.model, "filter_block", None) is None:
             return None
         return self.model.lane_kernel
@@ -205,9 +191,12 @@ class OnlineSegmenter:
     def lane_handle(self) -> tuple:
         """This stream's entry for lane_kernel. It holds the arrays themselves: valid until _grow replaces
         them (lane_key changes then)."""
-        return self.model.lane_handle(self._stats, LaneArrays(self._logw, self._runlen, self._rel, self._logpred,
-                                                              self._moves, self._ring, self._log_h,
-                                                              self._log_1mh, self.max_keep, self._log_threshold))
+        return self.model.lane_handle(self._stats, self._lane_arrays())
+
+    def _lane_arrays(self) -> LaneArrays:
+        return _new_tuple(LaneArrays, (self._logw, self._runlen, self._rel, self._logpred, self._moves,
+                                               self._ring, self._log_h, self._log_1mh, self.max_keep,
+                                               self._log_threshold))
 
     @property
     def lane_key(self) -> int:
@@ -288,9 +277,11 @@ class OnlineSegmenter:
             raise ValueError(f"frame is not numeric: {exc}") from None
         if x.shape != (self.model.dims,):
             raise ValueError(f"frame has shape {x.shape}, expected ({self.model.dims},) values")
-        return self._check_block(x[None, :])[0]
+        return self.check_block(x[None, :])[0]
 
-    def _check_block(self, X) -> np.ndarray:
+    def check_block(self, X) -> np.ndarray:
+        """The check run() makes of a block: float64, C-contiguous (T, dims), no inf; NaN is a ValueError with
+        on_nan="raise", else partially observed rows become missing ones. Raises before any state changes."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.model.dims:
             raise ValueError(f"block has shape {X.shape}, expected (T, {self.model.dims})")
