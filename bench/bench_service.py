@@ -4,6 +4,7 @@
     .venv/bin/python bench/bench_service.py                       # full run (a few minutes)
     .venv/bin/python bench/bench_service.py --quick               # shorter runs, fewer stream counts
     .venv/bin/python bench/bench_service.py --streams 10,50,80 --seconds 15
+    .venv/bin/python bench/bench_service.py --streams 45,50 --seconds 20 --repeats 5 --only-streams
 
 1. Codec and transport without the engine: the per-frame cost of encoding a `frames` message, sending it over a
    loopback DEALER -> ROUTER, receiving and decoding it (two processes, throughput-limited side reported), and the
@@ -14,7 +15,10 @@
    stream count is *sustained* when every frame sent was processed, no frame was dropped, no sequence gap was
    seen, every update arrived, and the p99 latency stayed within --p99-target (5 ms). Latency is from the rig's
    timestamp taken just before the send (time.time()) to the subscriber's receipt of the update (time.time(),
-   same host clock).
+   same host clock). Near capacity the latency is not steady within a run: it switches between a light regime
+   and a standing queue (p50 ~1 ms and ~3 ms at 50 streams here), so the table also gives the range of the
+   p99 over each second of the run, and --repeats N runs every stream count N times: a count is sustained
+   when it is in at least half of its runs.
 
 Prints tables; not run by the test suite. The numbers depend on what else runs on the machine: the load average
 is printed with them.
@@ -151,6 +155,7 @@ def role_subscriber(publish: str, streams: int, first: int, out: str) -> None:
     sub.wait_ready(30)
     print(json.dumps({"ready": True}), flush=True)
     lat, updates, closed, gaps = [], 0, 0, 0
+    received = []                               # receipt time of each latency sample (the per-second p99)
     cpu_start = None
     while closed < streams:
         m = sub.recv(timeout=120)
@@ -163,12 +168,13 @@ def role_subscriber(publish: str, streams: int, first: int, out: str) -> None:
             updates += m.p.shape[0]
             if m.frame >= WARMUP_FRAMES:        # the first half second warms caches and the engine's dispatch
                 lat.extend((now - m.ts).tolist())
+                received.extend([now] * m.ts.shape[0])
         elif isinstance(m, StreamClosed):
             closed += 1
         elif getattr(m, "TYPE", "") == "gap":
             gaps += m.lost
     sub.close()
-    np.save(out + ".npy", np.array(lat))
+    np.save(out + ".npy", np.array([lat, received]))
     Path(out).write_text(json.dumps({"updates": updates, "gaps": gaps, "closed": closed,
                                      "cpu_s": time.process_time() - (cpu_start or 0.0)}))
 
@@ -323,12 +329,17 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
     rig_cpu = sum(json.loads(o.read_text())["cpu_s"] for o in outs) / wall
     send_delay = max(json.loads(o.read_text())["max_send_delay_s"] for o in outs)
     s = json.loads(sub_out.read_text())
-    lat = np.load(str(sub_out) + ".npy") * 1e3
+    lat, received = np.load(str(sub_out) + ".npy")
+    lat = lat * 1e3
+    second = np.floor(received - received.min()).astype(int) if lat.size else np.zeros(0, int)
+    per_second = [float(np.percentile(lat[second == k], 99)) for k in np.unique(second)
+                  if np.sum(second == k) >= 100]
     return {"streams": streams, "sent": sent, "processed": int(frames_in), "dropped": int(dropped),
             "updates": s["updates"], "gaps": s["gaps"],
             "p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
             "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
             "max_ms": float(lat.max()) if lat.size else float("nan"),
+            "p99_per_second_ms": (min(per_second), max(per_second)) if per_second else (float("nan"),) * 2,
             "daemon_cpu": cpu / wall, "rig_cpu": rig_cpu, "sub_cpu": s["cpu_s"] / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3,
             "engine_us": engine_us, "batch": batch}
 
@@ -355,6 +366,9 @@ def main() -> int:
     ap.add_argument("--transport", choices=("tcp", "ipc"), default="tcp",
                     help="tcp (127.0.0.1, default) or ipc (Unix domain sockets) between the processes")
     ap.add_argument("--quick", action="store_true", help="short runs: 4 s, streams 10,50")
+    ap.add_argument("--repeats", type=int, default=1, help="runs per stream count (default 1)")
+    ap.add_argument("--only-streams", action="store_true",
+                    help="only the streams-through-one-daemon runs (no codec, transport or engine tables)")
     args = ap.parse_args()
 
     if args.role == "codec-sender":
@@ -377,6 +391,13 @@ def main() -> int:
     print(f"# actseg service benchmark  (cpus: {os.cpu_count()}, load average before: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())})\n")
 
+    if not args.only_streams:
+        micro_tables(args)
+    streams_tables(args, counts)
+    return 0
+
+
+def micro_tables(args) -> None:
     print("## Codec, in process (no sockets, no engine)\n")
     print(table(["operation", "us"], [(k, f"{v:.2f}") for k, v in codec_micro()]))
     print()
@@ -401,32 +422,47 @@ def main() -> int:
     print(table(["streams", "engine state MB", "us per frame"], [(k, f"{mb:.0f}", f"{us:.0f}") for k, us, mb in rr]))
     print()
 
+
+def streams_tables(args, counts: list[int]) -> None:
     print(f"## Streams through one daemon (L={L}, order {ORDER}, {FPS:g} Hz each, {args.seconds:g} s, "
           f"max_hypotheses {args.max_hypotheses}, {args.rig_processes} rig processes, 1 subscriber, {args.transport})\n")
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"actseg-bench-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)
-    rows, best = [], 0
+    rows, runs = [], {}
     for k in counts:
-        r = streams_run(k, args.seconds, args.max_hypotheses, args.rig_processes, tmp, args.transport)
-        ok = (r["processed"] == r["sent"] and r["dropped"] == 0 and r["gaps"] == 0 and r["updates"] == r["sent"]
-              and r["p99_ms"] <= args.p99_target)
-        best = k if ok and k > best else best
-        rows.append((k, r["sent"], r["processed"], r["dropped"], r["gaps"], f"{r['p50_ms']:.2f}",
-                     f"{r['p99_ms']:.2f}", f"{r['max_ms']:.2f}", f"{100 * r['daemon_cpu']:.0f}%", f"{100 * r['rig_cpu']:.0f}%", f"{100 * r['sub_cpu']:.0f}%",
-                     f"{r['daemon_mean_publish_ms']:.3f}", f"{r['engine_us']:.0f}", f"{r['batch']:.1f}",
-                     f"{r['rig_send_delay_ms']:.1f}", "yes" if ok else "NO"))
-        print(f"  ... {k} streams done", file=sys.stderr, flush=True)
-    print(table(["streams", "frames sent", "processed", "dropped", "seq gaps", "p50 ms", "p99 ms", "max ms",
-                 "daemon CPU", "rigs CPU", "subscriber CPU", "daemon recv->publish ms (mean)",
-                 "daemon engine us/frame", "messages per batch", "rig max send delay ms", "sustained"], rows))
+        for run in range(args.repeats):
+            r = streams_run(k, args.seconds, args.max_hypotheses, args.rig_processes, tmp, args.transport)
+            r["ok"] = (r["processed"] == r["sent"] and r["dropped"] == 0 and r["gaps"] == 0
+                       and r["updates"] == r["sent"] and r["p99_ms"] <= args.p99_target)
+            runs.setdefault(k, []).append(r)
+            lo, hi = r["p99_per_second_ms"]
+            rows.append((k, *((run + 1,) if args.repeats > 1 else ()), r["sent"], r["processed"], r["dropped"],
+                         r["gaps"], f"{r['p50_ms']:.2f}", f"{r['p99_ms']:.2f}", f"{lo:.1f}-{hi:.1f}",
+                         f"{r['max_ms']:.2f}", f"{100 * r['daemon_cpu']:.0f}%", f"{100 * r['rig_cpu']:.0f}%",
+                         f"{100 * r['sub_cpu']:.0f}%", f"{r['daemon_mean_publish_ms']:.3f}", f"{r['engine_us']:.0f}",
+                         f"{r['batch']:.1f}", f"{r['rig_send_delay_ms']:.1f}", "yes" if r["ok"] else "NO"))
+            print(f"  ... {k} streams, run {run + 1} of {args.repeats} done", file=sys.stderr, flush=True)
+    print(table(["streams", *(["run"] if args.repeats > 1 else []), "frames sent", "processed", "dropped",
+                 "seq gaps", "p50 ms", "p99 ms", "p99 of each second, ms", "max ms", "daemon CPU", "rigs CPU",
+                 "subscriber CPU", "daemon recv->publish ms (mean)", "daemon engine us/frame",
+                 "messages per batch", "rig max send delay ms", "sustained"], rows))
+    # a count is sustained when it is in at least half of its runs, and never drops a frame
+    best = max([k for k, rs in runs.items() if 2 * sum(r["ok"] for r in rs) >= len(rs)
+                and all(r["dropped"] == 0 and r["processed"] == r["sent"] for r in rs)], default=0)
+    if args.repeats > 1:
+        print()
+        print(table(["streams", "runs sustained", "p50 ms (median)", "p99 ms (median)", "p99 ms (min-max)"],
+                    [(k, f"{sum(r['ok'] for r in rs)} of {len(rs)}",
+                      f"{np.median([r['p50_ms'] for r in rs]):.2f}", f"{np.median([r['p99_ms'] for r in rs]):.2f}",
+                      f"{min(r['p99_ms'] for r in rs):.2f}-{max(r['p99_ms'] for r in rs):.2f}")
+                     for k, rs in runs.items()]))
     print(f"\nlatency = rig timestamp just before send -> subscriber receipt of the update (same host clock), "
           f"each stream's first {WARMUP_FRAMES} frames excluded; sustained = nothing dropped, no gaps, every update "
           f"received, p99 <= {args.p99_target:g} ms. Daemon engine us/frame = the daemon's "
           f"actseg_engine_seconds_total over its frames (engine threads slow each other down when both read "
           f"state from memory); messages per batch = actseg_ingest_batch_messages (sum over count).")
-    print(f"\nMost streams sustained: {best}   (load average after: "
-          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())})")
-    return 0
+    print(f"\nMost streams sustained{' (in at least half of the runs)' if args.repeats > 1 else ''}: {best}   "
+          f"(load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())})")
 
 
 if __name__ == "__main__":
