@@ -3,8 +3,9 @@
 Runs the exact online filter (every run length kept) beside bounded ones with 32 .. 512 hypotheses and prints,
 for each count, the largest difference of the published probabilities q_t(0..D) from the exact ones, the
 engine time per frame and the memory per stream, then the smallest count within --tolerance. Fewer hypotheses
-mean more streams per daemon (the README's service table: 35 streams at 256, 50 at 128 on a 2-core machine),
-but how few are exact depends on the data — check on recordings like the ones you will stream.
+mean more streams per daemon (the README's service table: 45 streams at 256, 50 at 192 on a 2-core machine),
+but how few are exact depends on the data — check on recordings like the ones you will stream (one of the
+bundled CMU trials needs 512).
 """
 from __future__ import annotations
 
