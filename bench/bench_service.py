@@ -16,9 +16,8 @@
    seen, every update arrived, and the p99 latency stayed within --p99-target (5 ms). Latency is from the rig's
    timestamp taken just before the send (time.time()) to the subscriber's receipt of the update (time.time(),
    same host clock). Near capacity the latency is not steady within a run: it switches between a light regime
-   and a standing queue (p50 ~1 ms and ~3 ms at 50 streams here), so the table also gives the range of the
-   p99 over each second of the run, and --repeats N runs every stream count N times: a count is sustained
-   when it is in at least half of its runs.
+   and a standing queue, so the table also gives the range of the p99 over each second of the run, and
+   --repeats N runs every stream count N times: a count is sustained when it is in at least half of its runs.
 
 Prints tables; not run by the test suite. The numbers depend on what else runs on the machine: the load average
 is printed with them.

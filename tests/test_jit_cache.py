@@ -2,6 +2,7 @@
 versions unused for KEEP_DAYS are removed at start-up, nothing else is."""
 import os
 import time
+from pathlib import Path
 
 from actseg.service import jit_cache
 
@@ -36,7 +37,7 @@ def test_configure_marks_its_directory_used_and_prunes_the_rest(tmp_path, monkey
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     try:
         jit_cache.configure()
-        current = tmp_path / jit_cache.kernel_source_hash(jit_cache.Path(jit_cache.__file__).parent)
+        current = tmp_path / jit_cache.kernel_source_hash(Path(jit_cache.__file__).parent)
         assert numba.config.CACHE_DIR == str(current)
         assert current.is_dir() and current.stat().st_mtime > now - 60
         assert not stale.exists()
