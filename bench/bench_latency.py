@@ -8,7 +8,7 @@ Data: the five CMU exercise routines of /work/shared/data/cmu/subjects13-14 (13_
 shoulder and elbow angles (channel preset "arms", 8 channels, radians), at 30 Hz (every 4th frame) and at the
 native 120 Hz. Model: GaussWishartPoly order 3 with the engine defaults (coef_var 160, noise_sd 0.05 rad,
 nu = L + 2; there is no calibration module in service/ yet), constant hazard dt / 1 s (1 s mean segments at
-either rate). Online: OnlineSegmenter with the daemon's max_hypotheses (256), one pass at the largest lag (q_t(d)
+either rate). Online: OnlineSegmenter with the daemon's max_hypotheses (192), one pass at the largest lag (q_t(d)
 for d <= D does not depend on the engine's lag, so one pass serves every D). Reference: the MAP segmentation of
 the exact renewal smoother with the same model and hazard (max segment 10 s; at 30 Hz that changes nothing).
 boundary_prob > 0.5 is not used as the reference: the posterior of a clear boundary is spread over neighbouring
@@ -393,7 +393,7 @@ def main(argv=None) -> int:
                    help="priors and order from actseg.service.calibration.calibrate per recording (instead of order "
                         "3 with the engine defaults); writes latency_curve_calibrated.*")
     p.add_argument("--mean-segment-s", type=float, default=1.0, help="hazard = dt / this")
-    p.add_argument("--max-hypotheses", type=int, default=256)
+    p.add_argument("--max-hypotheses", type=int, default=192)
     p.add_argument("--max-segment-s", type=float, default=10.0, help="offline reference: longest segment")
     p.add_argument("--lags", nargs="+", type=float, default=list(LAGS_S))
     p.add_argument("--window", type=float, default=DEFAULT_WINDOW_S, help="event window W (s)")

@@ -359,7 +359,8 @@ def main() -> int:
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--streams", default=None, help="stream counts to try, e.g. 10,25,50,75 (default)")
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds of 120 Hz frames per run (default 10)")
-    ap.add_argument("--max-hypotheses", type=int, default=256, help="engine hypotheses per stream (default 256)")
+    ap.add_argument("--max-hypotheses", type=int, default=192,
+                    help="engine hypotheses per stream (default 192, the daemon's default)")
     ap.add_argument("--rig-processes", type=int, default=1, help="rig client processes (default 1)")
     ap.add_argument("--p99-target", type=float, default=5.0, help="ms (default 5)")
     ap.add_argument("--transport", choices=("tcp", "ipc"), default="tcp",

@@ -2,7 +2,7 @@
 --order --noise-sd --coef-var --nu --hazard --lag --max-hypotheses.
 
 Left out, a setting is sent as nil and the daemon's [model] defaults apply (built in: order 3, noise_sd 0.05,
-coef_var 160, nu = L + 2, hazard 1/120, lag 30, max_hypotheses 256); `--local` uses the built-in defaults.
+coef_var 160, nu = L + 2, hazard 1/120, lag 30, max_hypotheses 192); `--local` uses the built-in defaults.
 """
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ def add_model_options(parser: argparse.ArgumentParser, max_hypotheses: bool = Tr
     g.add_argument("--lag", type=int, default=None, help="published boundary probabilities q_t(D) at lag D (default 30)")
     if max_hypotheses:
         g.add_argument("--max-hypotheses", type=int, default=None,
-                       help="run-length hypotheses kept per stream (default 256)")
+                       help="run-length hypotheses kept per stream (default 192)")
 
 
 def model_settings(args) -> dict:

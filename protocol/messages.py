@@ -24,7 +24,7 @@ from actseg.protocol.fields import (CHANNEL, COUNTER, DIMS, LAG, NAME, SEQ, STRE
 
 # --- stream settings shared by `open` and `stream_opened` -----------------------------------------------------
 # In `open`, a model setting left nil takes the daemon's default ([model] in its config; built in: order 3,
-# noise_sd 0.05, coef_var 160, nu = the model's own default, hazard 1/120, lag 30, max_hypotheses 256).
+# noise_sd 0.05, coef_var 160, nu = the model's own default, hazard 1/120, lag 30, max_hypotheses 192).
 # `stream_opened` carries the values the stream actually uses (nu stays nil when the model's default applies).
 # max_hypotheses = 0 means exact filtering (no pruning).
 _FRAME_ROWS = Array(dtypes=("<f8", "<f4"), ndims=(2,), max_cols=limits.MAX_DIMS, nan=True, inf=False)

@@ -1,7 +1,7 @@
 """actseg.service: the math engine (observation models, hazards, online and offline segmentation) and the daemon.
 
     from actseg.service import GaussWishartPoly, OnlineSegmenter
-    seg = OnlineSegmenter(GaussWishartPoly(dims=8, order=3), hazard=1/120, lag=30, max_hypotheses=256)
+    seg = OnlineSegmenter(GaussWishartPoly(dims=8, order=3), hazard=1/120, lag=30, max_hypotheses=192)
     u = seg.update(frame)      # u.lag_probs[d] = P(frame u.frame - d starts a segment | frames so far)
 """
 from .jit_cache import configure as _configure_jit_cache

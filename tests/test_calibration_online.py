@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from actseg.service.calibration import Profile
-from actseg.service.online import OnlineSegmenter
+from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
 from actseg.service.online.auto import AutoCalibratingSegmenter
 
 EXCERPT = Path(__file__).parent / "data" / "evaluation" / "14_14_arms_30hz.npz"
@@ -37,7 +37,8 @@ def test_blocks_equal_a_plain_segmenter_from_the_same_profile(excerpt, calibrate
     assert 7 * (switch + 1) >= 120 > 7 * switch
     Q = np.vstack(blocks)
     assert Q.shape == (300, 13)
-    plain = OnlineSegmenter(seg.profile.model(8, dt), hazard=seg.profile.hazard(dt), lag=12, max_hypotheses=256)
+    plain = OnlineSegmenter(seg.profile.model(8, dt), hazard=seg.profile.hazard(dt), lag=12,
+                            max_hypotheses=DEFAULT_MAX_HYPOTHESES)   # the profile leaves it to the engine
     np.testing.assert_array_equal(Q, plain.run(X))
     assert seg.calibrated and seg.profile.granularity == "movements" and seg.profile.order == 3
     assert seg.calibration.T == 120                       # calibrated on exactly the first 4 s

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from actseg.service import GaussWishartPoly
+from actseg.service.online import DEFAULT_MAX_HYPOTHESES
 from actseg.service.calibration import Profile, ProfileError, find_profile, load_profile, preset
 from actseg.service.calibration import toml_writer
 from actseg.service.calibration.evidence import coefficient_precision
@@ -49,7 +50,7 @@ def test_model_and_segmenter_from_profile():
     np.testing.assert_array_equal(m.coef_prec, coefficient_precision(3, p.coef_var, 10.0))
     assert m.coef_prec[1, 1] == pytest.approx(10 / p.coef_var) and m.coef_prec[2, 2] == pytest.approx(1 / p.coef_var)
     seg = p.segmenter(3, 1 / 30)
-    assert seg.lag == 15 and seg.max_hypotheses == 256
+    assert seg.lag == 15 and seg.max_hypotheses == DEFAULT_MAX_HYPOTHESES     # the profile leaves it to the engine
     assert seg.hazard.h == pytest.approx((1 / 30) / 1.0)
     with pytest.raises(ProfileError, match="3 channels"):
         p.model(4)

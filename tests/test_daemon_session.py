@@ -232,7 +232,7 @@ def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monke
 def test_engine_memory_budget_per_stream():
     from actseg.service.daemon.session import engine_bytes
     small = resolve_settings(Open("s", 30, DT), ModelDefaults(), Limits())
-    assert 1e6 < engine_bytes(small) < 2e6                     # L=30, R=256: about 1.3 MB
+    assert 0.9e6 < engine_bytes(small) < 1e6                   # L=30, R=192 (the default): about 0.95 MB
     with pytest.raises(SessionError) as info:
         resolve_settings(Open("s", 512, DT, max_hypotheses=4096), ModelDefaults(), Limits())
     assert info.value.code == ErrorCode.LIMIT_EXCEEDED and "MiB" in info.value.message

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import pytest
 
+from actseg.service.daemon.config import ModelDefaults
+
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
 UNIT_FILE = DEPLOY / "systemd" / "actseg.service"
@@ -295,7 +297,7 @@ def test_example_config_documents_loopback_endpoints_and_model_defaults(example_
     assert cfg["checkpoint"]["every_frames"] == 600 and cfg["checkpoint"]["every_seconds"] == 5.0
     model = cfg["model"]
     assert (model["order"], model["noise_sd"], model["coef_var"], model["lag"], model["max_hypotheses"]) == \
-        (3, 0.05, 160.0, 30, 256)
+        (3, 0.05, 160.0, 30, ModelDefaults().max_hypotheses)
     assert model["hazard"] == 1 / 120                # exactly the float 1/120
     assert all(isinstance(v, (int, float)) and v > 0 for v in cfg["limits"].values()), cfg["limits"]
     assert cfg["log"]["level"] == "info"

@@ -48,7 +48,7 @@ data:
     # nu = 32                          # Wishart degrees of freedom; left out = the model's default (32 for 30 dims)
     hazard = 0.008333333333333333      # prior probability that a frame starts a segment: 1/120, one per second
     lag = 30                           # published boundary probabilities look back 30 frames (0.25 s at 120 Hz)
-    max_hypotheses = 256               # run-length hypotheses kept per stream (pruned by weight)
+    max_hypotheses = 192               # run-length hypotheses kept per stream (pruned by weight)
 
     # --- Limits -----------------------------------------------------------------------------------------------
     # Anything beyond these is answered with an error, counted in the metrics, and never reaches the engine.

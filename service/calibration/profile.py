@@ -107,13 +107,13 @@ class Profile:
     def segmenter(self, dims: int, dt: float | None = None, *, lag: int | None = None,
                   max_hypotheses: int | None | str = "profile", **kwargs):
         """An OnlineSegmenter with this profile's model and hazard; lag / max_hypotheses fall back to the
-        profile's, then to the engine's defaults (30, 256)."""
-        from actseg.service.online import OnlineSegmenter
+        profile's, then to the engine's defaults (30, DEFAULT_MAX_HYPOTHESES)."""
+        from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
 
         dt = self._dt(dt)
         lag = lag if lag is not None else (self.lag if self.lag is not None else 30)
         if max_hypotheses == "profile":
-            max_hypotheses = self.max_hypotheses if self.max_hypotheses is not None else 256
+            max_hypotheses = self.max_hypotheses if self.max_hypotheses is not None else DEFAULT_MAX_HYPOTHESES
         return OnlineSegmenter(self.model(dims, dt), hazard=self.hazard(dt), lag=lag,
                                max_hypotheses=max_hypotheses, **kwargs)
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from actseg.protocol import limits as wire
+from actseg.service.online.segmenter import DEFAULT_MAX_HYPOTHESES
 
 
 class ConfigError(ValueError):
@@ -28,7 +29,7 @@ class ModelDefaults:
     nu: float | None = None          # None: the model's own default (dims + 2)
     hazard: float = 1.0 / 120.0
     lag: int = 30
-    max_hypotheses: int = 256        # 0: exact (no pruning)
+    max_hypotheses: int = DEFAULT_MAX_HYPOTHESES   # 192 (why: segmenter.py); 0: exact (no pruning)
 
 
 @dataclass(frozen=True)

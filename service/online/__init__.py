@@ -1,4 +1,4 @@
 """Online (filtering) segmentation: the per-stream engine the daemon runs."""
-from .segmenter import BoundaryUpdate, OnlineSegmenter
+from .segmenter import DEFAULT_MAX_HYPOTHESES, BoundaryUpdate, OnlineSegmenter
 
-__all__ = ["BoundaryUpdate", "OnlineSegmenter"]
+__all__ = ["BoundaryUpdate", "OnlineSegmenter", "DEFAULT_MAX_HYPOTHESES"]

@@ -5,7 +5,7 @@ hypotheses' log posterior weights and run lengths, the lag table of the last D f
 counter and the running log evidence. Memory per stream with ``max_hypotheses=R``:
     (R + 1) * (model bytes per hypothesis + 16) + 8 * D * (D + 1) bytes
 (a model may round its slots up: Gauss-Wishart to a multiple of 4, so that its rows start aligned)
-e.g. Gauss-Wishart, L = 30, order 3, R = 256, D = 30: about 1.25 MB. ``max_hypotheses=None`` keeps every
+e.g. Gauss-Wishart, L = 30, order 3, D = 30: about 0.95 MB with R = 192 (the default), 1.25 MB with R = 256. ``max_hypotheses=None`` keeps every
 hypothesis (exact; memory grows linearly with the stream).
 """
 from __future__ import annotations
@@ -18,6 +18,13 @@ import numpy as np
 from ..hazards import Hazard, as_hazard
 from ..models.base import ObservationModel
 from .recursion import lag_step, prune, reweight
+
+# The default bound on run-length hypotheses per stream. 192 publishes the same boundary events as the exact
+# filter on every bundled CMU recording where 256 does (13 of 14 cases: both miss on 86_09's arm angles, whose
+# segments outlive either bound), with the published q_t(D) within 1e-6 of the exact ones
+# (bench/bench_published.py), and it is what lets one 2-core daemon serve 50 streams of L = 30 within p99 5 ms
+# (bench/bench_service.py; 256: 45 streams). `actseg hypotheses RECORDING` tells when a recording needs more.
+DEFAULT_MAX_HYPOTHESES = 192
 
 
 class LaneArrays(NamedTuple):
@@ -87,13 +94,14 @@ class OnlineSegmenter:
                     frame: 1 s mean segments at 120 Hz) or a Hazard (e.g. NegativeBinomialHazard: a minimum
                     and a typical duration); the bounded-lag output is exact for either
     lag             D: every update reports q_t(0..D)
-    max_hypotheses  keep at most this many run-length hypotheses (drop the least probable); None = exact
+    max_hypotheses  keep at most this many run-length hypotheses (drop the least probable; default
+                    DEFAULT_MAX_HYPOTHESES = 192, see there); None = exact
     prune_threshold also drop hypotheses whose posterior probability falls below this (never the most probable)
     on_nan          "raise" (default): a frame with NaN is a ValueError; "missing": it is a missing frame
     """
 
     def __init__(self, model: ObservationModel, hazard: float | Hazard = 1 / 120, lag: int = 30,
-                 max_hypotheses: int | None = 256, prune_threshold: float | None = None, on_nan: str = "raise"):
+                 max_hypotheses: int | None = DEFAULT_MAX_HYPOTHESES, prune_threshold: float | None = None, on_nan: str = "raise"):
         if lag < 0:
             raise ValueError(f"lag must be >= 0, got {lag}")
         if max_hypotheses is not None and max_hypotheses < 1:
