@@ -92,7 +92,7 @@ def test_unbounded_equals_exact_and_pruning_error_is_small_on_a_stated_case():
         errors[R] = np.abs(seg.run(X) - Q_exact).max()
         assert seg.n <= R
     # Measured max |q - q_exact| over all frames and lags: R=16: 0.080, R=32: 0.013, R=64: 1.1e-11,
-    # R=256: 9e-16 (the default of 256 is exact here to rounding; the error falls off a cliff once R covers
+    # R=256: 9e-16 (exact here to rounding; the error falls off a cliff once R covers
     # the plausible run lengths, ~1 s at 120 Hz).
     assert errors[256] < 1e-12
     assert errors[64] < 1e-9
