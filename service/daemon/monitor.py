@@ -18,8 +18,11 @@ Every connection is counted once, at its DISCONNECTED event; a handshake failure
 gives that disconnect its cause. Otherwise the event carries no reason, so the reason is read off the
 connection itself: when a connection is accepted, the monitor keeps a duplicate of its file descriptor; at the
 disconnect it peeks at that descriptor (MSG_PEEK, non-blocking): unread input means libzmq gave up
-mid-message, end-of-file means the peer closed. The duplicate is closed right after (until then it keeps the
-kernel socket open: milliseconds).
+mid-message, end-of-file means the peer closed. A connection that is open with nothing pending yet is watched
+for up to GRACE_SECONDS more before it counts as 'dropped': libzmq reads a large message in 8 KiB batches and can
+refuse it on the first one, before the sender's next batch has arrived (a sender that is slow, or descheduled,
+under load), and the rest of the oversize message then arrives within milliseconds. The duplicate is closed as
+soon as the cause is known (until then it keeps the kernel socket open).
 """
 from __future__ import annotations
 
@@ -42,6 +45,7 @@ _EVENTS = 0
 for _event in _EVENT_NAMES:
     _EVENTS |= _event
 MAX_TRACKED = 4096      # duplicated descriptors kept at most (one per live connection)
+GRACE_SECONDS = 0.25    # how long an open, silent connection is watched before it counts as 'dropped'
 
 
 def classify_pending(fd: int) -> str:
@@ -73,6 +77,7 @@ class SocketMonitors:
         self._monitors: list[tuple[str, zmq.Socket, zmq.Socket]] = []   # (name, socket, monitor PAIR)
         self._dups: dict[tuple[str, int], int] = {}                      # (socket name, libzmq fd) -> our dup
         self._failed: dict[str, str] = {}                                # socket name -> handshake failure seen
+        self._watched: dict[int, tuple] = {}                             # dup -> (timer, socket name, event name)
 
     def watch(self, name: str, sock: zmq.Socket) -> None:
         """Monitor `sock` (call after bind, before peers can connect in earnest)."""
@@ -108,8 +113,38 @@ class SocketMonitors:
             cause = "peer_closed"
         else:
             cause = classify_pending(dup)
+            if cause == "dropped" and self._watch_silent(dup, name, event_name):
+                return                   # counted when input, end-of-file or the grace period comes
         if dup is not None:
             os.close(dup)
+        self._count(name, cause, event_name)
+
+    def _watch_silent(self, dup: int, name: str, event_name: str) -> bool:
+        """Decide the cause of an open, silent connection later (module docstring); False without a running
+        event loop (then it is 'dropped' now)."""
+        if len(self._watched) >= MAX_TRACKED:        # a flood of silent disconnects: hold no more descriptors
+            return False
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return False
+        timer = loop.call_later(GRACE_SECONDS, self._settle, dup)
+        self._watched[dup] = (timer, name, event_name)
+        loop.add_reader(dup, self._settle, dup)       # readable: input or end-of-file
+        return True
+
+    def _settle(self, dup: int) -> None:
+        entry = self._watched.pop(dup, None)
+        if entry is None:
+            return
+        timer, name, event_name = entry
+        timer.cancel()
+        asyncio.get_running_loop().remove_reader(dup)
+        cause = classify_pending(dup)
+        os.close(dup)
+        self._count(name, cause, event_name)
+
+    def _count(self, name: str, cause: str, event_name: str) -> None:
         self.metrics.disconnects.labels(name, cause).inc()
         if cause == "peer_closed":
             log.debug("a peer disconnected", extra={"socket": name, "cause": cause})
@@ -158,6 +193,15 @@ class SocketMonitors:
                 pass
             mon.close(linger=0)
         self._monitors.clear()
+        for dup, (timer, name, event_name) in list(self._watched.items()):   # undecided: 'dropped' as it stands
+            timer.cancel()
+            try:
+                asyncio.get_running_loop().remove_reader(dup)
+            except RuntimeError:
+                pass
+            self._count(name, classify_pending(dup), event_name)
+            os.close(dup)
+        self._watched.clear()
         for dup in self._dups.values():
             try:
                 os.close(dup)
