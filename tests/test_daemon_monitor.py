@@ -12,23 +12,38 @@ from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.monitor import SocketMonitors
 
 
+def new_monitors():
+    metrics = Metrics()
+    return metrics, SocketMonitors(metrics, warn=lambda *a, **k: None)
+
+
+def cut_connection(mon: SocketMonitors, pending: bytes = b"") -> socket.socket:
+    """A connection the monitor saw accepted, then cut by 'libzmq' with `pending` unread; returns the peer's end."""
+    peer, ours = socket.socketpair()
+    fd = ours.fileno()
+    mon._on_event("ingest", {"event": zmq.EVENT_ACCEPTED, "value": fd})
+    if pending:
+        peer.send(pending)
+    ours.close()
+    mon._on_event("ingest", {"event": zmq.EVENT_DISCONNECTED, "value": fd})
+    return peer
+
+
+def counted(metrics) -> dict:
+    return {labels[1]: child.value for labels, child in metrics.disconnects.children.items() if child.value}
+
+
 def disconnect_then(action, wait: float):
-    """A connection accepted and then cut by 'libzmq', the peer doing `action(peer)` 20 ms after the cut;
-    returns ({cause: count} right after the DISCONNECTED event, the same `wait` seconds later)."""
+    """The peer does `action(peer)` 20 ms after the cut; returns (what was counted right after the DISCONNECTED
+    event, what was counted `wait` seconds after the action)."""
     async def scenario():
-        metrics = Metrics()
-        mon = SocketMonitors(metrics, warn=lambda *a, **k: None)
-        peer, ours = socket.socketpair()
-        fd = ours.fileno()
-        mon._on_event("ingest", {"event": zmq.EVENT_ACCEPTED, "value": fd})
-        ours.close()                                 # libzmq gives up on the connection
-        mon._on_event("ingest", {"event": zmq.EVENT_DISCONNECTED, "value": fd})
-        counts = lambda: {k[1]: v.value for k, v in metrics.disconnects.children.items() if v.value}
-        at_once = counts()
+        metrics, mon = new_monitors()
+        peer = cut_connection(mon)
+        at_once = counted(metrics)
         await asyncio.sleep(0.02)
         action(peer)
         await asyncio.sleep(wait)
-        later = counts()
+        later = counted(metrics)
         mon.close()
         peer.close()
         assert not mon._watched and not mon._dups    # every duplicate descriptor released
@@ -54,30 +69,19 @@ def test_a_connection_silent_for_the_grace_period_was_dropped():
 
 def test_input_already_pending_at_the_cut_is_decided_at_once():
     async def scenario():
-        metrics = Metrics()
-        mon = SocketMonitors(metrics, warn=lambda *a, **k: None)
-        peer, ours = socket.socketpair()
-        fd = ours.fileno()
-        mon._on_event("ingest", {"event": zmq.EVENT_ACCEPTED, "value": fd})
-        peer.send(b"unread")
-        ours.close()
-        mon._on_event("ingest", {"event": zmq.EVENT_DISCONNECTED, "value": fd})
-        got = {k[1]: v.value for k, v in metrics.disconnects.children.items() if v.value}
+        metrics, mon = new_monitors()
+        peer = cut_connection(mon, pending=b"unread")
+        got = counted(metrics), len(mon._watched)
         mon.close()
         peer.close()
-        return got, len(mon._watched)
+        return got
     assert asyncio.run(scenario()) == ({"too_large": 1}, 0)
 
 
 def test_without_an_event_loop_a_silent_connection_counts_as_dropped_at_once():
-    metrics = Metrics()
-    mon = SocketMonitors(metrics, warn=lambda *a, **k: None)
-    peer, ours = socket.socketpair()
-    fd = ours.fileno()
-    mon._on_event("ingest", {"event": zmq.EVENT_ACCEPTED, "value": fd})
-    ours.close()
-    mon._on_event("ingest", {"event": zmq.EVENT_DISCONNECTED, "value": fd})
-    assert metrics.disconnects.labels("ingest", "dropped").value == 1 and not mon._watched
+    metrics, mon = new_monitors()
+    peer = cut_connection(mon)
+    assert counted(metrics) == {"dropped": 1} and not mon._watched
     peer.close()
     fds_before = len(os.listdir("/proc/self/fd"))
     mon.close()
@@ -86,16 +90,11 @@ def test_without_an_event_loop_a_silent_connection_counts_as_dropped_at_once():
 
 def test_closing_the_monitors_during_the_grace_period_counts_the_connection_once():
     async def scenario():
-        metrics = Metrics()
-        mon = SocketMonitors(metrics, warn=lambda *a, **k: None)
-        peer, ours = socket.socketpair()
-        fd = ours.fileno()
-        mon._on_event("ingest", {"event": zmq.EVENT_ACCEPTED, "value": fd})
-        ours.close()
-        mon._on_event("ingest", {"event": zmq.EVENT_DISCONNECTED, "value": fd})
+        metrics, mon = new_monitors()
+        peer = cut_connection(mon)
         assert len(mon._watched) == 1
         mon.close()                                   # the daemon stops before the connection is decided
         await asyncio.sleep(monitor.GRACE_SECONDS + 0.05)   # the cancelled timer must not count it again
         peer.close()
-        return {k[1]: v.value for k, v in metrics.disconnects.children.items() if v.value}, len(mon._watched)
+        return counted(metrics), len(mon._watched)
     assert asyncio.run(scenario()) == ({"dropped": 1}, 0)
