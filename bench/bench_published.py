@@ -70,7 +70,8 @@ def main() -> int:
     from actseg.client.replay_input import ReplayInput
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DATA, help="folder of subject folders with AMC files")
-    ap.add_argument("--candidates", default="160,192,224,256", help="max_hypotheses to compare (default 160,192,224,256)")
+    ap.add_argument("--candidates", default="160,192,224,256",
+                    help="max_hypotheses to compare (default 160,192,224,256)")
     ap.add_argument("--seconds", type=float, default=30.0, help="the first S seconds of each trial (default 30)")
     args = ap.parse_args()
     counts = [int(c) for c in args.candidates.split(",")]

@@ -77,7 +77,7 @@ class SocketMonitors:
         self._monitors: list[tuple[str, zmq.Socket, zmq.Socket]] = []   # (name, socket, monitor PAIR)
         self._dups: dict[tuple[str, int], int] = {}                      # (socket name, libzmq fd) -> our dup
         self._failed: dict[str, str] = {}                                # socket name -> handshake failure seen
-        self._watched: dict[int, tuple] = {}                             # dup -> (timer, socket name, event name)
+        self._watched: dict[int, tuple] = {}                             # dup -> (loop, timer, socket, event)
 
     def watch(self, name: str, sock: zmq.Socket) -> None:
         """Monitor `sock` (call after bind, before peers can connect in earnest)."""
@@ -129,17 +129,18 @@ class SocketMonitors:
         except RuntimeError:
             return False
         timer = loop.call_later(GRACE_SECONDS, self._settle, dup)
-        self._watched[dup] = (timer, name, event_name)
+        self._watched[dup] = (loop, timer, name, event_name)
         loop.add_reader(dup, self._settle, dup)       # readable: input or end-of-file
         return True
 
     def _settle(self, dup: int) -> None:
+        """Count a watched connection with the cause it shows now (input, end-of-file, or still silent)."""
         entry = self._watched.pop(dup, None)
         if entry is None:
             return
-        timer, name, event_name = entry
+        loop, timer, name, event_name = entry
         timer.cancel()
-        asyncio.get_running_loop().remove_reader(dup)
+        loop.remove_reader(dup)                       # (a no-op once the loop is closed)
         cause = classify_pending(dup)
         os.close(dup)
         self._count(name, cause, event_name)
@@ -193,15 +194,8 @@ class SocketMonitors:
                 pass
             mon.close(linger=0)
         self._monitors.clear()
-        for dup, (timer, name, event_name) in list(self._watched.items()):   # undecided: 'dropped' as it stands
-            timer.cancel()
-            try:
-                asyncio.get_running_loop().remove_reader(dup)
-            except RuntimeError:
-                pass
-            self._count(name, classify_pending(dup), event_name)
-            os.close(dup)
-        self._watched.clear()
+        for dup in list(self._watched):               # undecided: counted as they stand
+            self._settle(dup)
         for dup in self._dups.values():
             try:
                 os.close(dup)

@@ -5,8 +5,8 @@ hypotheses' log posterior weights and run lengths, the lag table of the last D f
 counter and the running log evidence. Memory per stream with ``max_hypotheses=R``:
     (R + 1) * (model bytes per hypothesis + 16) + 8 * D * (D + 1) bytes
 (a model may round its slots up: Gauss-Wishart to a multiple of 4, so that its rows start aligned)
-e.g. Gauss-Wishart, L = 30, order 3, D = 30: about 0.95 MB with R = 192 (the default), 1.25 MB with R = 256. ``max_hypotheses=None`` keeps every
-hypothesis (exact; memory grows linearly with the stream).
+e.g. Gauss-Wishart, L = 30, order 3, D = 30: about 0.95 MB with R = 192 (the default), 1.25 MB with R = 256.
+``max_hypotheses=None`` keeps every hypothesis (exact; memory grows linearly with the stream).
 """
 from __future__ import annotations
 
@@ -20,10 +20,11 @@ from ..models.base import ObservationModel
 from .recursion import lag_step, prune, reweight
 
 # The default bound on run-length hypotheses per stream. 192 publishes the same boundary events as the exact
-# filter on every bundled CMU recording where 256 does (13 of 14 cases: both miss on 86_09's arm angles, whose
-# segments outlive either bound), with the published q_t(D) within 1e-6 of the exact ones
-# (bench/bench_published.py), and it is what lets one 2-core daemon serve 50 streams of L = 30 within p99 5 ms
-# (bench/bench_service.py; 256: 45 streams). `actseg hypotheses RECORDING` tells when a recording needs more.
+# filter on every bundled CMU recording (their first 30 s, the daemon's defaults) where 256 does (13 of 14 cases:
+# both miss on 86_09's arm angles, whose segments outlive either bound), with the published q_t(D) within 1e-6 of
+# the exact ones (bench/bench_published.py), and it is what lets one 2-core daemon serve 50 streams of L = 30
+# within p99 5 ms (bench/bench_service.py; 256: 45 streams). `actseg hypotheses RECORDING` tells when a recording
+# needs more.
 DEFAULT_MAX_HYPOTHESES = 192
 
 
@@ -101,7 +102,8 @@ class OnlineSegmenter:
     """
 
     def __init__(self, model: ObservationModel, hazard: float | Hazard = 1 / 120, lag: int = 30,
-                 max_hypotheses: int | None = DEFAULT_MAX_HYPOTHESES, prune_threshold: float | None = None, on_nan: str = "raise"):
+                 max_hypotheses: int | None = DEFAULT_MAX_HYPOTHESES, prune_threshold: float | None = None,
+                 on_nan: str = "raise"):
         if lag < 0:
             raise ValueError(f"lag must be >= 0, got {lag}")
         if max_hypotheses is not None and max_hypotheses < 1:
@@ -203,8 +205,7 @@ class OnlineSegmenter:
 
     def _lane_arrays(self) -> LaneArrays:
         return _new_tuple(LaneArrays, (self._logw, self._runlen, self._rel, self._logpred, self._moves,
-                                               self._ring, self._log_h, self._log_1mh, self.max_keep,
-                                               self._log_threshold))
+                                       self._ring, self._log_h, self._log_1mh, self.max_keep, self._log_threshold))
 
     @property
     def lane_key(self) -> int:
