@@ -44,7 +44,8 @@ Offline. `actseg segment` (its CLI entry point, in this process) on the same fil
 options, with --granularity movements and with --granularity activities; its MAP boundaries scored the same way
 (no delays: offline sees the whole file).
 
-Outputs in --out (default bench/results): live_labels_<date>.md (the table, with the machine's CPU),
+Outputs in --out (default bench/results; with --speed other than 1 the names end in _x<speed>):
+live_labels_<date>.md (the table, with the machine's CPU),
 live_labels_<date>.json (every number: settings, per-trial scores, matched pairs, every boundary publication,
 update latencies, subscriber counters), live_labels_<date>.png (per trial: label changes, live standing
 events and offline MAP boundaries on one time line).
@@ -79,6 +80,9 @@ OUT = Path(__file__).resolve().parent / "results"
 TRIALS = ("13_29", "13_30", "13_31", "14_14", "14_20")
 CHANNELS = "arms"
 WINDOW_S = 0.25
+# mocap6 label numbers 1..12 (shared/data/README.md), for the figure
+ACTIONS = ("JumpJack", "Jog", "Squat", "KneeRaise", "ArmCircle", "Twist", "SideReach", "Box", "UpDown",
+           "ToeTouchOneHand", "SideBend", "ToeTouchTwoHands")
 
 # configuration name -> extra `open` settings (dims, dt and channels are always given)
 LIVE_CONFIGS = {"defaults": {}, "activities": {"granularity": "activities"},
@@ -202,6 +206,7 @@ class Trial:
     channels: list
     path: Path
     labels: np.ndarray          # labelled change times (s) inside the recording
+    segments: list = field(default_factory=list, repr=False)   # (start s, end s, label number)
 
     @property
     def T(self) -> int:
@@ -220,7 +225,7 @@ def load_trial(data: Path, name: str) -> Trial:
     ann = read_label_file(data / "labels" / "subjects13-14" / f"{name}.txt")
     # a change at the very end (block floor(T/12) starting at frame T) names a frame the rig never sends
     labels = np.asarray([t for t in ann.boundary_times if frame_at(t, inp.dt) < inp.X.shape[0]])
-    return Trial(name, inp.X, inp.dt, list(inp.channels), path, labels)
+    return Trial(name, inp.X, inp.dt, list(inp.channels), path, labels, ann.segments())
 
 
 # ---- live --------------------------------------------------------------------------------------------------------
@@ -449,7 +454,7 @@ def markdown(results: dict) -> str:
     lines = [f"# Live standing events vs human action labels ({results['date']})", "",
              f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; commit {results['commit']}.  ",
              f"Command: `{results['command']}` ({results['seconds']:.0f} s).  ",
-             f"Live: {len(results['trials'])} trials streamed concurrently through `actseg serve` (daemon "
+             f"Live: trials streamed concurrently (one stream each) through `actseg serve` (daemon "
              f"defaults), speed x{results['speed']:g}, {results['batch']} frame(s) per message; channels "
              f"`{CHANNELS}`; hit within ±{WINDOW_S:g} s; chance = 1 − exp(−FP/s · {2 * WINDOW_S:g} s); delays in "
              "seconds of stream time from the labelled change to the first publication / the confirmation of the "
@@ -489,6 +494,10 @@ def figure(results: dict, trials: list[Trial], path: Path) -> None:
             ax.axvspan(h - WINDOW_S, h + WINDOW_S, color="tab:green", alpha=0.12, lw=0)
             ax.axvline(h, color="tab:green", lw=1.0)
         ax.plot(t.labels, np.full(t.labels.size, len(rows)), "v", color="tab:green", ms=7)
+        for a, b, lab in t.segments:
+            mid = 0.5 * (a + min(b, t.duration))
+            name = ACTIONS[lab - 1] if 1 <= lab <= len(ACTIONS) else str(lab)
+            ax.text(mid, len(rows) + 0.35, name, ha="center", va="bottom", fontsize=6.5, color="tab:green")
         for k, (label, per) in enumerate(rows):
             y = len(rows) - 1 - k
             e = per.get(t.name, {})
@@ -504,7 +513,7 @@ def figure(results: dict, trials: list[Trial], path: Path) -> None:
             ax.plot(np.asarray(all_times)[hit], np.full(hit.sum(), y), "|",
                     color="tab:blue" if label.startswith("live") else "tab:orange", ms=12, mew=2.2)
         ax.set_yticks(range(len(rows) + 1), [lb for lb, _ in rows][::-1] + ["label changes"], fontsize=7.5)
-        ax.set_ylim(-0.7, len(rows) + 0.7)
+        ax.set_ylim(-0.7, len(rows) + 1.1)
         ax.set_xlim(0, t.duration)
         ax.set_title(f"{t.name}: {t.labels.size} labelled changes, {t.duration:.1f} s", fontsize=9, loc="left")
         ax.tick_params(axis="x", labelsize=7.5)
@@ -580,7 +589,8 @@ def main(argv=None) -> int:
             results["offline"][variant] = {t.name: run_offline(t, options) for t in trials}
     results["seconds"] = time.perf_counter() - t_start
     args.out.mkdir(parents=True, exist_ok=True)
-    stem = args.out / f"live_labels_{args.date}"
+    # a paced-up run measures other delays: it never overwrites the real-time result of the same day
+    stem = args.out / (f"live_labels_{args.date}" + ("" if args.speed == 1 else f"_x{args.speed:g}"))
     md = markdown(results)
     stem.with_suffix(".md").write_text(md)
     stem.with_suffix(".json").write_text(json.dumps(results, indent=1, default=_json_default))

@@ -7,6 +7,9 @@
     service  bench/bench_service.py  the daemon end to end (if present)
     latency  bench/bench_latency.py  accuracy-latency curve on the real CMU data (not in the default set: it
                                      reads ../shared/data and is a report rather than a speed benchmark)
+    live_labels  bench/bench_live_labels.py  live standing events vs the human action labels through a real
+                                     daemon, next to offline segment (not in the default set, for the same
+                                     reason; real-time pacing: a few minutes, --quick streams 8x faster)
 
 A benchmark whose file is missing is reported as skipped; one that fails is reported and the others still run.
 Exit status: 0 if every benchmark that exists succeeded, 1 otherwise. Each benchmark runs in a fresh interpreter
@@ -33,6 +36,8 @@ BENCHMARKS = {
                 ["--T", "1200"]),
     "service": ("bench_service.py", "service: the daemon end to end", ["--quick"]),
     "latency": ("bench_latency.py", "accuracy-latency curve of the live service on real data", ["--fps", "30"]),
+    "live_labels": ("bench_live_labels.py", "live standing events vs human action labels, next to offline segment",
+                    ["--speed", "8"]),
 }
 DEFAULT = ("engine", "offline", "service")
 
