@@ -237,11 +237,12 @@ class Recorder:
     by type and otherwise skipped. Today's Subscriber already drops a type the protocol package cannot decode
     (counted in bad_messages, and the seq it skipped then shows as a gap), so nothing here can raise for them."""
 
-    def __init__(self, endpoint: str, streams: list[str]):
+    def __init__(self, endpoint: str, streams: list[str], subscriber=None):
         from actseg.client.subscriber import Subscriber
 
         self.streams = set(streams)
-        self.sub = Subscriber(endpoint, streams, rcvhwm=0)
+        # rcvhwm=0: never drop a publication however far the thread falls behind
+        self.sub = subscriber if subscriber is not None else Subscriber(endpoint, streams, rcvhwm=0)
         self.boundaries: dict[str, list[dict]] = {s: [] for s in streams}
         self.updates: dict[str, list[tuple[float, int, int]]] = {s: [] for s in streams}   # (recv, frame, n)
         self.closed: dict[str, dict] = {}
@@ -291,7 +292,8 @@ class Recorder:
 
     def stop(self) -> dict:
         self._stop.set()
-        self._thread.join(5.0)
+        if self._thread.ident is not None:
+            self._thread.join(5.0)
         counters = {"types": self.types, "unknown_types": self.unknown, "bad_messages": self.sub.bad_messages,
                     "gaps": [(g.stream, g.expected, g.received) for g in self.sub.gaps]}
         self.sub.close()

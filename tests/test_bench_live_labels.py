@@ -112,3 +112,60 @@ def test_pool_and_delay_text(bench):
     assert p["min_trial_hit_rate"] == pytest.approx(0.5)
     assert bench.delay_text(p["first_delay_s"]) == "0.30 (0.50)"
     assert bench.delay_text(p["confirm_delay_s"]) == "0.75 (0.90)"
+
+
+class FakeSubscriber:
+    """What Recorder needs of a Subscriber: recv(timeout) until the messages run out, then None."""
+
+    def __init__(self, messages):
+        self.messages = list(messages)
+        self.bad_messages, self.gaps, self.closed = 0, [], False
+
+    def recv(self, timeout=None):
+        return self.messages.pop(0) if self.messages else None
+
+    def close(self):
+        self.closed = True
+
+
+def test_recorder_skips_types_it_does_not_know(bench):
+    from dataclasses import dataclass
+
+    from actseg.protocol import Boundary, StreamClosed, Update
+
+    @dataclass
+    class StreamProfile:          # stands for a message type added to the protocol after this script
+        stream: str
+        seq: int
+        profile: str
+
+    msgs = [Update("a", 1, 0, 30, np.zeros(2), np.zeros(2)), StreamProfile("a", 2, "calibrated"),
+            Boundary("a", 3, "a:40", 40, 0.4, 0.9, 0, True, True), StreamClosed("a", 4, 120, "close")]
+    rec = bench.Recorder("unused", ["a"], subscriber=FakeSubscriber(msgs))
+    rec._run()                    # returns once every stream is closed
+    counters = rec.stop()
+    assert counters["unknown_types"] == {"StreamProfile": 1}
+    assert counters["types"] == {"Update": 1, "StreamProfile": 1, "Boundary": 1, "StreamClosed": 1}
+    assert [(b["id"], b["frame"]) for b in rec.boundaries["a"]] == [("a:40", 40)]
+    assert [(f, n) for _, f, n in rec.updates["a"]] == [(0, 2)]
+    assert rec.closed["a"]["frames"] == 120 and rec.sub.closed
+
+
+def test_subscriber_drops_undecodable_types_rather_than_raising():
+    """Recorder relies on this: today's protocol refuses a type it does not know with ProtocolError, which the
+    Subscriber counts in bad_messages instead of raising."""
+    import msgpack
+
+    from actseg.client.subscriber import Subscriber
+    from actseg.protocol import PUBLISH, ProtocolError, decode
+
+    payload = msgpack.packb({"type": "from_the_future", "stream": "a", "seq": 2})
+    with pytest.raises(ProtocolError):
+        decode(payload, PUBLISH)
+    sub = Subscriber("inproc://test-bench-live-labels", ["a"])
+    try:
+        pending = []
+        sub._accept([b"a", payload], pending)
+        assert pending == [] and sub.bad_messages == 1
+    finally:
+        sub.close()
