@@ -1,7 +1,7 @@
 """Live boundaries against human action labels: every development trial streamed through a real daemon as a
 120 Hz capture rig would stream it, scored next to offline `actseg segment` on the same files.
 
-    .venv/bin/python bench/bench_live_labels.py                  # real time: ~2 x 40 s of streaming + offline
+    .venv/bin/python bench/bench_live_labels.py                  # real time: ~2 min (2 x 40 s live, offline)
     .venv/bin/python bench/bench_live_labels.py --speed 8        # a quick check (delays scale, see below)
     .venv/bin/python bench/bench_live_labels.py --configs activities --trials 13_29 14_14 --no-offline
 
@@ -42,7 +42,8 @@ over the total duration, delays over all matched changes).
 
 Offline. `actseg segment` (its CLI entry point, in this process) on the same files and channels: with no
 options, with --granularity movements and with --granularity activities; its MAP boundaries scored the same way
-(no delays: offline sees the whole file).
+(no delays: offline sees the whole file). A profile may analyse at its own rate (the granularity presets
+decimate 120 Hz to 30 Hz); the notes under the table say at which rate and segment cap each row ran.
 
 Outputs in --out (default bench/results; with --speed other than 1 the names end in _x<speed>):
 live_labels_<date>.md (the table, with the machine's CPU),
@@ -477,7 +478,19 @@ def markdown(results: dict) -> str:
             notes.insert(0, f"resolved: order {resolved['order']}, noise_sd {noise}, coef_var "
                             f"{fmt(resolved['coef_var'], 'g')}, hazard {fmt(resolved['hazard'], '.4g')}, lag "
                             f"{resolved['lag']}, max_hypotheses {resolved['max_hypotheses']}")
+        if not any("score" in e for e in live["trials"].values()):
+            notes = ["every stream was refused at open"]
         lines.append(f"- live {config}: " + "; ".join(notes) + ".")
+    for variant, per in results["offline"].items():
+        done = [e for e in per.values() if "score" in e]
+        if not done:
+            continue
+        rates = sorted({f"{1 / e['dt']:g} Hz" for e in done if e.get("dt")})
+        caps = sorted({f"{e['max_segment_s']:g} s" for e in done if e.get("max_segment_s") is not None})
+        warned = sum(1 for e in done if e.get("stderr"))
+        lines.append(f"- offline `{variant}`: {done[0]['method']} at {', '.join(rates)}, segments at most "
+                     f"{', '.join(caps)}, {sum(e['seconds'] for e in done):.0f} s for {len(done)} trials"
+                     + (f"; {warned} trial(s) printed warnings (in the JSON)" if warned else "") + ".")
     return "\n".join(lines) + "\n"
 
 
@@ -523,7 +536,7 @@ def figure(results: dict, trials: list[Trial], path: Path) -> None:
     axes[-1, 0].set_xlabel("seconds (stream time)")
     fig.suptitle("Label changes (green, ±0.25 s shaded) vs live standing events and offline MAP boundaries "
                  "(thick: a hit, grey: a false positive)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.985))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
