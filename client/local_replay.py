@@ -23,7 +23,7 @@ def replay_local(inp: ReplayInput, stream: str, settings: dict, batch: int = 1, 
                  defaults: ModelDefaults | None = None, threshold: float = Events.threshold):
     """Yield every message the daemon would publish for this replay (stream_opened ... stream_closed)."""
     session = local_session(inp, stream, settings, all_lags, defaults, threshold=threshold)
-    yield session.opened_message()
+    yield from session.open_messages()
     for counter, ts, X, _start, _end in batches(inp, batch):
         out = session.process(Frames(stream, counter, ts, X))
         yield from out.published

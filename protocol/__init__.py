@@ -5,12 +5,13 @@ from actseg.protocol.limits import SCHEMA_VERSION
 from actseg.protocol.messages import (ALL, CONTROL, CONTROL_REPLY, DAEMON_TOPIC, INGEST, PUBLISH, REPLY, Ack,
                                       Boundary, Close, Closed, DaemonHeartbeat, ErrorMessage, Frames, Heartbeat,
                                       ListStreamsRequest, Message, Open, Opened, SnapshotReply, SnapshotRequest,
-                                      StatusReply, StatusRequest, StreamClosed, StreamOpened, StreamsReply, Update)
+                                      StatusReply, StatusRequest, StreamClosed, StreamOpened, StreamProfile,
+                                      StreamsReply, Update)
 
 __all__ = [
     "decode", "encode", "to_wire", "ErrorCode", "ProtocolError", "SCHEMA_VERSION", "DAEMON_TOPIC",
     "ALL", "INGEST", "REPLY", "PUBLISH", "CONTROL", "CONTROL_REPLY", "Message",
     "Open", "Frames", "Close", "Heartbeat", "Opened", "ErrorMessage", "Ack", "Closed", "StreamOpened", "Update", "Boundary",
     "StreamClosed", "DaemonHeartbeat", "StatusRequest", "ListStreamsRequest", "SnapshotRequest", "StatusReply",
-    "StreamsReply", "SnapshotReply",
+    "StreamsReply", "SnapshotReply", "StreamProfile",
 ]

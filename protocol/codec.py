@@ -121,7 +121,7 @@ _ROW_DTYPES = {"<f8": _F8, "<f4": np.dtype("<f4")}
 _STREAM_MATCH = limits.STREAM_ID_RE.fullmatch
 _frombuffer = np.frombuffer
 _MAX_FRAMES, _MAX_DIMS, _MAX_VALUES = limits.MAX_BATCH_FRAMES, limits.MAX_DIMS, limits.MAX_BATCH_VALUES
-_MAX_COUNTER, _MAX_LAG = limits.MAX_COUNTER, limits.MAX_LAG
+_MAX_COUNTER, _MAX_LAG, _MAX_DECIMATION = limits.MAX_COUNTER, limits.MAX_LAG, limits.MAX_DECIMATION
 _valid_streams: set[str] = set()     # stream ids that passed STREAM_ID_RE (a set lookup is ~8x cheaper)
 
 
@@ -209,9 +209,11 @@ def _f8_array(a, max_rows: int, max_cols: int):
 
 def _update_fast(obj: dict) -> Update | None:
     """The common `update` message (most of a subscriber's input), as _frames_fast; None = use the generic path."""
-    if len(obj) != 8:
+    if len(obj) != 9:
         return None
-    stream, seq, frame, lag = obj.get("stream"), obj.get("seq"), obj.get("frame"), obj.get("lag")
+    stream, seq, frame, lag, step = obj.get("stream"), obj.get("seq"), obj.get("frame"), obj.get("lag"), obj.get("step")
+    if type(step) is not int or not 1 <= step <= _MAX_DECIMATION:
+        return None
     if type(seq) is not int or type(frame) is not int or type(lag) is not int or not 0 <= seq <= _MAX_COUNTER \
             or not 0 <= frame <= _MAX_COUNTER or not 0 <= lag <= _MAX_LAG or not _stream_ok(stream):
         return None
@@ -219,7 +221,7 @@ def _update_fast(obj: dict) -> Update | None:
     ts = _f8_array(obj.get("ts"), _MAX_FRAMES, 1)
     if p is None or ts is None or ts[2] != 1 or ts[1] != p[1] or (p[2] == 2 and p[0].shape[1] != lag + 1):
         return None
-    return Update(stream, seq, frame, lag, p[0], ts[0])
+    return Update(stream, seq, frame, lag, p[0], ts[0], step)
 
 
 def to_wire(msg: Message) -> dict:
@@ -278,13 +280,13 @@ def _remember(cache: dict, key, value):
     return value
 
 
-def encode_update(stream: str, seq: int, frame: int, lag: int, p: np.ndarray, ts: np.ndarray) -> bytes:
+def encode_update(stream: str, seq: int, frame: int, lag: int, p: np.ndarray, ts: np.ndarray, step: int = 1) -> bytes:
     """Canonical bytes of an `update` message, equal to encode(Update(...)), for the daemon's hot path.
 
     The caller guarantees p float64 C-contiguous (n,) or (n, lag+1) and ts float64 (n,)."""
     head = _update_heads.get(stream)
     if head is None:
-        head = _remember(_update_heads, stream, _packer.pack_map_header(8) + _packb("v") + _packb(_SCHEMA_VERSION)
+        head = _remember(_update_heads, stream, _packer.pack_map_header(9) + _packb("v") + _packb(_SCHEMA_VERSION)
                          + _packb("type") + _packb("update") + _packb("stream") + _packb(stream) + _packb("seq"))
     shape = p.shape
     n = ts.shape[0]
@@ -295,7 +297,7 @@ def encode_update(stream: str, seq: int, frame: int, lag: int, p: np.ndarray, ts
             _packb("lag") + _packb(lag) + _array_head("p", "<f8", list(shape), 8 * p.size),
             _array_head("ts", "<f8", [n], 8 * n)))
     return b"".join((head, _packb(seq), b"\xa5frame", _packb(frame), arrays[0], p.tobytes(), arrays[1],
-                     ts.tobytes()))
+                     ts.tobytes(), b"\xa4step", _packb(step)))
 
 
 def encode_frames(stream: str, counter: int, ts: np.ndarray, x: np.ndarray) -> bytes:

@@ -18,6 +18,7 @@ MAX_BATCH_VALUES = 262_144         # n * L in one message (2 MiB of float64)
 MAX_COUNTER = 2**63 - 1            # frame counters and sequence numbers are non-negative int64
 MAX_ORDER = 8                      # polynomial order of the segment model
 MAX_LAG = 1024                     # frames
+MAX_DECIMATION = 1000              # input frames per analysis frame
 MAX_HYPOTHESES = 65_536
 MAX_MESSAGE_TEXT = 1024            # human-readable error messages
 MAX_NAME = 64                      # `profile`, `granularity`, reason strings, type names

@@ -23,9 +23,11 @@ from actseg.protocol.fields import (CHANNEL, COUNTER, DIMS, LAG, NAME, SEQ, STRE
                                     Float, FloatOrArray, Int, Optional, Record, RecordList, Str, StrList)
 
 # --- stream settings shared by `open` and `stream_opened` -----------------------------------------------------
-# In `open`, a model setting left nil takes the daemon's default ([model] in its config; built in: order 3,
-# noise_sd 0.05, coef_var 160, nu = the model's own default, hazard 1/120, lag 30, max_hypotheses 192).
-# `stream_opened` carries the values the stream actually uses (nu stays nil when the model's default applies).
+# In `open`, a setting left nil takes the daemon's default ([model] in its config). Built in: a stream that names
+# no model setting and no profile starts on the granularity's preset (movements) at the analysis rate and
+# calibrates itself on its first seconds; lag 1.5 s of analysis frames, max_hypotheses 192.
+# `stream_opened` carries the values the stream starts with (nu stays nil when the model's default applies);
+# `stream_profile` says when a self-calibrating stream switches.
 # max_hypotheses = 0 means exact filtering (no pruning).
 _FRAME_ROWS = Array(dtypes=("<f8", "<f4"), ndims=(2,), max_cols=limits.MAX_DIMS, nan=True, inf=False)
 _TIMESTAMPS = Array(dtypes=("<f8",), ndims=(1,))
@@ -45,9 +47,12 @@ SETTINGS_FIELDS = (
     Field("max_hypotheses", Optional(inner=Int(0, limits.MAX_HYPOTHESES)), False, None),
     Field("all_lags", Bool(), False, False),
     Field("first_counter", COUNTER, False, 0),
-    # Reserved for later (named presets / segmentation granularity); defined now so the schema need not change.
     Field("profile", Optional(inner=NAME), False, None),
     Field("granularity", Optional(inner=NAME), False, None),
+    # input frames per analysis frame (nil: the daemon's analysis rate, about 30 Hz; 1: as it arrives)
+    Field("decimation", Optional(inner=Int(1, limits.MAX_DECIMATION)), False, None),
+    # self-calibration (nil: when no model setting and no profile is named; false: never)
+    Field("calibrate", Optional(inner=Bool()), False, None),
 )
 SETTINGS_NAMES = tuple(f.name for f in SETTINGS_FIELDS)
 
@@ -95,6 +100,8 @@ class Open(Message):
     first_counter: int = 0
     profile: str | None = None
     granularity: str | None = None
+    decimation: int | None = None
+    calibrate: bool | None = None
 
     def validate(self):
         _check_settings(self)
@@ -214,6 +221,8 @@ class StreamOpened(Message):
     first_counter: int = 0
     profile: str | None = None
     granularity: str | None = None
+    decimation: int | None = None
+    calibrate: bool | None = None
 
     def validate(self):
         _check_settings(self)
@@ -224,22 +233,26 @@ _UPDATE_P = Array(dtypes=("<f8",), ndims=(1, 2), max_cols=limits.MAX_LAG + 1, na
 
 @dataclass(slots=True, eq=False)
 class Update(Message):
-    """Boundary probabilities for n consecutive frames t = frame..frame+n-1.
+    """Boundary probabilities for n consecutive analysis frames.
 
-    p has shape (n,) holding q_t(lag) = P(frame t-lag starts a segment | x_0..x_t), or (n, lag+1) holding
-    q_t(0..lag) when the stream was opened with all_lags. ts echoes the source timestamps (NaN for frames the
-    daemon filled in as missing).
+    Row i belongs to the analysis frame that starts at input frame f_i = frame + i*step (step: the stream's
+    decimation, input frames per analysis frame) and was published once its last input frame arrived. p has
+    shape (n,) holding q(lag) = P(input frame f_i - lag*step starts a segment | the input so far), or
+    (n, lag+1) holding q(0..lag) when the stream was opened with all_lags; lag counts analysis frames. ts echoes
+    the source timestamp of each analysis frame's last input frame (NaN when none of its frames arrived).
     """
     TYPE: ClassVar[str] = "update"
     FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("frame", COUNTER),
                                Field("lag", LAG), Field("p", _UPDATE_P),
-                               Field("ts", Array(dtypes=("<f8",), ndims=(1,), nan=True)))
+                               Field("ts", Array(dtypes=("<f8",), ndims=(1,), nan=True)),
+                               Field("step", Int(1, limits.MAX_DECIMATION), False, 1))
     stream: str
     seq: int
     frame: int
     lag: int
     p: np.ndarray
     ts: np.ndarray
+    step: int = 1
 
     def validate(self):
         n = self.p.shape[0]
@@ -287,6 +300,44 @@ class StreamClosed(Message):
     seq: int
     frames: int
     reason: str
+
+
+PROFILE_STATUS = ("fixed", "preset", "calibrated", "failed")
+
+
+@dataclass(slots=True, eq=False)
+class StreamProfile(Message):
+    """The model settings a stream uses from input frame `frame` on (published to subscribers and sent to the
+    stream's rig). status: "fixed" (the open's or the daemon's settings, never recalibrated), "preset" (a
+    granularity's built-in preset until the stream has calibrated), "calibrated" (fitted on `seconds` of the
+    stream's own analysis frames), "failed" (a calibration could not succeed: `message` says why, and the
+    settings stay those in use before). `revision` counts the switches of the stream (0 at open)."""
+    TYPE: ClassVar[str] = "stream_profile"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("revision", Int(0, 2**31 - 1)),
+                               Field("frame", COUNTER), Field("status", NAME),
+                               Field("granularity", Optional(inner=NAME), False, None),
+                               Field("order", Int(0, limits.MAX_ORDER)), Field("noise_sd", _NOISE_SD),
+                               Field("coef_var", Float(0.0, lo_open=True)),
+                               Field("nu", Optional(inner=Float(0.0, lo_open=True)), False, None),
+                               Field("hazard", Float(0.0, 1.0, lo_open=True, hi_open=True)),
+                               Field("seconds", Float(0.0), False, 0.0), Field("message", TEXT, False, ""))
+    stream: str
+    seq: int
+    revision: int
+    frame: int
+    status: str
+    granularity: str | None = None
+    order: int = 3
+    noise_sd: Any = 0.05
+    coef_var: float = 160.0
+    nu: float | None = None
+    hazard: float = 1 / 120
+    seconds: float = 0.0
+    message: str = ""
+
+    def validate(self):
+        if self.status not in PROFILE_STATUS:
+            raise ProtocolError(ErrorCode.OUT_OF_RANGE, f"status must be one of {', '.join(PROFILE_STATUS)}")
 
 
 @dataclass(slots=True, eq=False)
@@ -357,7 +408,8 @@ EVENT_RECORD = Record(fields=(Field("id", EVENT_ID), Field("seq", SEQ), Field("f
 class SnapshotReply(Message):
     """The state of a stream as of sequence number `seq` (Clone pattern): apply published messages with a
     higher seq on top. `q` holds q_t(0..lag) for the last processed frame t = `frame` (nil before any frame);
-    `events` the most recent boundary events (oldest first)."""
+    `events` the most recent boundary events (oldest first). `frame` is the input frame where the last analysis
+    frame starts and `step` the stream's decimation, as in `update`."""
     TYPE: ClassVar[str] = "snapshot_reply"
     FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("dims", DIMS),
                                Field("dt", Float(limits.MIN_DT, limits.MAX_DT)), Field("lag", LAG),
@@ -365,7 +417,8 @@ class SnapshotReply(Message):
                                Field("q", Optional(inner=Array(dtypes=("<f8",), ndims=(1,),
                                                                max_rows=limits.MAX_LAG + 1, nan=True)), False, None),
                                Field("events", RecordList(record=EVENT_RECORD), False, []),
-                               Field("next_counter", COUNTER, False, 0))
+                               Field("next_counter", COUNTER, False, 0),
+                               Field("step", Int(1, limits.MAX_DECIMATION), False, 1))
     stream: str
     seq: int
     dims: int
@@ -375,6 +428,7 @@ class SnapshotReply(Message):
     q: np.ndarray | None = None
     events: list = field(default_factory=list)
     next_counter: int = 0
+    step: int = 1
 
     def validate(self):
         if (self.q is None) != (self.frame is None):
@@ -389,8 +443,8 @@ def _registry(*classes) -> dict[str, type[Message]]:
 
 
 INGEST = _registry(Open, Frames, Close, Heartbeat)
-REPLY = _registry(Opened, ErrorMessage, Ack, Closed)
-PUBLISH = _registry(StreamOpened, Update, Boundary, StreamClosed, DaemonHeartbeat)
+REPLY = _registry(Opened, ErrorMessage, Ack, Closed, StreamProfile)
+PUBLISH = _registry(StreamOpened, Update, Boundary, StreamClosed, DaemonHeartbeat, StreamProfile)
 CONTROL = _registry(StatusRequest, ListStreamsRequest, SnapshotRequest)
 CONTROL_REPLY = _registry(StatusReply, StreamsReply, SnapshotReply, ErrorMessage)
 ALL = {**INGEST, **REPLY, **PUBLISH, **CONTROL, **CONTROL_REPLY}

@@ -4,7 +4,7 @@ import pytest
 
 from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from actseg.service.daemon.config import Limits, ModelDefaults
+from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
 from actseg.service.daemon.events import ThresholdAtLag
 from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings
 
@@ -23,7 +23,7 @@ def piecewise(T=240, seed=0):
 
 def make_session(first_counter=0, max_gap=50, policy="detector", **kw) -> StreamSession:
     msg = Open("s", DIMS, DT, lag=LAG, max_hypotheses=32, first_counter=first_counter, **kw)
-    return StreamSession("s", resolve_settings(msg, ModelDefaults(), Limits(max_gap_frames=max_gap)),
+    return StreamSession("s", resolve_settings(msg, PAPER_DEFAULTS, Limits(max_gap_frames=max_gap)),
                          Limits(max_gap_frames=max_gap), policy=policy)
 
 
@@ -206,7 +206,7 @@ def test_resolve_settings_defaults_and_refusals():
                       (Open("s", 4, 0.01, max_hypotheses=0), ErrorCode.LIMIT_EXCEEDED),
                       (Open("s", 4, 0.01, max_hypotheses=5, profile="fast"), ErrorCode.BAD_SETTINGS)]:
         with pytest.raises(SessionError) as info:
-            resolve_settings(msg, ModelDefaults(), lim)
+            resolve_settings(msg, PAPER_DEFAULTS, lim)
         assert info.value.code == code
 
 
@@ -225,7 +225,7 @@ def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monke
     for msg in (Open("s", 4, 1 / 120, granularity="movements"),          # a 30 Hz profile on a 120 Hz stream
                 Open("s", 4, 1 / 30, profile="nope")):
         with pytest.raises(SessionError) as info:
-            resolve_settings(msg, ModelDefaults(), Limits())
+            resolve_settings(msg, PAPER_DEFAULTS, Limits())
         assert info.value.code == ErrorCode.BAD_SETTINGS
 
 

@@ -23,7 +23,7 @@ from actseg.client.boundary_events import standing
 from actseg.protocol import Boundary, Close, Frames, Open, StreamClosed, Update, encode
 from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from actseg.service.daemon.config import Limits, ModelDefaults
+from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
 from actseg.service.daemon.session import StreamSession, resolve_settings
 
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from actseg.protocol import (Ack, Boundary, Close, Closed, DaemonHeartbeat, ErrorCode, ErrorMessage, Frames, Heartbeat,
                              ListStreamsRequest, Open, Opened, SnapshotReply, SnapshotRequest, StatusReply,
-                             StatusRequest, StreamClosed, StreamOpened, StreamsReply, Update, encode)
+                             StatusRequest, StreamClosed, StreamOpened, StreamProfile, StreamsReply, Update,
+                             encode)
 from actseg.protocol.describe import describe
 
 NAN = float("nan")
@@ -30,7 +31,10 @@ def valid_messages():
     yield "open_minimal", Open("rig-1", dims=3, dt=1 / 120)
     yield "open_full", Open("rig-1", dims=3, dt=1 / 120, channels=ch, order=4,
                             noise_sd=np.array([0.05, 0.1, 0.025]), coef_var=100.0, nu=5.5, hazard=0.01,
-                            lag=12, max_hypotheses=0, all_lags=True, first_counter=1000)
+                            lag=12, max_hypotheses=0, all_lags=True, first_counter=1000, decimation=1,
+                            calibrate=False)
+    yield "open_decimated", Open("rig-1", dims=3, dt=1 / 120, channels=ch, granularity="activities", decimation=4,
+                                 calibrate=True)
     yield "frames_one", Frames("rig-1", 0, np.array([0.0]), np.array([[0.5, -0.25, 1.0]]))
     yield "frames_batch_f8", Frames("rig-1", 1, np.array([1 / 120, 2 / 120]), ramp)
     yield "frames_batch_f4_missing", Frames("rig-1", 3, np.array([0.025, 0.03333]),
@@ -46,7 +50,21 @@ def valid_messages():
     yield "ack", Ack("rig-1", 2, False)
     yield "closed", Closed("rig-1", 240, 240)
     yield "stream_opened", StreamOpened("rig-1", 0, dims=3, dt=1 / 120, channels=ch, order=3, noise_sd=0.05,
-                                        coef_var=160.0, nu=None, hazard=1 / 120, lag=30, max_hypotheses=256)
+                                        coef_var=160.0, nu=None, hazard=1 / 120, lag=30, max_hypotheses=256,
+                                        decimation=1, calibrate=False)
+    yield "stream_opened_self_calibrating", StreamOpened(
+        "rig-1", 0, dims=3, dt=1 / 120, channels=ch, order=4, noise_sd=0.0037, coef_var=1.2e5, nu=None,
+        hazard=1 / 30, lag=45, max_hypotheses=192, granularity="movements", decimation=4, calibrate=True)
+    yield "stream_profile_preset", StreamProfile("rig-1", 1, 0, 0, "preset", "movements", 4, 0.0037, 1.2e5, None,
+                                                 1 / 30)
+    yield "stream_profile_calibrated", StreamProfile(
+        "rig-1", 87, 1, 1560, "calibrated", "movements", 3, np.array([0.0031, 0.0029, 0.0042]), 1.25e5, None,
+        1 / 30, 10.0, "calibrated on 10.0 s of this stream")
+    yield "stream_profile_failed", StreamProfile(
+        "rig-1", 88, 2, 3960, "failed", "movements", 3, np.array([0.0031, 0.0029, 0.0042]), 1.25e5, None, 1 / 30,
+        60.0, "cannot calibrate: channel rshoulder_rz constant over the window")
+    yield "update_decimated", Update("rig-1", 5, 1200, 45, np.array([0.125, 0.5]), np.array([10.025, 10.05833]),
+                                     4)
     yield "update_one", Update("rig-1", 1, 0, 30, np.array([0.0]), np.array([0.0]))
     yield "update_batch_missing_ts", Update("rig-1", 2, 1, 30, np.array([0.125, 0.5]), np.array([1 / 120, NAN]))
     yield "update_all_lags", Update("rig-1", 3, 3, 2, np.array([[1.0, 0.0, 0.0], [0.25, 0.5, 0.0]]),
@@ -64,6 +82,8 @@ def valid_messages():
     yield "snapshot_reply", SnapshotReply("rig-1", 5, 3, 1 / 120, 2, 239, np.array([0.0625, 0.125, 0.25]),
                                           [{"id": "rig-1:96", "seq": 4, "frame": 96, "time": 0.8, "p": 0.875,
                                             "revision": 0, "final": True, "confirmed": True}], 240)
+    yield "snapshot_reply_decimated", SnapshotReply("rig-1", 5, 3, 1 / 120, 2, 236, np.array([0.0625, 0.125, 0.25]),
+                                                    [], 240, 4)
     yield "snapshot_reply_empty", SnapshotReply("rig-1", 0, 3, 1 / 120, 2)
 
 

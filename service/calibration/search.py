@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
+from actseg.service.online.decimation import block_means, decimation_for
+
 from .evidence import RenewalEvidence
 from .profile import Profile
 
@@ -93,12 +95,11 @@ class CalibrationResult:
 
 
 def decimate(X: np.ndarray, dt: float, analysis_fps: float | None) -> tuple[np.ndarray, float, int]:
-    """Every k-th frame, k = round(fps / analysis_fps) (>= 1): mocap angles are smooth far below 30 Hz, so plain
-    subsampling loses nothing a +-250 ms boundary comparison could see."""
-    if analysis_fps is None or analysis_fps <= 0:
-        return X, dt, 1
-    k = max(1, int(round(1.0 / (dt * analysis_fps))))
-    return X[::k], dt * k, k
+    """NaN-aware block means of k frames, k = round(fps / analysis_fps) (>= 1), the same decimation a live
+    stream's analysis rate uses (actseg.service.online.decimation), so that a profile calibrated offline
+    belongs to the frames a live stream analyses."""
+    k = decimation_for(dt, analysis_fps)
+    return block_means(X, k), dt * k, k
 
 
 def calibrate_movements(X: np.ndarray, dt: float, *, orders=DEFAULT_ORDERS, mean_segment_s: float = MOVEMENT_MEAN_SEGMENT_S,

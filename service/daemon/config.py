@@ -22,14 +22,23 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class ModelDefaults:
-    """Settings a rig's `open` leaves nil (the same names and meanings as `actseg segment`'s options)."""
-    order: int = 3
-    noise_sd: float = 0.05
-    coef_var: float = 160.0
+    """Settings a rig's `open` leaves nil (the same names and meanings as `actseg segment`'s options).
+
+    With the model settings (order .. hazard) all unset, a stream that names none of them starts on its
+    granularity's preset at its analysis rate and calibrates itself (service/daemon/self_calibration.py); set any
+    of them here and such streams use fixed settings instead: the given ones, the paper's priors for the rest
+    (order 3, noise_sd 0.05 rad, coef_var 160, a mean segment of 1 s)."""
+    order: int | None = None
+    noise_sd: float | None = None    # radians (data units)
+    coef_var: float | None = None
     nu: float | None = None          # None: the model's own default (dims + 2)
-    hazard: float = 1.0 / 120.0
-    lag: int = 30
+    hazard: float | None = None      # per analysis frame; None: dt_analysis / 1 s
+    lag: int | None = None           # analysis frames; None: lag_s of them
     max_hypotheses: int = DEFAULT_MAX_HYPOTHESES   # 192 (why: segmenter.py); 0: exact (no pruning)
+    analysis_fps: float = 30.0       # streams are analysed at about this rate (block means); 0: as they arrive
+    lag_s: float = 1.5               # seconds of analysis time the published q looks back (the event policy's lag)
+    granularity: str = "movements"   # what a stream that names no granularity is segmented into
+    calibrate: str = "auto"          # "auto": streams without model settings calibrate themselves; "never"
 
 
 @dataclass(frozen=True)
@@ -77,6 +86,13 @@ class Engine:
 
 
 @dataclass(frozen=True)
+class Calibration:
+    """Self-calibrating streams' fits run in worker processes at low CPU priority, off the event loop."""
+    workers: int = 1                 # worker processes (fits queue when all are busy)
+    timeout_s: float = 60.0          # a fit not back by then counts as failed (the stream keeps its settings)
+
+
+@dataclass(frozen=True)
 class Heartbeat:
     interval: float = 1.0            # seconds between daemon_heartbeat messages on topic "$daemon"
 
@@ -105,11 +121,13 @@ class DaemonConfig:
     events: Events = field(default_factory=Events)
     engine: Engine = field(default_factory=Engine)
     heartbeat: Heartbeat = field(default_factory=Heartbeat)
+    calibration: Calibration = field(default_factory=Calibration)
     curve: Curve = field(default_factory=Curve)
 
 
 _TABLES = {"checkpoint": Checkpoint, "model": ModelDefaults, "limits": Limits, "shutdown": Shutdown, "log": Log,
-           "events": Events, "engine": Engine, "heartbeat": Heartbeat, "curve": Curve}
+           "events": Events, "engine": Engine, "heartbeat": Heartbeat, "calibration": Calibration,
+           "curve": Curve}
 _CLI_KEYS = ("ingest", "publish", "control", "state_dir", "metrics_port", "record_dir", "metrics_bind",
              "curve.server_secret_key", "curve.allowed_clients_dir")   # "table.key": a key of that table
 
@@ -162,11 +180,15 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (0 <= lim.ack_interval <= 10, "limits.ack_interval in 0..10 s"),
         (lim.max_stream_bytes >= 2**20, "limits.max_stream_bytes >= 1 MiB"),
         (0 <= lim.max_gap_frames <= 10 ** 7, "limits.max_gap_frames in 0..10^7"),
-        (0 <= m.order <= wire.MAX_ORDER, f"model.order in 0..{wire.MAX_ORDER}"),
-        (m.noise_sd > 0 and m.coef_var > 0, "model.noise_sd and model.coef_var > 0"),
+        (m.order is None or 0 <= m.order <= wire.MAX_ORDER, f"model.order in 0..{wire.MAX_ORDER}"),
+        ((m.noise_sd is None or m.noise_sd > 0) and (m.coef_var is None or m.coef_var > 0),
+         "model.noise_sd and model.coef_var > 0"),
         (m.nu is None or m.nu > 0, "model.nu > 0"),
-        (0 < m.hazard < 1, "model.hazard in (0, 1)"),
-        (0 <= m.lag <= lim.max_lag, "model.lag in 0..limits.max_lag"),
+        (m.hazard is None or 0 < m.hazard < 1, "model.hazard in (0, 1)"),
+        (m.lag is None or 0 <= m.lag <= lim.max_lag, "model.lag in 0..limits.max_lag"),
+        (m.analysis_fps >= 0 and 0 < m.lag_s <= 60, "model.analysis_fps >= 0 and model.lag_s in (0, 60]"),
+        (m.granularity in ("movements", "activities"), 'model.granularity is "movements" or "activities"'),
+        (m.calibrate in ("auto", "never"), 'model.calibrate is "auto" or "never"'),
         (0 <= m.max_hypotheses <= lim.max_hypotheses, "model.max_hypotheses in 0..limits.max_hypotheses"),
         (cfg.checkpoint.every_frames >= 0 and cfg.checkpoint.every_seconds >= 0, "checkpoint.* >= 0"),
         (cfg.shutdown.drain_timeout >= 0, "shutdown.drain_timeout >= 0"),
@@ -177,6 +199,8 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
          f"events.keep_recent in 0..{wire.MAX_EVENTS_IN_SNAPSHOT}"),
         (cfg.heartbeat.interval > 0, "heartbeat.interval > 0"),
         (0 <= cfg.engine.workers <= 256, "engine.workers in 0..256"),
+        (1 <= cfg.calibration.workers <= 64 and cfg.calibration.timeout_s > 0,
+         "calibration.workers in 1..64 and calibration.timeout_s > 0"),
         (0 <= cfg.metrics_port <= 65535, "metrics_port in 0..65535"),
     ]
     for ok, what in checks:
@@ -228,3 +252,9 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
             else:
                 data[key] = value
     return config_from_dict(data, str(path) if path else "defaults")
+
+
+#: The paper's priors at the input's own rate, with the lag and hazard a 120 Hz rig used to get: fixed settings,
+#: no analysis-rate decimation, no self-calibration. For tests and benchmarks that pin the engine's numbers.
+PAPER_DEFAULTS = ModelDefaults(order=3, noise_sd=0.05, coef_var=160.0, hazard=1.0 / 120.0, lag=30, analysis_fps=0.0,
+                               calibrate="never")

@@ -44,6 +44,7 @@ class ThresholdAtLag:
         self.lag = int(lag)
         self.threshold = float(threshold)
         self.decided_through = -1   # every frame <= this has been decided (announced or not)
+        self.floor = 1              # frames below this are never announced (frame 0; a restart's past)
 
     def feed(self, first_frame: int, Q: np.ndarray) -> list[BoundaryEvent]:
         """Q[i] = q_t(0..D) for t = first_frame + i; returns the events these frames decide."""
@@ -54,29 +55,38 @@ class ThresholdAtLag:
         self.decided_through = max(self.decided_through, base + n - 1)
         if n <= 16:   # the live case (one frame per message): plain floats beat numpy's per-call overhead
             thr = self.threshold
+            floor = self.floor
             return [BoundaryEvent(base + i, p) for i, p in enumerate(Q[:, D].tolist())
-                    if p >= thr and base + i >= 1]
+                    if p >= thr and base + i >= floor]
         col = Q[:, D]
         hits = np.flatnonzero(col >= self.threshold)
-        return [BoundaryEvent(base + int(i), float(col[i])) for i in hits if base + int(i) >= 1]
+        return [BoundaryEvent(base + int(i), float(col[i])) for i in hits if base + int(i) >= self.floor]
 
     def flush(self, last_frame: int, last_q: np.ndarray | None) -> list[BoundaryEvent]:
         """Decide the frames after decided_through with the final probabilities q_{last}(last - b)."""
         if last_q is None:
             return []
         out = []
-        for b in range(max(self.decided_through + 1, 1), last_frame + 1):
+        for b in range(max(self.decided_through + 1, self.floor), last_frame + 1):
             p = float(last_q[last_frame - b])
             if p >= self.threshold:
                 out.append(BoundaryEvent(b, p))
         self.decided_through = last_frame
         return out
 
+    def restart_at(self, frame: int, last_q: np.ndarray | None) -> list[BoundaryEvent]:
+        """A new model takes over at ``frame``: the frames before it are decided now (as at the end of a
+        stream), the later ones by what the new model's filter says."""
+        events = self.flush(frame - 1, last_q) if frame >= 1 else []
+        self.floor = max(self.floor, frame)
+        return events
+
     def get_state(self) -> dict:
-        return {"decided_through": self.decided_through}
+        return {"decided_through": self.decided_through, "floor": self.floor}
 
     def set_state(self, state: dict) -> None:
         self.decided_through = int(state["decided_through"])
+        self.floor = int(state.get("floor", 1))
 
 
 class DetectorPolicy:
@@ -97,6 +107,16 @@ class DetectorPolicy:
 
     def flush(self, last_frame: int, last_q: np.ndarray | None) -> list[BoundaryEvent]:
         return self._convert(self.detector.flush())
+
+    def restart_at(self, frame: int, last_q: np.ndarray | None) -> list[BoundaryEvent]:
+        """A new model takes over at ``frame``: the open events settle with the marginals they have (as at the
+        end of a stream) and a detector that never announces frames before ``frame`` continues, numbering its
+        events on from the old one's."""
+        from actseg.service.online.events import BoundaryEventDetector
+
+        events = self.flush(frame - 1, last_q)
+        self.detector = BoundaryEventDetector.starting_at(self.settings, frame, self.detector.next_id)
+        return events
 
     def get_state(self) -> dict:
         state = self.detector.get_state()

@@ -122,6 +122,8 @@ class Metrics:
         self.checkpoint_seconds = TallyHistogram("actseg_checkpoint_seconds", "From state copy to durable file",
                                                  buckets=(1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0),
                                                  registry=r)
+        self.calibrations = Tally("actseg_calibrations", "Self-calibrations of streams, by what became of them "
+                                  "(started, calibrated, failed, timed_out)", ["status"], registry=r)
         self.loop_lag = Gauge("actseg_event_loop_lag_seconds", "Last measured event-loop scheduling delay",
                               registry=r)
         self._server = None

@@ -44,6 +44,7 @@ from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
 from actseg.service.daemon.sdnotify import SystemdNotifier
 from actseg.service.daemon.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
                                            same_settings)
+from actseg.service.daemon.calibration_workers import CalibrationWorkers
 from actseg.service.online.lane import LaneBatch, LaneRegistry
 
 log = logging.getLogger("actseg.daemon")
@@ -129,6 +130,8 @@ class Daemon:
         self.monitors = SocketMonitors(self.metrics, self._ratelog.warning)
         self.pool = EnginePool(1)              # serve() starts the configured engine threads
         self.lanes = LaneRegistry()            # every stream's engine arrays, for the engine threads' lane calls
+        self.calibrations = CalibrationWorkers(config.calibration.workers)   # self-calibrating streams' fits
+        self._rig_messages: deque = deque()    # (envelope, message): sent to rigs by the pipeline task
 
     # ------------------------------------------------------------------------------------------ lifecycle
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
@@ -162,9 +165,8 @@ class Daemon:
         """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
         from actseg.service.daemon.session import build_segmenter
         import numpy as np
-        m = self.cfg.model
-        seg = build_segmenter({"dims": 2, "dt": 0.01, "channels": [], "order": m.order, "noise_sd": m.noise_sd,
-                               "coef_var": m.coef_var, "nu": None, "hazard": m.hazard, "lag": 2,
+        seg = build_segmenter({"dims": 2, "dt": 0.01, "channels": [], "order": 3, "noise_sd": 0.05,
+                               "coef_var": 160.0, "nu": None, "hazard": 0.01, "lag": 2,
                                "max_hypotheses": 4, "all_lags": False, "first_counter": 0})
         from actseg.service.daemon.events import make_policy
         Q = seg.run(np.zeros((3, 2)))
@@ -201,7 +203,10 @@ class Daemon:
         self.pool.close()
         self.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
         self.metrics.engine_threads.set(self.pool.workers)
+        self.calibrations.start()
         self._restore()
+        for session in self.sessions.values():
+            self._advance(session)
         # Everything loaded so far (numpy, scipy, numba, the engine) lives as long as the daemon: move it out of
         # the cyclic collector's reach, so that a full collection scans only what the streams allocate (a full
         # collection over ~100k start-up objects stalls every stream for 15+ ms).
@@ -255,6 +260,7 @@ class Daemon:
         while time.monotonic() < deadline and self._drain_ingest(raw, deadline=deadline):
             pass
         self.pool.close()
+        self.calibrations.close()
         if self.store is not None:
             # Streams survive the restart: a final checkpoint each, nothing published (they resume, not close).
             for session in self.sessions.values():
@@ -352,6 +358,77 @@ class Daemon:
         while self._durable_acks:
             envelope, stream, counter = self._durable_acks.popleft()
             self._reply(raw, list(envelope), Ack(stream, counter, True))
+        while self._rig_messages:
+            envelope, msg = self._rig_messages.popleft()
+            self._reply(raw, list(envelope), msg)
+
+    # ------------------------------------------------------------------------------------------ self-calibration
+    def _advance(self, session: StreamSession) -> None:
+        """Start whatever a self-calibrating stream needs next: its fit (a worker process) or its switch's
+        replay (a thread). Both report back on the loop; the stream holds its frames past the switch frame
+        until then (session.py)."""
+        if session.schedule is None or session.closed:
+            return
+        loop = self._loop
+        request = session.calibration_request()
+        if request is not None:
+            future = self.calibrations.fit(request[1:], session, request[0])
+            self.metrics.calibrations.labels("started").inc()
+            log.info("calibration started", extra={"stream": session.stream, "calibration": request[0],
+                                                   "frames": int(request[2].shape[0])})
+            future.add_done_callback(lambda f, s=session, i=request[0]: loop.call_soon_threadsafe(
+                self._calibrated, s, i, f))
+        if session.switch_ready():
+            session.preparing = True
+            future = self.calibrations.prepare(session.prepare_switch)
+            future.add_done_callback(lambda f, s=session: loop.call_soon_threadsafe(self._switched, s, f))
+
+    def _live(self, session: StreamSession) -> bool:
+        return not session.closed and self.sessions.get(session.stream) is session
+
+    def _calibrated(self, session: StreamSession, index: int, future) -> None:
+        if not self._live(session):
+            return
+        outcome = self.calibrations.outcome(future)
+        self.metrics.calibrations.labels(outcome.status).inc()
+        (log.info if outcome.status == "calibrated" else log.warning)(
+            "calibration returned", extra={"stream": session.stream, "calibration": index,
+                                           "status": outcome.status, "detail": outcome.message})
+        session.calibration_done(index, outcome)
+        self._advance(session)
+
+    def _switched(self, session: StreamSession, future) -> None:
+        if not self._live(session):
+            return
+        session.preparing = False
+        try:
+            prepared = future.result()
+        except Exception as exc:   # the new model could not be built: the stream keeps the one it has
+            from actseg.service.daemon.self_calibration import Outcome
+            from actseg.service.daemon.session import PreparedSwitch
+            log.error("switch failed", extra={"stream": session.stream, "error": f"{type(exc).__name__}: {exc}"})
+            prepared = PreparedSwitch(session.calib_index, Outcome("failed", {}, 0.0, f"switch failed: {exc}"),
+                                      None, None)
+        msgs = session.apply_switch(prepared)
+        if session.retired is not None:
+            self.lanes.release(session.retired)
+            session.retired = None
+        self._publish(msgs, None)
+        if session.last_peer is not None:
+            self._rig_messages.extend((session.last_peer, m) for m in msgs if m.TYPE == "stream_profile")
+        self._advance(session)
+        if self._ingest_wake is not None:
+            self._ingest_wake.set()
+
+    def _calibration_timeouts(self) -> None:
+        """Fits that did not return within [calibration] timeout_s count as failed (housekeeping)."""
+        for session, index in self.calibrations.overdue(self.cfg.calibration.timeout_s):
+            if self._live(session):
+                from actseg.service.daemon.self_calibration import Outcome
+                session.calibration_done(index, Outcome("failed", {}, 0.0, "calibration timed out; the stream "
+                                                                            "goes on with the settings in use"))
+                self.metrics.calibrations.labels("timed_out").inc()
+                self._advance(session)
 
     # ------------------------------------------------------------------------------------------ publishing
     def _publish(self, msgs, t_received: float | None) -> None:
@@ -359,7 +436,7 @@ class Daemon:
         for messages from other tasks, when woken)."""
         for msg in msgs:
             if type(msg) is Update:
-                data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts)
+                data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
             else:
                 data = encode(msg, validate=False)
             self._outbox.append((msg.stream.encode(), data, msg.TYPE, t_received))
@@ -551,8 +628,10 @@ class Daemon:
         self.activity[msg.stream] = time.monotonic()
         self.metrics.streams_opened.inc()
         self.metrics.streams_active.set(len(self.sessions))
-        self._publish([session.opened_message()], None)
+        opened = session.open_messages()
+        self._publish(opened, None)
         self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
+        self._reply(raw, envelope, opened[-1])
         log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
                                          "recording": recorder.base if recorder else None})
 
@@ -600,6 +679,9 @@ class Daemon:
                     session.finish(out, result)
         for job in jobs:
             self._finish_frames(raw, job, acks)
+            session = job[3]
+            if session.schedule is not None:
+                self._advance(session)
 
     def _finish_frames(self, raw, job: list, acks: dict) -> None:
         envelope, msg, t_received, session, out = job
@@ -675,7 +757,10 @@ class Daemon:
             return
         self.lanes.release(session.seg)
         try:
-            self._publish(session.close(reason), None)
+            msgs = session.close(reason)
+            if session.retired is not None:
+                self.lanes.release(session.retired)
+            self._publish(msgs, None)
         except Exception:   # a failing recorder must not take the daemon down
             log.exception("closing the stream failed", extra={"stream": stream})
         if self.store is not None:
@@ -745,6 +830,7 @@ class Daemon:
             if self.store is not None and self.cfg.checkpoint.every_seconds:
                 for session in list(self.sessions.values()):
                     self._maybe_checkpoint(session, now)
+            self._calibration_timeouts()
             if idle > 0:
                 for stream, last in list(self.activity.items()):
                     if now - last > idle:

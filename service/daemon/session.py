@@ -3,6 +3,13 @@
 The daemon keeps one StreamSession per open stream; `actseg replay --local` drives the same class in-process,
 which is why a replay through the daemon and a local replay give identical numbers.
 
+Analysis rate. Input frames are averaged in blocks of `decimation` (service/online/decimation.py) and the engine
+and the event policy run on the block means, the analysis frames; everything published speaks in input frames
+(an analysis frame j names input frame j*decimation). Self-calibration (self_calibration.py) switches a
+stream's model at analysis frames fixed by its schedule: the daemon runs the fit in a worker and the switch's
+replay in a thread (``calibration_request`` / ``prepare_switch`` / ``apply_switch``); ``process`` runs the
+same steps inline, so both publish the same messages in the same order.
+
 Frame counters. The stream's frame t is source counter first_counter + t. A batch that jumps ahead leaves a gap:
 the skipped counters become missing frames (time advances, no likelihood term; the engine's NaN rows), up to
 limits.max_gap_frames. Frames at or below the highest counter seen are dropped: DUPLICATE_FRAMES if they were
@@ -13,13 +20,17 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 from collections import deque
 
 import numpy as np
 
-from actseg.protocol import Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened, Update
+from actseg.protocol import (Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened,
+                             StreamProfile, Update)
+from actseg.service.daemon import self_calibration as selfcal
 from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.daemon.events import event_id, make_policy
+from actseg.service.online.decimation import BlockMeans, decimation_for
 
 MAX_FILLED_RANGES = 64   # gap ranges remembered to tell late frames from duplicates
 PROFILE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -31,30 +42,84 @@ class SessionError(Exception):
         self.code, self.message, self.counter, self.fatal = code, message, counter, fatal
 
 
+MODEL_KEYS = ("order", "noise_sd", "coef_var", "nu", "hazard")
+# The paper's priors (Endres et al. 2011), for streams that fix some model settings and leave others nil.
+PAPER_ORDER, PAPER_NOISE_SD, PAPER_COEF_VAR, PAPER_MEAN_SEGMENT_S = 3, 0.05, 160.0, 1.0
+CALIBRATION_ORDER = max(selfcal.ONLINE_FIT["orders"])
+
+
+def _profile_error(msg: str) -> SessionError:
+    return SessionError(ErrorCode.BAD_SETTINGS, msg)
+
+
 def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict:
-    """The settings a stream will run with: `open`'s values, nil ones from the daemon's [model] defaults."""
+    """The settings a stream will run with: `open`'s values, then a named profile's, then (no model setting
+    given anywhere) the granularity's preset, then the daemon's [model] defaults and the paper's priors.
+
+    dt stays the input's frame interval; the engine runs at dt * decimation (the analysis rate), and hazard and
+    lag are per analysis frame."""
+    from actseg.service.calibration.granularity import preset
+    from actseg.service.calibration.profile import ProfileError, find_profile
+
     s = msg.settings()
     s["velocity_prec"] = 1.0
-    if msg.profile is not None or msg.granularity is not None:
-        # settings the open message leaves nil come from the named profile (or the granularity's preset)
-        # before the daemon's defaults; a peer may only name profiles, never paths on the daemon's host
-        if msg.profile is not None and not PROFILE_NAME.fullmatch(msg.profile):
-            raise SessionError(ErrorCode.BAD_SETTINGS, f"profile {msg.profile!r}: a name of letters, digits, '_' "
-                                                       "and '-' (profiles live in the daemon's profile directory)")
-        from actseg.service.calibration.profile import ProfileError, stream_settings
+    dt = s["dt"]
+    prof = None
+    if msg.profile is not None:
+        # a peer may only name profiles, never paths on the daemon's host
+        if not PROFILE_NAME.fullmatch(msg.profile):
+            raise _profile_error(f"profile {msg.profile!r}: a name of letters, digits, '_' and '-' (profiles "
+                                 "live in the daemon's profile directory)")
         try:
-            prof = stream_settings(msg.profile, s["dims"], s["dt"], msg.granularity)
+            prof = find_profile(msg.profile)
         except ProfileError as exc:
-            raise SessionError(ErrorCode.BAD_SETTINGS, str(exc)) from None
-        for name in ("order", "noise_sd", "coef_var", "nu", "hazard", "lag", "max_hypotheses"):
-            if s[name] is None and prof.get(name) is not None:
-                s[name] = prof[name]
-        s["velocity_prec"] = float(prof.get("velocity_prec", 1.0))
-    for name in ("order", "noise_sd", "coef_var", "hazard", "lag", "max_hypotheses"):
+            raise _profile_error(str(exc)) from None
+        if msg.granularity is not None and prof.granularity != msg.granularity:
+            raise _profile_error(f"profile {prof.name!r} is for {prof.granularity}, not {msg.granularity}")
+    if s["decimation"] is None:
+        if prof is not None and prof.fps is not None:
+            k, message = prof.check_rate(dt)
+            if k == 0:
+                raise _profile_error(f"profile {prof.name!r}: {message}; calibrate one at a rate this stream's "
+                                     f"{1 / dt:g} Hz divides into (actseg calibrate --analysis-fps)")
+            s["decimation"] = k
+        else:
+            s["decimation"] = decimation_for(dt, defaults.analysis_fps)
+    dta = dt * s["decimation"]
+    if prof is not None and prof.fps is not None and prof.check_rate(dta)[0] != 1:
+        raise _profile_error(f"profile {prof.name!r} belongs to {prof.fps:g} Hz; this stream is analysed at "
+                             f"{1 / dta:g} Hz (decimation {s['decimation']})")
+    given = any(s[k] is not None for k in MODEL_KEYS)
+    fixed_by_daemon = any(getattr(defaults, k) is not None for k in MODEL_KEYS)
+    granularity = s["granularity"] or (prof.granularity if prof is not None else defaults.granularity)
+    if granularity not in ("movements", "activities"):
+        raise _profile_error(f"granularity must be movements or activities, not {granularity!r}")
+    s["granularity"] = granularity
+    base = None
+    if prof is not None:
+        try:
+            base = prof.settings(s["dims"], dta)
+        except ProfileError as exc:
+            raise _profile_error(str(exc)) from None
+    elif not given and not fixed_by_daemon:
+        base = preset(granularity).settings(s["dims"], dta)
+    if base is not None:
+        for name in MODEL_KEYS + ("lag", "max_hypotheses"):
+            if s[name] is None and base.get(name) is not None:
+                s[name] = base[name]
+        s["velocity_prec"] = float(base.get("velocity_prec", 1.0))
+    for name, paper in (("order", PAPER_ORDER), ("noise_sd", PAPER_NOISE_SD), ("coef_var", PAPER_COEF_VAR),
+                        ("hazard", min(0.5, dta / PAPER_MEAN_SEGMENT_S))):
         if s[name] is None:
-            s[name] = getattr(defaults, name)
+            s[name] = getattr(defaults, name) if getattr(defaults, name) is not None else paper
     if s["nu"] is None and defaults.nu is not None:
         s["nu"] = defaults.nu
+    if s["lag"] is None:
+        s["lag"] = defaults.lag if defaults.lag is not None else max(1, int(round(defaults.lag_s / dta)))
+    if s["max_hypotheses"] is None:
+        s["max_hypotheses"] = defaults.max_hypotheses
+    if s["calibrate"] is None:
+        s["calibrate"] = bool(not given and prof is None and not fixed_by_daemon and defaults.calibrate == "auto")
     if s["dims"] > limits.max_dims:
         raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"dims={s['dims']} exceeds this daemon's {limits.max_dims}")
     if s["lag"] > limits.max_lag:
@@ -79,9 +144,14 @@ def engine_bytes(settings: dict) -> int:
     limits.max_stream_bytes is refused, so that one message cannot make the daemon allocate gigabytes (dims 512
     with 4096 hypotheses would be 4 GB)."""
     from actseg.service.models.gauss_wishart_poly import slot_capacity
-    L, S, R, D = settings["dims"], settings["order"] + 1, settings["max_hypotheses"], settings["lag"]
+    order = max(settings["order"], CALIBRATION_ORDER) if settings.get("calibrate") else settings["order"]
+    L, S, R, D = settings["dims"], order + 1, settings["max_hypotheses"], settings["lag"]
     statistics = slot_capacity(R + 1) * 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2)
-    return statistics + (R + 1) * 16 + 8 * max(D, 1) * (D + 1)
+    total = statistics + (R + 1) * 16 + 8 * max(D, 1) * (D + 1)
+    if settings.get("calibrate"):   # the analysis frames a calibration window and a switch's replay keep
+        dta = settings["dt"] * settings.get("decimation", 1)
+        total += 8 * L * selfcal.Schedule.for_stream(settings.get("granularity") or "movements", dta).window
+    return total
 
 
 def same_settings(a: dict, b: dict) -> bool:
@@ -97,6 +167,7 @@ def same_settings(a: dict, b: dict) -> bool:
 
 _MODEL_CACHE: "OrderedDict" = None
 MODEL_CACHE_SIZE = 32
+_MODEL_LOCK = threading.Lock()     # the loop (opens) and the switch thread build models
 
 
 def _model(settings: dict):
@@ -106,6 +177,11 @@ def _model(settings: dict):
     the daemon would block every stream for that long on each open; a model is immutable once built (the
     per-hypothesis statistics live in each segmenter), so streams with equal settings can share one.
     """
+    with _MODEL_LOCK:
+        return _model_locked(settings)
+
+
+def _model_locked(settings: dict):
     global _MODEL_CACHE
     from collections import OrderedDict
 
@@ -115,17 +191,18 @@ def _model(settings: dict):
     noise = settings["noise_sd"]
     noise_key = tuple(np.asarray(noise, dtype=float).tolist()) if isinstance(noise, np.ndarray) else float(noise)
     velocity_prec = float(settings.get("velocity_prec", 1.0))   # a profile's zero-velocity prior
-    key = (settings["dims"], settings["order"], float(settings["dt"]), float(settings["coef_var"]),
+    dta = float(settings["dt"]) * settings.get("decimation", 1)
+    key = (settings["dims"], settings["order"], dta, float(settings["coef_var"]),
            None if settings["nu"] is None else float(settings["nu"]), noise_key, velocity_prec)
     model = _MODEL_CACHE.get(key)
     if model is None:
         noise_sd = np.asarray(noise, dtype=float) if isinstance(noise, np.ndarray) else noise
         if velocity_prec == 1.0:
-            model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=settings["dt"],
+            model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=dta,
                                      coef_var=settings["coef_var"], nu=settings["nu"], noise_sd=noise_sd)
         else:
             from actseg.service.calibration.evidence import make_model
-            model = make_model(settings["dims"], settings["dt"], settings["order"], noise_sd, settings["coef_var"],
+            model = make_model(settings["dims"], dta, settings["order"], noise_sd, settings["coef_var"],
                                settings["nu"], velocity_prec)
         _MODEL_CACHE[key] = model
         while len(_MODEL_CACHE) > MODEL_CACHE_SIZE:
@@ -147,12 +224,12 @@ _add_reduce = np.add.reduce
 
 
 class Admitted:
-    """A frames message's engine work (StreamSession.admit): X the block the engine runs (a gap's missing rows
-    first), t0 the stream's frame index of its first row; what finish needs to publish and record it."""
-    __slots__ = ("X", "ts_all", "x", "ts", "counter", "t0")
+    """A frames message's engine work (StreamSession.admit): X the analysis frames the engine runs now, ts their
+    timestamps, t0 the stream's analysis frame index of the first row, counter the message's first counter."""
+    __slots__ = ("X", "ts_all", "counter", "t0")
 
-    def __init__(self, X, ts_all, x, ts, counter, t0):
-        self.X, self.ts_all, self.x, self.ts, self.counter, self.t0 = X, ts_all, x, ts, counter, t0
+    def __init__(self, X, ts_all, counter, t0):
+        self.X, self.ts_all, self.counter, self.t0 = X, ts_all, counter, t0
 
 
 class FramesOutcome:
@@ -172,17 +249,68 @@ class FramesOutcome:
         self.work: Admitted | None = None   # the engine's part, from admit to finish
 
 
+class PreparedSwitch:
+    """A calibration's effect, made ready off the event loop: the segmenter replayed on the history."""
+    __slots__ = ("index", "outcome", "segmenter", "model_settings")
+
+    def __init__(self, index, outcome, segmenter, model_settings):
+        self.index, self.outcome, self.segmenter, self.model_settings = index, outcome, segmenter, model_settings
+
+
+class History:
+    """The stream's most recent analysis frames (a ring of `capacity` rows): calibration windows and the frames a
+    switch replays."""
+
+    def __init__(self, dims: int, capacity: int):
+        self.capacity = int(capacity)
+        self.rows = np.empty((self.capacity, dims))
+        self.count = 0            # analysis frames ever appended
+
+    def append(self, X: np.ndarray) -> None:
+        n = X.shape[0]
+        if n >= self.capacity:
+            self.rows[:] = X[n - self.capacity:]
+            self.rows = np.roll(self.rows, (self.count + n) % self.capacity, axis=0)
+        else:
+            i = self.count % self.capacity
+            first = min(n, self.capacity - i)
+            self.rows[i:i + first] = X[:first]
+            self.rows[:n - first] = X[first:]
+        self.count += n
+
+    def last(self, n: int) -> np.ndarray:
+        """The last min(n, held) frames, oldest first."""
+        n = min(n, self.count, self.capacity)
+        idx = (np.arange(self.count - n, self.count)) % self.capacity
+        return self.rows[idx].copy()
+
+    def get_state(self) -> dict:
+        return {"rows": self.last(self.capacity), "count": self.count}
+
+    def set_state(self, state: dict) -> None:
+        rows = np.asarray(state["rows"], dtype=np.float64).reshape(-1, self.rows.shape[1])
+        self.count = int(state["count"]) - rows.shape[0]
+        if rows.shape[0]:
+            self.append(rows)
+
+
 class StreamSession:
     def __init__(self, stream: str, settings: dict, limits: Limits, threshold: float = 0.5,
                  keep_recent: int = 256, recorder=None, segmenter=None, policy: str = "detector"):
         self.stream = stream
         self.topic = stream.encode()
-        self.settings = settings
+        self.settings = settings                 # as resolved at open (re-opens must match these)
         self.limits = limits
         self.dims, self.lag, self.dt = settings["dims"], settings["lag"], settings["dt"]
+        self.step = int(settings.get("decimation") or 1)    # input frames per analysis frame
+        self.dt_analysis = self.dt * self.step
         self.all_lags = settings["all_lags"]
-        self.seg = segmenter if segmenter is not None else build_segmenter(settings)
-        self.policy = make_policy(self.lag, threshold, self.dt, policy)
+        # the model in use: the open's settings until a calibration replaces them
+        self.model_settings = {k: settings[k] for k in MODEL_KEYS + ("velocity_prec",)}
+        self.seg = segmenter if segmenter is not None else build_segmenter(self._engine_settings())
+        self.policy_kind, self.threshold = policy, threshold
+        self.policy = make_policy(self.lag, threshold, self.dt_analysis, policy)
+        self.blocks = BlockMeans(self.dims, self.step)
         self.first_counter = settings["first_counter"]
         self.next_counter = self.first_counter   # lowest counter not yet seen
         self.last_ts = -math.inf
@@ -194,8 +322,23 @@ class StreamSession:
         self.frames_received = 0
         self.closed = False
         self.last_ack = -math.inf                # monotonic time of the last ack sent (the daemon throttles acks)
-        self.t = 0                               # the stream's next frame index (frames admitted for the engine)
-        self.finished = 0                        # frames whose results are published (= t between batches)
+        self.t = 0                               # analysis frames admitted (run, running or held)
+        self.finished = 0                        # analysis frames whose results are published
+        # self-calibration (self_calibration.py): the schedule, the fits asked for and returned, frames held
+        self.profile_revision = 0
+        self.profile_status = "preset" if settings.get("calibrate") else "fixed"
+        self.schedule = (selfcal.Schedule.for_stream(settings.get("granularity") or "movements", self.dt_analysis)
+                         if settings.get("calibrate") else None)
+        self.calib_index = 0                     # the next calibration of the schedule
+        self.calib_window: np.ndarray | None = None   # its frames, once due (until its outcome is in)
+        self.calib_submitted = False             # the daemon has a fit of calib_window under way
+        self.calib_outcome: selfcal.Outcome | None = None
+        self.preparing = False                   # the daemon is preparing the switch
+        self.held_X: list = []                   # analysis frames (and timestamps) held for the switch
+        self.held_ts: list = []
+        self.history = History(self.dims, self.schedule.window) if self.schedule else None
+        self.retired = None                      # the segmenter a switch replaced (the daemon frees its lane)
+        self.moments = selfcal.RunningMoments(self.dims) if self.schedule else None
         # checkpoints (the daemon's CheckpointStore writes them; see server.py)
         self.awaiting_resume = False             # restored: a counter gap means frames lost in the crash
         self.frames_since_checkpoint = 0
@@ -204,6 +347,9 @@ class StreamSession:
         self.durable_counter = -1                # highest counter covered by a completed checkpoint
         self.last_peer: tuple | None = None      # the envelope of the last peer that sent frames (durable acks)
 
+    def _engine_settings(self, model_settings: dict | None = None) -> dict:
+        return {**self.settings, **(model_settings or self.model_settings)}
+
     # -- sequence numbers -----------------------------------------------------------------------------------
     def _next_seq(self) -> int:
         self.seq += 1
@@ -211,15 +357,31 @@ class StreamSession:
 
     @property
     def frames(self) -> int:
-        """Frames the engine has absorbed and published (received and filled in); counted here, the BRIEF's engine
-        API has no frame counter."""
-        return self.finished
+        """Input frames the stream has taken in (received and filled in)."""
+        return self.next_counter - self.first_counter
 
     def opened_message(self) -> StreamOpened:
         s = self.settings
         return StreamOpened(self.stream, self._next_seq(), s["dims"], s["dt"], list(s["channels"]), s["order"],
                             s["noise_sd"], s["coef_var"], s["nu"], s["hazard"], s["lag"], s["max_hypotheses"],
-                            s["all_lags"], s["first_counter"], None, None)
+                            s["all_lags"], s["first_counter"], s.get("profile"), s.get("granularity"),
+                            self.step, bool(s.get("calibrate")))
+
+    def open_messages(self) -> list:
+        """stream_opened, then stream_profile (revision 0): what a new stream publishes first."""
+        return [self.opened_message(), self.profile_message()]
+
+    def profile_message(self, outcome: "selfcal.Outcome | None" = None) -> StreamProfile:
+        """What the stream uses from analysis frame `finished` on (at open: its starting settings)."""
+        m = self.model_settings
+        noise = m["noise_sd"]
+        noise = np.asarray(noise, dtype=float) if isinstance(noise, (list, np.ndarray)) else float(noise)
+        status = outcome.status if outcome is not None else self.profile_status
+        return StreamProfile(self.stream, self._next_seq(), self.profile_revision, self.finished * self.step,
+                             status, self.settings.get("granularity"), int(m["order"]), noise,
+                             float(m["coef_var"]), None if m["nu"] is None else float(m["nu"]), float(m["hazard"]),
+                             0.0 if outcome is None else float(outcome.seconds),
+                             ("" if outcome is None else outcome.message)[:1000])
 
     # -- frames ---------------------------------------------------------------------------------------------
     def _classify_old(self, start: int, end: int) -> tuple[int, int]:
@@ -229,7 +391,8 @@ class StreamSession:
         return (end - start) - late, late
 
     def process(self, msg: Frames) -> FramesOutcome:
-        """admit, the engine, finish: one message from start to end (`actseg replay --local`, the tests)."""
+        """admit, the engine, finish, then any calibration and switch that became due, all inline (`actseg
+        replay --local`, the tests): the messages the daemon would publish, in its order."""
         out = self.admit(msg)
         work = out.work
         if work is not None:
@@ -238,18 +401,33 @@ class StreamSession:
             except Exception as exc:   # the engine checked the block before touching its state, or it is corrupt
                 raise self.engine_failed(exc, work.counter) from exc
             self.finish(out, Q)
+        out.published.extend(self.advance_inline())
         return out
+
+    def advance_inline(self) -> list:
+        """Run whatever calibration is due and apply whatever switch is ready, synchronously."""
+        msgs = []
+        while True:
+            request = self.calibration_request()
+            if request is not None:
+                self.calibration_done(request[0], selfcal.run_calibration(*request[1:]))
+                continue
+            if self.switch_ready():
+                msgs.extend(self.apply_switch(self.prepare_switch()))
+                continue
+            return msgs
 
     def engine_failed(self, exc: Exception, counter: int) -> SessionError:
         return SessionError(ErrorCode.INTERNAL, f"engine failed: {type(exc).__name__}: {exc}", counter, fatal=True)
 
     def admit(self, msg: Frames) -> FramesOutcome:
-        """Everything about a frames message but the engine: checks, counters, gaps and timestamps. A refusal
-        raises SessionError and changes nothing. Otherwise the counters move on at once (so that the stream's
-        next message can be admitted while the engine still runs this one) and ``out.work`` says what the
-        engine must run; ``finish`` then publishes its result. The daemon admits a batch's messages, runs their
-        engines together on its engine threads (service/daemon/engine_pool.py), then finishes them; a stream's
-        messages are admitted, run and finished in their order."""
+        """Everything about a frames message but the engine: checks, counters, gaps, timestamps and the analysis
+        frames it completes. A refusal raises SessionError and changes nothing. Otherwise the counters move on at
+        once (so that the stream's next message can be admitted while the engine still runs this one) and
+        ``out.work`` says what the engine must run (None: no analysis frame to run now); ``finish`` then
+        publishes its result. The daemon admits a batch's messages, runs their engines together on its engine
+        threads (service/daemon/engine_pool.py), then finishes them; a stream's messages are admitted, run and
+        finished in their order."""
         x, ts, counter = msg.x, msg.ts, msg.counter
         n = x.shape[0]
         if x.shape[1] != self.dims:
@@ -302,7 +480,10 @@ class StreamSession:
             nan_rows = np.isnan(x).any(axis=1)
             out.nan_frames = int(nan_rows.sum())
             out.partial_frames = int((nan_rows & ~np.isnan(x).all(axis=1)).sum())
-        if not finite or gap:
+        if self.step > 1:
+            X, ts_all = self.blocks.push(X, ts_all)
+            finite = finite and not gap and math.isfinite(_add_reduce(X, axis=None)) if X.shape[0] else True
+        if X.shape[0] and (not finite or gap):
             # the engine's own check of the block (partially observed rows become missing ones); frames are
             # finite or NaN (the codec refuses inf), so when they are all finite it is skipped
             try:
@@ -311,9 +492,9 @@ class StreamSession:
                 raise self.engine_failed(exc, counter) from exc
         elif not X.flags.c_contiguous:
             X = np.ascontiguousarray(X)
-        out.work = Admitted(X, ts_all, x, ts, counter, self.t)
-        self.t += X.shape[0]
-        self.frames_since_checkpoint += X.shape[0]
+        if X.shape[0]:
+            out.work = self._route(X, ts_all, counter)
+        self.frames_since_checkpoint += x.shape[0] + gap
         self.awaiting_resume = False
         if gap:
             self.filled.append((self.next_counter, counter))
@@ -321,18 +502,80 @@ class StreamSession:
         self.last_ts = first_ts if ts.shape[0] == 1 else float(ts[-1])
         self.frames_received += x.shape[0]
         out.accepted, out.missing = x.shape[0], gap
+        if self.recorder is not None:
+            self.recorder.append(counter, ts, x)
         return out
 
+    # -- the analysis frames: run now, or held for a switch -------------------------------------------------
+    def _switch_frame(self) -> int | None:
+        """The analysis frame at which the next calibration takes effect (None: none scheduled)."""
+        if self.schedule is None or self.calib_index >= len(self.schedule.at):
+            return None
+        return self.schedule.at[self.calib_index] + self.schedule.grace
+
+    def _route(self, X: np.ndarray, ts: np.ndarray, counter: int) -> Admitted | None:
+        """Analysis frames X from admit: the part before a pending switch is the engine's work, the rest is held."""
+        t0 = self.t
+        self.t += X.shape[0]
+        S = self._switch_frame()
+        if self.held_X or (S is not None and t0 + X.shape[0] > S):
+            keep = 0 if self.held_X else max(0, S - t0)
+            if keep < X.shape[0]:
+                self.held_X.append(X[keep:].copy())
+                self.held_ts.append(np.asarray(ts[keep:], dtype=np.float64).copy())
+            X, ts = X[:keep], ts[:keep]
+        if not X.shape[0]:
+            return None
+        self._remember(X, t0)
+        return Admitted(X, ts, counter, t0)
+
+    def _remember(self, X: np.ndarray, t0: int) -> None:
+        """Keep frames t0.. for calibrations and replays; take the window of a calibration that becomes due."""
+        if self.schedule is None:
+            return
+        self.moments.add(X)
+        if self.calib_index < len(self.schedule.at) and self.calib_window is None:
+            N = self.schedule.at[self.calib_index]
+            if t0 + X.shape[0] >= N > t0 - 1:
+                k = N - t0
+                self.history.append(X[:k])
+                self.calib_window = self.history.last(self.schedule.window)
+                self.calib_sd = self.moments_sd_through(X[k:])
+                self.history.append(X[k:])
+                return
+        self.history.append(X)
+
+    def moments_sd_through(self, after: np.ndarray) -> np.ndarray:
+        """The per-channel s.d. of every fully observed frame up to the calibration point (``after``: the rows
+        already added past it, taken out again)."""
+        m = selfcal.RunningMoments(self.dims)
+        m.set_state(self.moments.get_state())
+        if after.shape[0]:
+            obs = after[~np.isnan(after).any(axis=1)]
+            if obs.shape[0]:
+                # remove the rows past the point: recompute from the combined moments (exact up to rounding)
+                n = m.n - obs.shape[0]
+                if n > 0:
+                    mean_b, m2_b = obs.mean(axis=0), ((obs - obs.mean(axis=0)) ** 2).sum(axis=0)
+                    mean_a = (m.mean * m.n - mean_b * obs.shape[0]) / n
+                    delta = mean_b - mean_a
+                    m.m2 = m.m2 - m2_b - delta ** 2 * (n * obs.shape[0] / m.n)
+                    m.mean, m.n = mean_a, n
+        return m.sd()
+
     def finish(self, out: FramesOutcome, Q: np.ndarray) -> None:
-        """The engine's q block for ``out.work``: the update, boundary events and recording."""
+        """The engine's q block for ``out.work``: the update and the boundary events."""
         work = out.work
+        out.published.extend(self._publish_block(work.t0, Q, work.ts_all))
+
+    def _publish_block(self, t0: int, Q: np.ndarray, ts: np.ndarray) -> list:
         p = Q if self.all_lags else Q[:, self.lag].copy()
-        out.published.append(Update(self.stream, self._next_seq(), work.t0, self.lag, p, work.ts_all))
-        out.published.extend(self._boundaries(self.policy.feed(work.t0, Q)))
+        msgs = [Update(self.stream, self._next_seq(), t0 * self.step, self.lag, p,
+                       np.asarray(ts, dtype=np.float64), self.step)]
+        msgs.extend(self._boundaries(self.policy.feed(t0, Q)))
         self.last_q = Q[-1].copy()
-        self.finished = work.t0 + Q.shape[0]
-        if self.recorder is not None:
-            self.recorder.append(work.counter, work.ts, work.x)
+        self.finished = t0 + Q.shape[0]
+        return msgs
 
     def _boundaries(self, events) -> list[Boundary]:
         msgs = []
@@ -340,23 +583,114 @@ class StreamSession:
             # q sums rounded terms and can exceed 1 by an ulp or two; the protocol's p is in [0, 1] and a
             # subscriber refuses anything else, so the event would be lost: clamp (publications skip validation)
             p = min(1.0, max(0.0, float(ev.p)))
-            msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.event_key()), ev.frame,
-                           ev.frame * self.dt, p, ev.revision, ev.final, ev.confirmed)
+            frame = ev.frame * self.step
+            msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.event_key()), frame,
+                           frame * self.dt, p, ev.revision, ev.final, ev.confirmed)
             self.recent.append({"id": msg.id, "seq": msg.seq, "frame": msg.frame, "time": msg.time, "p": msg.p,
                                 "revision": msg.revision, "final": msg.final, "confirmed": msg.confirmed})
             msgs.append(msg)
         return msgs
 
+    # -- self-calibration -----------------------------------------------------------------------------------
+    def calibration_request(self) -> tuple | None:
+        """(index, granularity, window, dt, channels, sd) of a due calibration not yet asked for, else None;
+        the caller runs ``selfcal.run_calibration(*request[1:])`` and hands the outcome to calibration_done."""
+        if self.calib_window is None or self.calib_submitted or self.calib_outcome is not None:
+            return None
+        self.calib_submitted = True
+        granularity = self.settings.get("granularity") or "movements"
+        sd = self.calib_sd if granularity == "activities" else None
+        return (self.calib_index, granularity, self.calib_window, self.dt_analysis, list(self.settings["channels"]),
+                sd)
+
+    def calibration_done(self, index: int, outcome: "selfcal.Outcome") -> None:
+        if index == self.calib_index and self.calib_outcome is None:
+            self.calib_outcome = outcome
+            self.calib_submitted = False
+
+    def switch_ready(self) -> bool:
+        """The outcome is in and every frame before the switch frame is published."""
+        S = self._switch_frame()
+        return (S is not None and self.calib_outcome is not None and not self.preparing
+                and self.finished >= S and not self.closed)
+
+    def prepare_switch(self) -> PreparedSwitch:
+        """The heavy part of a switch (the daemon runs it on a thread): a segmenter with the calibrated model,
+        replayed on the history. Reads the session, changes nothing."""
+        outcome = self.calib_outcome
+        if outcome.status != "calibrated":
+            return PreparedSwitch(self.calib_index, outcome, None, None)
+        model = dict(outcome.settings)
+        model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
+        seg = build_segmenter(self._engine_settings(model))
+        history = self.history.last(self.schedule.window)
+        if history.shape[0]:
+            seg.run_finite(seg.check_block(history))
+        return PreparedSwitch(self.calib_index, outcome, seg, model)
+
+    def apply_switch(self, prepared: PreparedSwitch) -> list:
+        """The switch at analysis frame S (= finished): the old policy settles its open events with the
+        marginals they have (as at the end of a stream), the new model's filter (replayed on the history) takes
+        over, stream_profile says so, and the frames held for the switch run. Returns the messages, in order."""
+        msgs: list = []
+        outcome = prepared.outcome
+        self.profile_revision += 1
+        if prepared.segmenter is not None:
+            old = self.seg
+            msgs.extend(self._boundaries(self.policy.restart_at(self.finished, self.last_q)))
+            self.seg = prepared.segmenter
+            self.model_settings = prepared.model_settings
+            self.profile_status = "calibrated"
+            self.retired = old
+        msgs.append(self.profile_message(outcome))
+        self.calib_index += 1
+        self.calib_window, self.calib_outcome, self.calib_submitted = None, None, False
+        if self.held_X:
+            X, ts = np.vstack(self.held_X), np.concatenate(self.held_ts)
+            self.held_X, self.held_ts = [], []
+            t0 = self.finished
+            S = self._switch_frame()
+            if S is not None and t0 + X.shape[0] > S:    # frames past the next switch are held again
+                keep = S - t0
+                self.held_X, self.held_ts = [X[keep:]], [ts[keep:]]
+                X, ts = X[:keep], ts[:keep]
+            if X.shape[0]:
+                self._remember(X, t0)
+                msgs.extend(self._publish_block(t0, self.seg.run_finite(X), ts))
+        return msgs
+
+    @property
+    def held(self) -> int:
+        return sum(x.shape[0] for x in self.held_X)
+
     # -- end of stream --------------------------------------------------------------------------------------
     def close(self, reason: str = "close") -> list:
-        """Final events (frames that never reached lag D) and stream_closed; finishes the recording."""
+        """The last partial block, final events (frames that never reached lag D) and stream_closed; finishes
+        the recording. A switch still due runs first (inline) so that a close publishes what a replay does."""
         if self.closed:
             return []
+        msgs: list = []
+        if reason != "error":   # (a stream that ends because its engine failed runs nothing more)
+            # a fit or a switch the daemon still has under way is redone here, so that what a close publishes
+            # does not depend on how fast the daemon's workers were
+            if self.calib_submitted and self.calib_outcome is None:
+                self.calib_submitted = False
+            self.preparing = False
+            msgs.extend(self.advance_inline())
+            X, ts = self.blocks.flush()
+            if X.shape[0]:
+                work = self._route(self.seg.check_block(X), ts, self.next_counter)
+                if work is not None:
+                    msgs.extend(self._publish_block(work.t0, self.seg.run_finite(work.X), work.ts_all))
+                msgs.extend(self.advance_inline())
+            if self.held_X:          # a switch that never came due (the schedule ended): run them as they are
+                X, ts = np.vstack(self.held_X), np.concatenate(self.held_ts)
+                self.held_X, self.held_ts = [], []
+                msgs.extend(self._publish_block(self.finished, self.seg.run_finite(X), ts))
         self.closed = True
-        last = self.finished - 1        # (a stream that ends because its engine failed: frames admitted after
-                                        # the failure never ran)
-        msgs = self._boundaries(self.policy.flush(last, self.last_q)) if last >= 0 else []
-        msgs.append(StreamClosed(self.stream, self._next_seq(), self.finished, reason))
+        last = self.finished - 1
+        msgs.extend(self._boundaries(self.policy.flush(last, self.last_q)) if last >= 0 else [])
+        msgs.append(StreamClosed(self.stream, self._next_seq(), self.frames, reason))
         if self.recorder is not None:
             self.recorder.finish()
             self.recorder = None
@@ -364,32 +698,47 @@ class StreamSession:
 
     # -- snapshots (Clone pattern) --------------------------------------------------------------------------
     def snapshot(self) -> SnapshotReply:
-        frame = self.t - 1 if self.last_q is not None else None
+        frame = (self.finished - 1) * self.step if self.last_q is not None else None
         return SnapshotReply(self.stream, max(self.seq, 0), self.dims, self.dt, self.lag, frame,
                              None if self.last_q is None else self.last_q.copy(), list(self.recent),
-                             self.next_counter)
+                             self.next_counter, self.step)
 
     def summary(self) -> dict:
-        return {"stream": self.stream, "dims": self.dims, "lag": self.lag, "frames": self.t,
+        return {"stream": self.stream, "dims": self.dims, "lag": self.lag, "frames": self.frames,
                 "seq": max(self.seq, 0), "next_counter": self.next_counter}
 
     # -- checkpoints ----------------------------------------------------------------------------------------
     def get_state(self) -> dict:
-        """Everything needed to continue exactly: engine state, counters, seq, events. Arrays, numbers and
-        strings only (an .npz without pickles holds it)."""
+        """Everything needed to continue exactly: engine state, counters, seq, events, the block in progress,
+        the self-calibration's state and held frames. Arrays, numbers and strings only (an .npz without pickles
+        holds it)."""
         import json
         state = {f"engine.{k}": v for k, v in self.seg.get_state().items()}
         settings = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.settings.items()}
+        model = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.model_settings.items()}
         state.update({
             "stream": self.stream, "settings": json.dumps(settings),
             "noise_sd_is_array": isinstance(self.settings["noise_sd"], np.ndarray),
+            "model_settings": json.dumps(model),
             "next_counter": self.next_counter, "last_ts": self.last_ts, "seq": self.seq,
-            "frames_received": self.frames_received, "t": self.t,
+            "frames_received": self.frames_received, "t": self.t, "finished": self.finished,
             "last_q": np.zeros(0) if self.last_q is None else self.last_q.copy(),
             "recent": json.dumps(list(self.recent)),
             "filled": np.array(list(self.filled), dtype=np.int64).reshape(-1, 2),
             "policy": json.dumps(self.policy.get_state()),
+            "blocks.rows": self.blocks.get_state()["rows"], "blocks.ts": self.blocks.get_state()["ts"],
+            "held.X": np.vstack(self.held_X) if self.held_X else np.zeros((0, self.dims)),
+            "held.ts": np.concatenate(self.held_ts) if self.held_ts else np.zeros(0),
+            "calibration": json.dumps({
+                "revision": self.profile_revision, "status": self.profile_status, "index": self.calib_index,
+                "outcome": None if self.calib_outcome is None else self.calib_outcome.to_state(),
+                "moments": None if self.moments is None else self.moments.get_state()}),
+            "calib.window": np.zeros((0, self.dims)) if self.calib_window is None else self.calib_window,
+            "calib.sd": np.asarray(getattr(self, "calib_sd", np.zeros(0)), dtype=float),
         })
+        if self.history is not None:
+            h = self.history.get_state()
+            state.update({"history.rows": h["rows"], "history.count": h["count"]})
         return state
 
     @classmethod
@@ -401,18 +750,41 @@ class StreamSession:
         settings = json.loads(str(state["settings"]))
         if bool(state["noise_sd_is_array"]):
             settings["noise_sd"] = np.asarray(settings["noise_sd"], dtype=float)
+        model = json.loads(str(state["model_settings"])) if "model_settings" in state else None
+        if model is not None and isinstance(model["noise_sd"], list):
+            model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
         engine = {k[len("engine."):]: v for k, v in state.items() if k.startswith("engine.")}
-        seg = OnlineSegmenter.from_state(_model(settings), engine, hazard=settings["hazard"])
+        full = {**settings, **(model or {})}
+        seg = OnlineSegmenter.from_state(_model(full), engine, hazard=full["hazard"])
         self = cls(str(state["stream"]), settings, limits, threshold, keep_recent, recorder, segmenter=seg,
                    policy=policy)
+        if model is not None:
+            self.model_settings = model
         self.next_counter = int(state["next_counter"])
         self.last_ts = float(state["last_ts"])
         self.seq = int(state["seq"])
         self.frames_received = int(state["frames_received"])
-        self.t = self.finished = int(state["t"])
+        self.t = int(state["t"])
+        self.finished = int(state["finished"]) if "finished" in state else self.t
         last_q = np.asarray(state["last_q"], dtype=float)
         self.last_q = last_q.copy() if last_q.size else None
         self.recent.extend(json.loads(str(state["recent"])))
         self.filled.extend((int(a), int(b)) for a, b in np.asarray(state["filled"]).reshape(-1, 2))
         self.policy.set_state(json.loads(str(state["policy"])))
+        if "blocks.rows" in state:
+            self.blocks.set_state({"rows": state["blocks.rows"], "ts": state["blocks.ts"]})
+            held = np.asarray(state["held.X"], dtype=float).reshape(-1, self.dims)
+            if held.shape[0]:
+                self.held_X, self.held_ts = [held], [np.asarray(state["held.ts"], dtype=float)]
+            cal = json.loads(str(state["calibration"]))
+            self.profile_revision, self.profile_status = int(cal["revision"]), str(cal["status"])
+            self.calib_index = int(cal["index"])
+            self.calib_outcome = None if cal["outcome"] is None else selfcal.Outcome.from_state(cal["outcome"])
+            if cal["moments"] is not None:
+                self.moments.set_state(cal["moments"])
+            window = np.asarray(state["calib.window"], dtype=float).reshape(-1, self.dims)
+            self.calib_window = window if window.shape[0] else None
+            self.calib_sd = np.asarray(state["calib.sd"], dtype=float)
+            if self.history is not None and "history.rows" in state:
+                self.history.set_state({"rows": state["history.rows"], "count": int(state["history.count"])})
         return self

@@ -709,6 +709,18 @@ class BoundaryEventDetector:
                 for (id_, frame, revision, final, confirmed, at), p
                 in zip(self._pubs[:n].tolist(), self._pub_p[:n].tolist())]
 
+    @classmethod
+    def starting_at(cls, settings: EventSettings, frame: int, next_id: int = 0) -> "BoundaryEventDetector":
+        """A detector fed from ``frame`` on that never announces an earlier frame (they were decided before, by
+        another model) and numbers its events from ``next_id``."""
+        det = cls(settings)
+        det.t = int(frame)
+        st = det._state
+        base = max(0, int(frame) - det._n)
+        st[_I_NEXT_ID], st[_I_BASE] = int(next_id), base
+        det._owner[:int(frame) - base] = _FRAME0
+        return det
+
     # ---- checkpoints --------------------------------------------------------------------------------------
     def get_state(self) -> dict:
         """Everything needed to continue exactly (ints and numpy arrays)."""

@@ -1,0 +1,127 @@
+"""The analysis rate: a stream analysed at a lower rate than it arrives.
+
+Analysis frame j is the NaN-aware mean of input frames [j*m, (j+1)*m): per channel, the mean of the values that
+were observed (a channel with no observed value in the block stays NaN, so the engine treats the analysis frame
+as missing). Block means rather than every m-th frame because a mean uses every measurement (its noise is about
+1/sqrt(m) of one frame's) and a missing input frame only thins its block instead of dropping it.
+
+Mapping back to the input: analysis frame j starts at input frame j*m, so an analysis boundary at j names input
+frame j*m (at j*m*dt seconds). A stream that ends inside a block analyses the partial block as the mean of the
+frames it has (``BlockMeans.flush``, the same as the trailing block of ``block_means``).
+
+    >>> block_means(np.array([[0.0], [2.0], [4.0], [np.nan], [8.0]]), 2).ravel().tolist()
+    [1.0, 4.0, 8.0]
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: The rate a live stream is analysed at unless it asks otherwise: mocap joint angles are smooth far below
+#: 30 Hz, and the movement-level preset's scales belong to it.
+DEFAULT_ANALYSIS_FPS = 30.0
+MAX_DECIMATION = 1000
+
+
+def decimation_for(dt: float, analysis_fps: float | None) -> int:
+    """m such that dt*m is closest to 1/analysis_fps (at least 1); None or 0: every frame as it arrives."""
+    if analysis_fps is None or analysis_fps <= 0 or not math.isfinite(analysis_fps):
+        return 1
+    return int(min(MAX_DECIMATION, max(1, round(1.0 / (dt * analysis_fps)))))
+
+
+def _nanmean_rows(block: np.ndarray) -> np.ndarray:
+    observed = ~np.isnan(block)
+    count = observed.sum(axis=0)
+    total = np.where(observed, block, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def block_means(X: np.ndarray, m: int) -> np.ndarray:
+    """(T, L) -> (ceil(T/m), L): NaN-aware means of consecutive blocks of m rows, the last block partial."""
+    X = np.asarray(X, dtype=np.float64)
+    if m < 1:
+        raise ValueError(f"decimation must be >= 1, got {m}")
+    if m == 1:
+        return X
+    T, L = X.shape
+    full = T // m
+    head = X[:full * m].reshape(full, m, L)
+    observed = ~np.isnan(head)
+    count = observed.sum(axis=1)
+    total = np.where(observed, head, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    if T > full * m:
+        out = np.vstack([out, _nanmean_rows(X[full * m:])[None, :]])
+    return out
+
+
+def block_last(ts: np.ndarray, m: int) -> np.ndarray:
+    """(T,) -> (ceil(T/m),): the last non-NaN timestamp of each block of m (NaN when none arrived)."""
+    ts = np.asarray(ts, dtype=np.float64)
+    if m == 1:
+        return ts
+    out = np.empty((ts.shape[0] + m - 1) // m)
+    for j in range(out.shape[0]):
+        block = ts[j * m:(j + 1) * m]
+        seen = block[~np.isnan(block)]
+        out[j] = seen[-1] if seen.size else np.nan
+    return out
+
+
+class BlockMeans:
+    """Streaming ``block_means`` (and ``block_last`` of the timestamps): push input rows, get the analysis rows
+    they complete.
+
+    State: at most m - 1 input rows (and their timestamps) of the block in progress, checkpointed with the stream.
+
+        >>> d = BlockMeans(dims=1, m=2)
+        >>> X, ts = d.push(np.array([[0.0], [2.0], [4.0]]), np.array([0.0, 0.5, 1.0]))
+        >>> X.ravel().tolist(), ts.tolist(), d.pending
+        ([1.0], [0.5], 1)
+        >>> d.flush()[0].ravel().tolist()
+        [4.0]
+    """
+
+    def __init__(self, dims: int, m: int):
+        if m < 1:
+            raise ValueError(f"decimation must be >= 1, got {m}")
+        self.dims, self.m = int(dims), int(m)
+        self._rows = np.empty((0, self.dims))
+        self._ts = np.empty(0)
+
+    @property
+    def pending(self) -> int:
+        """Input rows of the block in progress."""
+        return self._rows.shape[0]
+
+    def push(self, X: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.m == 1:
+            return X, ts
+        if self._rows.shape[0]:
+            X = np.vstack([self._rows, X])
+            ts = np.concatenate([self._ts, ts])
+        full = (X.shape[0] // self.m) * self.m
+        self._rows = np.array(X[full:], dtype=np.float64)
+        self._ts = np.array(ts[full:], dtype=np.float64)
+        if not full:
+            return np.empty((0, self.dims)), np.empty(0)
+        return block_means(X[:full], self.m), block_last(ts[:full], self.m)
+
+    def flush(self) -> tuple[np.ndarray, np.ndarray]:
+        """The partial block as one analysis row (none if empty); the block in progress is then empty."""
+        if not self._rows.shape[0]:
+            return np.empty((0, self.dims)), np.empty(0)
+        out = _nanmean_rows(self._rows)[None, :], block_last(self._ts, self._ts.shape[0])
+        self._rows, self._ts = np.empty((0, self.dims)), np.empty(0)
+        return out
+
+    def get_state(self) -> dict:
+        return {"rows": self._rows.copy(), "ts": self._ts.copy()}
+
+    def set_state(self, state: dict) -> None:
+        self._rows = np.asarray(state["rows"], dtype=np.float64).reshape(-1, self.dims)
+        self._ts = np.asarray(state["ts"], dtype=np.float64).reshape(-1)
