@@ -29,10 +29,10 @@ ZERO_COPY_MIN_BYTES = 65536
 
 
 def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
-              granularity):
+              granularity, decimation=None, calibrate=None):
     return dict(order=order, noise_sd=noise_sd, coef_var=coef_var, nu=nu, hazard=hazard, lag=lag,
                 max_hypotheses=max_hypotheses, all_lags=all_lags, first_counter=first_counter, profile=profile,
-                granularity=granularity)
+                granularity=granularity, decimation=decimation, calibrate=calibrate)
 
 
 def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None, timeout: float) -> None:
@@ -138,13 +138,19 @@ class RigPublisher(_RigBase):
             self.sock.poll(timeout=max(1, int(min(left, 0.1) * 1000)), flags=zmq.POLLIN)
 
     # -- API -----------------------------------------------------------------------------------------------
+    def last_profile(self, stream: str):
+        """The latest `stream_profile` for this stream: which settings it uses, preset or calibrated."""
+        return self.core.last_profile(stream)
+
     def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None, coef_var=None,
              nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False, first_counter=0,
-             profile=None, granularity=None, timeout: float | None = None):
-        """Open (or resume) a stream; returns the daemon's `opened` (next_counter, resumed, seq)."""
+             profile=None, granularity=None, decimation=None, calibrate=None, timeout: float | None = None):
+        """Open (or resume) a stream; returns the daemon's `opened` (next_counter, resumed, seq). Settings left
+        None take the daemon's defaults (protocol/SPEC.md, `open`): with no model setting the stream is analysed
+        at about 30 Hz and calibrates itself; ``last_profile(stream)`` is the latest `stream_profile`."""
         data = self.core.open_message(stream, dims, dt, channels, **_settings(
             order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
-            granularity))
+            granularity, decimation, calibrate))
         known = stream in self.core.streams     # a re-open (resume) must not lose what we hold on failure
         self.core.register_open(stream, dims, first_counter, data)
         self.core.take_answer("open", stream)
@@ -269,12 +275,17 @@ class AsyncRigPublisher(_RigBase):
         st.opened = answer
         await self.resend_unacked(stream, answer.next_counter)
 
+    def last_profile(self, stream: str):
+        """The latest `stream_profile` for this stream: which settings it uses, preset or calibrated."""
+        return self.core.last_profile(stream)
+
     async def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None,
                    coef_var=None, nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False,
-                   first_counter=0, profile=None, granularity=None, timeout: float | None = None):
+                   first_counter=0, profile=None, granularity=None, decimation=None, calibrate=None,
+                   timeout: float | None = None):
         data = self.core.open_message(stream, dims, dt, channels, **_settings(
             order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
-            granularity))
+            granularity, decimation, calibrate))
         known = stream in self.core.streams
         self.core.register_open(stream, dims, first_counter, data)
         self.core.take_answer("open", stream)

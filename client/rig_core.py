@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from actseg.protocol import (REPLY, Ack, Close, Closed, ErrorCode, ErrorMessage, Heartbeat, Open, Opened,
-                             ProtocolError, decode, encode)
+                             ProtocolError, StreamProfile, decode, encode)
 from actseg.protocol.codec import encode_frames
 from actseg.protocol.limits import MAX_BATCH_FRAMES, MAX_BATCH_VALUES, STREAM_ID_RE
 from actseg.client.errors import DaemonError
@@ -46,6 +46,7 @@ class RigCore:
         self.pending_errors: deque = deque()   # DaemonErrors to raise on the next call
         self.warnings: list = []               # DaemonErrors that are only warnings (duplicates after re-send)
         self._answers: dict = {}               # (kind, stream) -> Opened / Closed / DaemonError for open/close
+        self.profiles: dict = {}               # stream -> the latest StreamProfile
 
     # -- building messages ---------------------------------------------------------------------------------
     @staticmethod
@@ -104,6 +105,10 @@ class RigCore:
             yield encode_frames(stream, counter + skip, ts[skip:], X[skip:])
 
     # -- replies -------------------------------------------------------------------------------------------
+    def last_profile(self, stream: str):
+        """The latest `stream_profile` the daemon sent for this stream (None before its first)."""
+        return self.profiles.get(stream)
+
     def register_open(self, stream: str, dims: int, first_counter: int, open_bytes: bytes = b"") -> None:
         st = self.streams.setdefault(stream, StreamState(stream, int(dims), int(first_counter)))
         if open_bytes:
@@ -127,6 +132,8 @@ class RigCore:
             if st is not None:
                 st.closed = msg
             self._answers[("close", msg.stream)] = msg
+        elif isinstance(msg, StreamProfile):
+            self.profiles[msg.stream] = msg
         elif isinstance(msg, ErrorMessage):
             err = DaemonError.from_message(msg)
             if err.ref_type in ("open", "close") and err.stream is not None:

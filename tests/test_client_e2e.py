@@ -65,15 +65,18 @@ def test_replay_through_daemon_equals_local(daemon, tmp_path):
     assert watched.read_bytes() == local.read_bytes()
     lines = read_lines(local)
     updates = [x for x in lines if x["type"] == "update"]
-    assert [x["frame"] for x in updates] == list(range(360)) and {x["lag"] for x in updates} == {20}
+    # 120 Hz input, analysed at 30 Hz: one update row per block of 4 frames, named by its first input frame
+    assert [x["frame"] for x in updates] == list(range(0, 360, 4)) and {x["lag"] for x in updates} == {20}
     assert all(set(x) == {"type", "stream", "seq", "frame", "lag", "p"} for x in updates)
     assert all({"type", "stream", "frame", "time", "p"} <= set(x) for x in lines if x["type"] == "boundary")
 
-    # The same engine, called directly: the service adds nothing to the numbers.
+    # The same engine, called directly on the block means with the movement preset (3 s: too short for the
+    # stream to calibrate itself): the service adds nothing to the numbers.
     from actseg.client.readers import load_recording
-    from actseg.service import GaussWishartPoly, OnlineSegmenter
+    from actseg.service.calibration.granularity import preset
+    from actseg.service.online.decimation import block_means
     rec = load_recording(AMC, channels="arms")
-    Q = OnlineSegmenter(GaussWishartPoly(dims=8, order=3, dt=rec.dt), lag=20, max_hypotheses=64).run(rec.X)
+    Q = preset("movements").segmenter(8, rec.dt * 4, lag=20, max_hypotheses=64).run(block_means(rec.X, 4))
     assert [x["p"] for x in updates] == Q[:, 20].tolist()
 
     # The daemon archived the session; replaying the archive locally gives the same lines again.
@@ -105,7 +108,8 @@ def test_live_session_with_lost_frames_replays_exactly(daemon, tmp_path):
     replayed = tmp_path / "replayed.jsonl"
     run(["replay", str(archive), "--local", "--jsonl", str(replayed), "--stream", "live"])
     assert replayed.read_bytes() == watched.read_bytes()
-    assert len([1 for x in read_lines(watched) if x["type"] == "update"]) == 200
+    # 200 frames at 120 Hz analysed at 30 Hz: 50 update rows, the lost frames thinning their blocks
+    assert len([1 for x in read_lines(watched) if x["type"] == "update"]) == 50
 
 
 def test_real_time_pacing(daemon, tmp_path):

@@ -80,7 +80,7 @@ def test_kill_9_mid_stream_then_restart_gives_the_uninterrupted_numbers(tmp_path
     endpoints = [f"tcp://127.0.0.1:{p}" for p in ports]
     args = ["--ingest", endpoints[0], "--publish", endpoints[1], "--control", endpoints[2],
             "--state-dir", str(tmp_path / "state")]
-    cfg = {"checkpoint": {"every_frames": 40, "every_seconds": 0.0}, "heartbeat": {"interval": 0.1}}
+    cfg = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "checkpoint": {"every_frames": 40, "every_seconds": 0.0}, "heartbeat": {"interval": 0.1}}
     T = 300
     X = motion(T, seed=4)
     first = DaemonProcess(cfg, args=args, metrics=False).start()

@@ -28,7 +28,7 @@ SEEDS = [(VECTORS / e["file"]).read_bytes() for e in json.loads((VECTORS / "inde
          if e["type"] in INGEST]
 DIMS, DT, LAG, R = 3, 1 / 120, 6, 16
 BATCH, ROUNDS = 50, 200            # 10,000 messages
-CONFIG = {"limits": {"max_streams": 16, "max_stream_bytes": 4 * 2**20, "stream_idle_timeout": 0.0}}
+CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"max_streams": 16, "max_stream_bytes": 4 * 2**20, "stream_idle_timeout": 0.0}}
 
 
 def rss_kb(pid: int) -> int:

@@ -19,7 +19,7 @@ from actseg.protocol import (REPLY, Boundary, ErrorCode, ErrorMessage, ProtocolE
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
-CONFIG = {"limits": {"max_streams": 6, "stream_idle_timeout": 2.0, "max_lag": 100}, "heartbeat": {"interval": 0.1}}
+CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"max_streams": 6, "stream_idle_timeout": 2.0, "max_lag": 100}, "heartbeat": {"interval": 0.1}}
 
 
 @pytest.fixture(scope="module")

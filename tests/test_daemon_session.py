@@ -199,7 +199,9 @@ def test_snapshot_covers_the_last_seq():
 def test_resolve_settings_defaults_and_refusals():
     lim = Limits(max_lag=40, max_hypotheses=100)
     s = resolve_settings(Open("s", 4, 0.01), ModelDefaults(order=2, lag=12, max_hypotheses=64), lim)
-    assert (s["order"], s["lag"], s["max_hypotheses"], s["nu"], s["hazard"]) == (2, 12, 64, None, 1 / 120)
+    # 100 Hz is analysed at 33 Hz (decimation 3); the hazard is per analysis frame (a mean segment of 1 s)
+    assert (s["order"], s["lag"], s["max_hypotheses"], s["nu"], s["decimation"]) == (2, 12, 64, None, 3)
+    assert s["hazard"] == pytest.approx(0.03) and not s["calibrate"]     # the daemon fixed a model setting
     s = resolve_settings(Open("s", 4, 0.01, max_hypotheses=50), ModelDefaults(order=2, lag=12), lim)
     assert (s["order"], s["lag"], s["max_hypotheses"], s["noise_sd"], s["coef_var"]) == (2, 12, 50, 0.05, 160.0)
     for msg, code in [(Open("s", 4, 0.01, lag=41, max_hypotheses=5), ErrorCode.LIMIT_EXCEEDED),
@@ -222,7 +224,12 @@ def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monke
     monkeypatch.setenv("ACTSEG_PROFILE_DIR", str(tmp_path))
     s = resolve_settings(Open("s", 4, 1 / 30, profile="lab7"), ModelDefaults(), Limits())
     assert s["order"] == 4 and s["noise_sd"] == want["noise_sd"]
-    for msg in (Open("s", 4, 1 / 120, granularity="movements"),          # a 30 Hz profile on a 120 Hz stream
+    s = resolve_settings(Open("s", 4, 1 / 120, granularity="movements"), ModelDefaults(), Limits())
+    assert s["decimation"] == 4 and s["order"] == 4          # a 120 Hz stream is analysed at the preset's 30 Hz
+    s = resolve_settings(Open("s", 4, 1 / 120, profile="lab7"), ModelDefaults(), Limits())
+    assert s["decimation"] == 4                               # a 30 Hz profile sets a 120 Hz stream's rate
+    for msg in (Open("s", 4, 1 / 120, profile="lab7", decimation=1),    # ... and refuses another
+                Open("s", 4, 1 / 100, profile="lab7"),                  # 100 Hz is no multiple of 30 Hz
                 Open("s", 4, 1 / 30, profile="nope")):
         with pytest.raises(SessionError) as info:
             resolve_settings(msg, PAPER_DEFAULTS, Limits())
@@ -231,8 +238,11 @@ def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monke
 
 def test_engine_memory_budget_per_stream():
     from actseg.service.daemon.session import engine_bytes
-    small = resolve_settings(Open("s", 30, DT), ModelDefaults(), Limits())
+    small = resolve_settings(Open("s", 30, DT), PAPER_DEFAULTS, Limits())
     assert 0.9e6 < engine_bytes(small) < 1e6                   # L=30, R=192 (the default): about 0.95 MB
+    auto = resolve_settings(Open("s", 30, DT), ModelDefaults(), Limits())
+    # order 4 and a 60-s window of 30 Hz analysis frames kept for calibrations and replays (430 kB)
+    assert 1.3e6 < engine_bytes(auto) < 1.5e6
     with pytest.raises(SessionError) as info:
         resolve_settings(Open("s", 512, DT, max_hypotheses=4096), ModelDefaults(), Limits())
     assert info.value.code == ErrorCode.LIMIT_EXCEEDED and "MiB" in info.value.message

@@ -24,7 +24,7 @@ from actseg.service import GaussWishartPoly, OnlineSegmenter
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 T, INJECT_AT = 150, 75
 MAX_BYTES = 64 * 1024          # tightened [limits] max_message_bytes: ZMQ_MAXMSGSIZE on the ingest socket
-CONFIG = {"limits": {"max_message_bytes": MAX_BYTES, "stream_idle_timeout": 0.0, "max_gap_frames": 100,
+CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"max_message_bytes": MAX_BYTES, "stream_idle_timeout": 0.0, "max_gap_frames": 100,
                      "max_streams": 64},
           "heartbeat": {"interval": 0.1}}
 

@@ -36,7 +36,8 @@ pytestmark = [pytest.mark.filterwarnings("ignore::RuntimeWarning"), pytest.mark.
 
 STREAMS = ["s0", "s1", "s2", "rig-10"]
 MESSAGES = {"count": 0}
-CONFIG = {"model": {"max_hypotheses": 16},
+CONFIG = {"model": {"max_hypotheses": 16, "order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120,
+                    "lag": 30, "analysis_fps": 0.0},
           "limits": {"max_streams": 8, "max_gap_frames": 40, "max_hypotheses": 64, "ack_interval": 0.0,
                      "stream_idle_timeout": 0.0}}
 

@@ -33,7 +33,7 @@ def _frame(event):
 DT = 1 / 120
 # publish_hwm 1000: a subscriber that reads keeps up with the daemon's bursts (<= 512 messages per drain), one that
 # does not read overflows it; ingest_hwm 50: a peer that ignores acks meets backpressure soon.
-CONFIG = {"limits": {"publish_hwm": 1000, "ingest_hwm": 50, "stream_idle_timeout": 0.0, "max_lag": 600},
+CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"publish_hwm": 1000, "ingest_hwm": 50, "stream_idle_timeout": 0.0, "max_lag": 600},
           "heartbeat": {"interval": 0.1}}
 
 

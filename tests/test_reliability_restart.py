@@ -71,7 +71,7 @@ def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp
     rec = tmp_path / "session.npz"
     np.savez(rec, X=X, dt=DT)
     eps, args = endpoints_args(tmp_path / "state")
-    cfg = {"checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat": {"interval": 0.1}}
+    cfg = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat": {"interval": 0.1}}
     first = DaemonProcess(cfg, args=args).start()
     second = replay = None
     ctx = quick_reconnect_context()
@@ -126,7 +126,7 @@ def test_sigterm_drains_writes_a_final_checkpoint_and_exits_0_within_the_deadlin
     X = motion(T, dims=dims, seed=8)
     eps, args = endpoints_args(tmp_path / "state")
     # checkpoints only at shutdown: everything the restarted daemon knows comes from the final checkpoint
-    cfg = {"checkpoint": {"every_frames": 0, "every_seconds": 0.0}, "shutdown": {"drain_timeout": drain},
+    cfg = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "checkpoint": {"every_frames": 0, "every_seconds": 0.0}, "shutdown": {"drain_timeout": drain},
            "heartbeat": {"interval": 0.1}}
     ctx = quick_reconnect_context()
     first = DaemonProcess(cfg, args=args).start()

@@ -38,15 +38,20 @@ def run(args) -> int:
         return _fail(f"{args.input}: no frames")
     stream = args.stream or default_stream_name(args.input)
     settings = model_settings(args)
-    if args.profile is not None or args.granularity is not None:
+    settings.update(granularity=args.granularity, decimation=args.decimation)
+    if args.profile is not None:
         try:
             inp, settings = _apply_profile(args, inp, settings)
         except ValueError as exc:
             return _fail(str(exc))
     if inp.settings:   # a recorded session: unless overridden, replay with the settings it was recorded with
-        for key, value in settings.items():
-            if value is None and inp.settings.get(key) is not None:
-                settings[key] = inp.settings[key]
+        recorded = dict(inp.settings)
+        if recorded.get("calibrate"):   # it started on a preset and calibrated itself: so does the replay
+            for key in ("order", "noise_sd", "coef_var", "nu", "hazard"):
+                recorded.pop(key, None)
+        for key in list(settings) + ["calibrate"]:
+            if settings.get(key) is None and recorded.get(key) is not None:
+                settings[key] = recorded[key]
         if isinstance(settings.get("noise_sd"), list):
             import numpy as np
             settings["noise_sd"] = np.asarray(settings["noise_sd"], dtype=float)
@@ -56,37 +61,24 @@ def run(args) -> int:
 
 
 def _apply_profile(args, inp, settings):
-    """--profile / --granularity: the profile's settings fill every option not given explicitly; an input at an
-    integer multiple of the profile's rate is decimated to it (not a recorded session: its counters stay as
-    archived). --granularity without --profile calibrates on the input first (as `actseg segment --auto`)."""
-    from dataclasses import replace
+    """--profile: the profile's settings fill every option not given explicitly; an input at an integer multiple
+    of the profile's rate is analysed at it (the stream's decimation; frames are still sent as they are)."""
+    from actseg.service.calibration import find_profile
 
-    import numpy as np
-
-    from actseg.service.calibration import calibrate, find_profile
-
-    if args.profile is not None:
-        profile = find_profile(args.profile)
-        if args.granularity is not None and profile.granularity != args.granularity:
-            raise ValueError(f"the profile is for {profile.granularity}, not {args.granularity}")
-    else:
-        if not args.quiet:
-            print(f"actseg replay: calibrating ({args.granularity}) on {inp.source}", file=sys.stderr)
-        profile = calibrate(inp.X, inp.dt, granularity=args.granularity, channels=list(inp.channels),
-                            source=inp.source).profile
+    profile = find_profile(args.profile)
+    if args.granularity is not None and profile.granularity != args.granularity:
+        raise ValueError(f"the profile is for {profile.granularity}, not {args.granularity}")
     k, message = profile.check_rate(inp.dt)
-    if k > 1 and inp.settings is None:
-        X = np.ascontiguousarray(inp.X[::k])
-        inp = replace(inp, X=X, dt=inp.dt * k, counters=np.arange(X.shape[0], dtype=np.int64) + inp.first_counter,
-                      timestamps=inp.timestamps[::k])
-    elif message:
-        message = f"{message} (a recorded session is replayed as archived)" if k > 1 else message
+    if k == 0:
+        raise ValueError(message)
+    if settings.get("decimation") is None:
+        settings["decimation"] = k
     if message and not args.quiet:
         print(f"actseg replay: note: {message}", file=sys.stderr)
     if profile.velocity_prec != 1.0 and not args.quiet:
         print("actseg replay: warning: the protocol has no velocity_prec setting yet; the profile's zero-velocity "
               "prior is not applied", file=sys.stderr)
-    from_profile = profile.settings(inp.dims, inp.dt)
+    from_profile = profile.settings(inp.dims, inp.dt * settings["decimation"])
     for key in settings:
         if settings[key] is None and from_profile.get(key) is not None:
             settings[key] = from_profile[key]
@@ -184,5 +176,10 @@ def add_parser(subparsers) -> None:
     g.add_argument("--profile", metavar="FILE|NAME", default=None,
                    help="take the model settings from a profile (options given explicitly still win)")
     g.add_argument("--granularity", choices=("movements", "activities"), default=None,
-                   help="without --profile: calibrate a profile of this level on the input first")
+                   help="what a segment is (default movements); without model options or --profile the stream "
+                        "starts on this level's preset and calibrates itself on its first seconds, as a live rig's "
+                        "stream does")
+    g.add_argument("--decimation", type=int, default=None, metavar="M",
+                   help="input frames per analysis frame (default: the daemon's analysis rate, about 30 Hz; "
+                        "1: every frame as it arrives)")
     p.set_defaults(func=run)

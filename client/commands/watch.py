@@ -19,7 +19,7 @@ import time
 def run(args) -> int:
     from actseg.client.jsonl import JsonlWriter
     from actseg.client.subscriber import SequenceGap, Subscriber
-    from actseg.protocol import StreamClosed, StreamOpened
+    from actseg.protocol import StreamClosed, StreamOpened, StreamProfile
 
     jsonl_path = args.jsonl or (None if sys.stdout.isatty() else "-")
     live = sys.stdout.isatty() and jsonl_path != "-"
@@ -68,6 +68,8 @@ def run(args) -> int:
                     writer.write(msg)
                 if view is not None:
                     view.apply(msg)
+                if isinstance(msg, StreamProfile):
+                    print(f"actseg watch: {msg.stream}: {describe_profile(msg)}", file=sys.stderr, flush=True)
                 if isinstance(msg, StreamOpened):
                     open_streams.add(msg.stream)
                 elif isinstance(msg, StreamClosed):
@@ -117,3 +119,16 @@ def add_parser(subparsers) -> None:
     from actseg.client.curve import add_curve_arguments
     add_curve_arguments(p)
     p.set_defaults(func=run)
+
+
+def describe_profile(msg) -> str:
+    """One line on the settings a stream uses, as `watch` prints it when a stream_profile arrives."""
+    import numpy as np
+
+    noise = np.atleast_1d(np.asarray(msg.noise_sd, dtype=float))
+    noise_text = f"{noise[0]:.3g}" if noise.size == 1 else f"{np.median(noise):.3g} (median of {noise.size})"
+    head = {"fixed": "fixed settings", "preset": f"{msg.granularity} preset (calibration to come)",
+            "calibrated": f"calibrated on {msg.seconds:.0f} s", "failed": "calibration failed"}[msg.status]
+    text = (f"{head} from frame {msg.frame}: order {msg.order}, noise_sd {noise_text}, coef_var {msg.coef_var:.3g}, "
+            f"hazard {msg.hazard:.3g}/analysis frame")
+    return text + (f"; {msg.message}" if msg.status == "failed" and msg.message else "")

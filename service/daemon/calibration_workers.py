@@ -45,6 +45,10 @@ class CalibrationWorkers:
         self._processes.submit(_warm)      # start the processes now, not at the first stream's fit
         self._thread = cf.ThreadPoolExecutor(1, thread_name_prefix="actseg-switch")
 
+    def ensure_started(self) -> None:
+        if self._processes is None:
+            self.start()
+
     def fit(self, args, session=None, index: int = 0) -> cf.Future:
         if self._processes is None:
             self.start()

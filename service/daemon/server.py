@@ -203,7 +203,6 @@ class Daemon:
         self.pool.close()
         self.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
         self.metrics.engine_threads.set(self.pool.workers)
-        self.calibrations.start()
         self._restore()
         for session in self.sessions.values():
             self._advance(session)
@@ -628,6 +627,8 @@ class Daemon:
         self.activity[msg.stream] = time.monotonic()
         self.metrics.streams_opened.inc()
         self.metrics.streams_active.set(len(self.sessions))
+        if session.schedule is not None:
+            self.calibrations.ensure_started()   # worker processes start with the first self-calibrating stream
         opened = session.open_messages()
         self._publish(opened, None)
         self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
