@@ -12,7 +12,7 @@ from actseg.client.subscriber import Subscriber
 from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.checkpoints import CheckpointStore
-from actseg.service.daemon.config import Limits, ModelDefaults
+from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
 from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
@@ -28,7 +28,7 @@ def motion(T, seed=0):
 
 def session():
     msg = Open("s", DIMS, DT, lag=LAG, max_hypotheses=R)
-    return StreamSession("s", resolve_settings(msg, ModelDefaults(), Limits()), Limits())
+    return StreamSession("s", resolve_settings(msg, PAPER_DEFAULTS, Limits()), Limits())
 
 
 def test_store_roundtrip_is_atomic_and_survives_corruption(tmp_path):
@@ -80,7 +80,7 @@ def test_kill_9_mid_stream_then_restart_gives_the_uninterrupted_numbers(tmp_path
     endpoints = [f"tcp://127.0.0.1:{p}" for p in ports]
     args = ["--ingest", endpoints[0], "--publish", endpoints[1], "--control", endpoints[2],
             "--state-dir", str(tmp_path / "state")]
-    cfg = {"checkpoint": {"every_frames": 40, "every_seconds": 0.0}, "heartbeat": {"interval": 0.1}}
+    cfg = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "checkpoint": {"every_frames": 40, "every_seconds": 0.0}, "heartbeat": {"interval": 0.1}}
     T = 300
     X = motion(T, seed=4)
     first = DaemonProcess(cfg, args=args, metrics=False).start()
