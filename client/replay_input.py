@@ -58,11 +58,16 @@ def _recorded_session(path: Path, channels, fps) -> ReplayInput | None:
         counters = np.asarray(z["counters"], dtype=np.int64)
         ts = np.asarray(z["timestamps"], dtype=np.float64)
         dt = float(z["dt"])
-        names = [str(c) for c in z["channels"]] if "channels" in z.files else [f"ch{i}" for i in range(X.shape[1])]
         settings = json.loads(str(z["settings"])) if "settings" in z.files else None
+        if "channels" in z.files:
+            names = [str(c) for c in z["channels"]]
+        else:
+            # the stream's own names as it was opened: a stream opened without names replays without them
+            names = [str(c) for c in (settings or {}).get("channels", [f"ch{i}" for i in range(X.shape[1])])]
     if fps is not None:
         dt = 1.0 / float(fps)
     if channels is not None:
+        names = names or [f"ch{i}" for i in range(X.shape[1])]
         keep = _select(names, channels)
         X, names = X[:, keep], [names[i] for i in keep]
     if X.shape[0] != counters.shape[0] or ts.shape[0] != X.shape[0]:

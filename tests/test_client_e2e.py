@@ -66,8 +66,9 @@ def test_replay_through_daemon_equals_local(daemon, tmp_path):
     lines = read_lines(local)
     updates = [x for x in lines if x["type"] == "update"]
     assert [x["frame"] for x in updates] == list(range(360)) and {x["lag"] for x in updates} == {20}
-    assert all(set(x) == {"type", "stream", "seq", "frame", "lag", "p"} for x in updates)
-    assert all({"type", "stream", "frame", "time", "p"} <= set(x) for x in lines if x["type"] == "boundary")
+    assert all(set(x) == {"type", "stream", "seq", "frame", "lag", "p", "ts"} for x in updates)
+    assert all(set(x) == {"type", "stream", "frame", "time", "p", "seq", "id", "revision", "final", "confirmed"}
+               for x in lines if x["type"] == "boundary")
 
     # The same engine, called directly: the service adds nothing to the numbers.
     from actseg.client.readers import load_recording

@@ -3,9 +3,14 @@
     actseg watch --from tcp://127.0.0.1:5556                         # live table (in a terminal)
     actseg watch --from tcp://127.0.0.1:5556 --stream rig-1 --jsonl out.jsonl --until-closed
 
-JSON lines (--jsonl OUT, or stdout when it is not a terminal):
-    {"type": "update", "stream": s, "seq": n, "frame": t, "lag": D, "p": q_t(D)}
-    {"type": "boundary", "stream": s, "frame": b, "time": seconds, "p": p, "seq": n, "id": "s:b"}
+JSON lines (--jsonl OUT, or stdout when it is not a terminal), every field of every published message:
+    {"type": "stream_opened", "stream": s, "seq": n, "dims": L, "dt": seconds, "channels": [...], ...}
+    {"type": "update", "stream": s, "seq": n, "frame": t, "lag": D, "p": q_t(D), "ts": seconds}
+    {"type": "boundary", "stream": s, "frame": b, "time": seconds, "p": p, "seq": n, "id": "s:e0",
+     "revision": r, "final": bool, "confirmed": bool}
+    {"type": "stream_closed", "stream": s, "seq": n, "frames": T, "reason": why}
+An event is published again at each revision (same id); its final line says whether it stands
+(confirmed) or is retracted. actseg.client.boundary_events.standing(lines) gives the events that stand.
 Lost messages (sequence gaps) are reported on stderr. With --control the view first catches up from a snapshot
 of each named stream. "actseg watch: subscribed" on stderr means the subscription is live.
 """
