@@ -87,9 +87,9 @@ def test_npz_round_trip(tmp_path):
 
 def test_npz_keeps_lengths_out_of_unwrapping(tmp_path):
     # root translation in a real file moves more than pi between frames would never be an angle: the angle
-    # mask (or the names) keeps it from being unwrapped
+    # mask (or the names) keeps it from being unwrapped; the mask declares 'knee' an angle
     X = np.array([[0.0, 0.0], [5.0, 5.0], [10.0, 10.0]])
-    write_npz(tmp_path / "m.npz", Recording(X=X, dt=0.1, channels=["root.tx", "knee"]))
+    write_npz(tmp_path / "m.npz", Recording(X=X, dt=0.1, channels=["root.tx", "knee"], angle_mask=[False, True]))
     back = load_recording(tmp_path / "m.npz")
     np.testing.assert_array_equal(back.X[:, 0], X[:, 0])
     np.testing.assert_allclose(back.X[:, 1], np.unwrap(X[:, 1]))

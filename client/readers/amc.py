@@ -294,6 +294,15 @@ def read_amc(path, asf=None) -> RawMotion:
         skeleton = read_skeleton_key(asf) if str(asf).endswith(".key") else read_asf(asf)
     else:
         skeleton = find_skeleton(path_obj)
+    notes = []
+    if skeleton is None:
+        stem = path_obj.stem
+        looked = ", ".join(dict.fromkeys([f"{stem.split('_')[0]}.asf", f"{stem}.asf", "SkeletonJoints.key"]))
+        notes.append(("warning", f"{path}: no skeleton beside it (looked for {looked} in "
+                                 f"{path_obj.parent}): channels are named by position ('bone.0', 'bone.1', ...; "
+                                 f"a 6-value root as 'root.tx ty tz rx ry rz'), every value but the root's "
+                                 f"translation taken as an angle; pass --asf SKELETON.asf (or "
+                                 f"SkeletonJoints.key) for the dof names"))
     lines = _read_text(path).split("\n")
     while lines and not lines[-1].strip():
         lines.pop()
@@ -323,4 +332,5 @@ def read_amc(path, asf=None) -> RawMotion:
     if degrees is None:
         header = _header_degrees(lines, start)
         degrees = True if header is None else header
-    return RawMotion(X=X, channels=channels, angle_mask=np.array(angle, dtype=bool), degrees=degrees, dt=None)
+    return RawMotion(X=X, channels=channels, angle_mask=np.array(angle, dtype=bool), degrees=degrees, dt=None,
+                     notes=notes)

@@ -45,6 +45,17 @@ def unwrap_angles(X: np.ndarray, angle_mask: np.ndarray | None = None) -> np.nda
     return X
 
 
+def unwrap_jumps(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """Per column, how many times unwrapping changed the number of whole turns added (the 2*pi jumps removed)."""
+    with np.errstate(invalid="ignore"):
+        turns = np.rint((np.asarray(after) - np.asarray(before)) / TWO_PI)
+    counts = np.zeros(turns.shape[1], dtype=np.int64)
+    for j in range(turns.shape[1]):
+        k = turns[:, j][np.isfinite(turns[:, j])]
+        counts[j] = int(np.count_nonzero(np.diff(k))) + (1 if k.size and k[0] != 0 else 0)
+    return counts
+
+
 def continuous_rotvec(rotvec: np.ndarray) -> np.ndarray:
     """Make a sequence of rotation vectors (T, ..., 3) continuous along axis 0 without changing the rotations.
 

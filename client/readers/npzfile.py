@@ -1,5 +1,10 @@
 """NPZ: numpy archive with arrays 'X' (T x L), 'dt' (seconds), optional 'channels' (L strings),
-'timestamps' (T) and 'angle_mask' (L bools). Values are in the project's units (angles in radians).
+'timestamps' (T), 'angle_mask' (L bools: which channels are angles) and 'angle_unit' ('rad' or 'deg').
+
+Without 'angle_mask' the angles are the channels named as rotations (recording.is_rotation_name); the others
+are undetermined (left as they are unless the user says they are angles). Without 'angle_unit' the file does
+not say its unit: angles are taken as radians, the project's unit, after a plausibility check (load_recording).
+write_npz writes both.
 
 Loaded with allow_pickle=False: an archive is data, never code.
 """
@@ -9,7 +14,8 @@ import zipfile
 
 import numpy as np
 
-from actseg.client.readers.recording import RawMotion, Recording, RecordingError, angle_mask_from_names
+from actseg.client.readers.recording import (RawMotion, Recording, RecordingError, angle_mask_from_names,
+                                             is_length_channel)
 
 
 def read_npz(path) -> RawMotion:
@@ -50,15 +56,25 @@ def read_npz(path) -> RawMotion:
             angle = np.asarray(archive["angle_mask"], dtype=bool).ravel()
             if angle.size != X.shape[1]:
                 raise RecordingError(f"{path}: 'angle_mask' has {angle.size} entries for {X.shape[1]} channels")
+            undetermined = np.zeros(X.shape[1], dtype=bool)
         else:
             angle = angle_mask_from_names(channels)
-    return RawMotion(X=X, channels=channels, angle_mask=angle, degrees=False, dt=dt, timestamps=timestamps)
+            undetermined = np.array([not a and not is_length_channel(c) for a, c in zip(angle, channels)])
+        degrees = None
+        if "angle_unit" in keys:
+            unit = str(np.asarray(archive["angle_unit"]).ravel()[0]).lower()
+            if unit not in ("rad", "deg"):
+                raise RecordingError(f"{path}: 'angle_unit' must be 'rad' or 'deg', found '{unit}'")
+            degrees = unit == "deg"
+    return RawMotion(X=X, channels=channels, angle_mask=angle, degrees=degrees, dt=dt, timestamps=timestamps,
+                     undetermined=undetermined)
 
 
 def write_npz(path, recording: Recording) -> None:
-    """Write a Recording as .npz (X, dt, channels, angle_mask and timestamps if any); exact round trip."""
+    """Write a Recording as .npz (X, dt, channels, angle_mask, angle_unit 'rad', timestamps if any); exact round
+    trip."""
     arrays = {"X": np.asarray(recording.X, dtype=np.float64), "dt": np.float64(recording.dt),
-              "channels": np.array(recording.channels, dtype=str)}
+              "channels": np.array(recording.channels, dtype=str), "angle_unit": np.array("rad")}
     if recording.angle_mask is not None:
         arrays["angle_mask"] = np.asarray(recording.angle_mask, dtype=bool)
     if recording.timestamps is not None:

@@ -6,6 +6,7 @@ whether the file stores degrees); `load_recording` turns it into a `Recording` i
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,15 @@ def where(path, line: int | None = None, frame: int | None = None) -> str:
 # they must not be converted to radians nor unwrapped.
 _LENGTH_SUFFIXES = ("tx", "ty", "tz", "l", "xposition", "yposition", "zposition")
 
+# Names that say a channel is a rotation (CSV columns, NPZ channels; the other formats declare their angles):
+# the last dotted part is an Acclaim dof (rx ry rz), a rotation-vector component written by axis_angle=True
+# (ax ay az) or a BVH rotation ('Xrotation'), or one of the name's words (split at non-letters and at
+# lower-to-upper case changes) is a rotation word or an angle unit.
+_ROTATION_SUFFIX = re.compile(r"^(r[xyz]|a[xyz]|[xyz]rot(ation)?|rot(ation)?_?[xyz])$", re.I)
+_ROTATION_WORDS = {"angle", "angles", "rotation", "rotations", "rot", "euler", "yaw", "pitch", "roll",
+                   "deg", "degree", "degrees", "rad", "rads", "radian", "radians"}
+_WORDS = re.compile(r"[A-Z]?[a-z]+|[A-Z]+(?![a-z])|[0-9]+|°")
+
 
 def is_length_channel(name: str) -> bool:
     """True for translation/length channels ('root.tx', 'Hips.Xposition', 'bone.l'), judged by the name."""
@@ -36,9 +46,19 @@ def is_length_channel(name: str) -> bool:
     return suffix in _LENGTH_SUFFIXES
 
 
+def is_rotation_name(name: str) -> bool:
+    """True when the name says the channel is a rotation: 'rhumerus.rx', 'Hips.Zrotation', 'knee.ax',
+    'LKneeAngles.x', 'elbow_angle', 'head yaw', 'elbow (deg)'."""
+    if is_length_channel(name):
+        return False
+    if _ROTATION_SUFFIX.match(name.rsplit(".", 1)[-1].strip()):
+        return True
+    return any(w.lower() in _ROTATION_WORDS or w == "°" for w in _WORDS.findall(name))
+
+
 def angle_mask_from_names(channels: list[str]) -> np.ndarray:
-    """Angle channels are all channels except those whose names say they are lengths."""
-    return np.array([not is_length_channel(c) for c in channels], dtype=bool)
+    """Angle channels judged by name alone: those named as rotations (see is_rotation_name)."""
+    return np.array([is_rotation_name(c) for c in channels], dtype=bool)
 
 
 @dataclass
@@ -48,7 +68,8 @@ class Recording:
     X: (T, L) float64; angle channels in radians, unwrapped along time; NaN rows are missing frames.
     dt: seconds per frame. channels: the L channel names, in the file's order. source: the file read.
     timestamps: per-frame times in seconds when the file carries them (CSV time column, NPZ), else None.
-    angle_mask: (L,) bool, True where the channel is an angle (None: judged from the names).
+    angle_mask: (L,) bool, True where the channel is an angle (None: judged from the names, is_rotation_name).
+    notes: what the reader took as what, [(level, text)], level 'note' or 'warning' (load_recording fills it).
     """
 
     X: np.ndarray
@@ -57,6 +78,7 @@ class Recording:
     source: str = ""
     timestamps: np.ndarray | None = None
     angle_mask: np.ndarray | None = field(default=None, repr=False)
+    notes: list = field(default_factory=list, repr=False)
 
     def __post_init__(self):
         self.X = np.asarray(self.X, dtype=np.float64)
@@ -91,13 +113,18 @@ class Recording:
 class RawMotion:
     """What a format reader found, before unit conversion: X in the file's units.
 
-    angle_mask marks angle channels; degrees says whether those angles are stored in degrees;
-    dt is None when the file carries no rate (AMC) so the caller's fps or the format default applies.
+    angle_mask marks the channels the file declares (or names) as angles; degrees says whether those angles are
+    stored in degrees, None when the file does not say (CSV, NPZ: taken as radians after a plausibility check).
+    undetermined marks channels the format cannot classify (a CSV/NPZ column named neither as a rotation nor as
+    a length): not angles unless the user says so. dt is None when the file carries no rate (AMC) so the
+    caller's fps or the format default applies. notes: [(level, text)] of what was taken as what.
     """
 
     X: np.ndarray
     channels: list[str]
     angle_mask: np.ndarray
-    degrees: bool
+    degrees: bool | None
     dt: float | None = None
     timestamps: np.ndarray | None = None
+    undetermined: np.ndarray | None = None
+    notes: list = field(default_factory=list)
