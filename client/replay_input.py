@@ -76,17 +76,24 @@ def _recorded_session(path: Path, channels, fps) -> ReplayInput | None:
     return ReplayInput(np.ascontiguousarray(X), dt, names, counters, ts, str(path), settings, first)
 
 
-def load_replay_input(path, channels=None, fps=None) -> ReplayInput:
+def load_replay_input(path, channels=None, fps=None, degrees=None, angles=None, unwrap=None,
+                      report=None) -> ReplayInput:
+    """degrees, angles, unwrap, report: as load_recording's, for capture files (a recorded session is replayed
+    as archived: already in radians, as it was streamed)."""
     path = Path(path)
     recorded = _recorded_session(path, channels, fps)
     if recorded is not None:
+        if degrees is not None or angles is not None or unwrap is not None:
+            raise ValueError(f"{path} is a recorded session, replayed exactly as it was streamed: "
+                             f"--degrees/--radians, --angles and --unwrap/--no-unwrap do not apply")
         return recorded
     try:
         from actseg.client.readers import load_recording
     except ImportError:
         load_recording = None
     if load_recording is not None:
-        rec = load_recording(path, channels=channels, fps=fps)
+        rec = load_recording(path, channels=channels, fps=fps, degrees=degrees, angles=angles, unwrap=unwrap,
+                             report=report)
         X, dt, names, ts = rec.X, rec.dt, list(rec.channels), rec.timestamps
     else:
         with np.load(path, allow_pickle=False) as z:

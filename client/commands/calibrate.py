@@ -130,7 +130,9 @@ def run(args) -> int:
     from actseg.service.calibration import ProfileError
 
     try:
-        rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf)
+        from actseg.client.reading_options import reading_kwargs
+        rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf,
+                             **reading_kwargs(args, "actseg calibrate"))
     except (ValueError, OSError) as e:
         print(f"actseg calibrate: {e}", file=sys.stderr)
         return 1
@@ -185,6 +187,8 @@ def add_parser(subparsers) -> None:
                    help="channel selection: names, globs or presets (shoulders, elbows, arms, hips, knees, legs)")
     g.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120)")
     g.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
+    from actseg.client.reading_options import add_reading_options
+    add_reading_options(g)
     calibration_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress display and no tables")
     p.set_defaults(func=run)

@@ -35,7 +35,9 @@ def run(args) -> int:
     from actseg.service.online.pruning import compare_with_exact, smallest_within
 
     try:
-        rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf)
+        from actseg.client.reading_options import reading_kwargs
+        rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf,
+                             **reading_kwargs(args, "actseg hypotheses"))
     except (ValueError, OSError, ImportError) as e:
         print(f"actseg hypotheses: {e}", file=sys.stderr)
         return 1
@@ -83,6 +85,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--channels", metavar="SPEC", default=None, help="channel selection (see `actseg channels`)")
     p.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120, CMU)")
     p.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
+    from actseg.client.reading_options import add_reading_options
+    add_reading_options(p)
     p.add_argument("--candidates", type=_counts, default=(32, 64, 96, 128, 160, 192, 224, 256, 384, 512),
                    metavar="N,N,...", help="hypothesis counts to try (default 32,64,...,512)")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,

@@ -41,7 +41,8 @@ def run_segmentation(args) -> int:
     try:
         seg = json.loads(Path(args.json).read_text())
         channels = args.channels if args.channels is not None else seg.get("channels")
-        rec = load_recording(args.input, channels=channels, fps=args.fps)
+        from actseg.client.reading_options import reading_kwargs
+        rec = load_recording(args.input, channels=channels, fps=args.fps, **reading_kwargs(args, "actseg plot"))
         X, dt = rec.X, rec.dt
         if X.shape[0] != int(seg["T"]) or abs(dt - float(seg["dt"])) > 1e-9 * dt:
             raise ValueError(f"{args.input} has {X.shape[0]} frames at dt={dt:g} s but {args.json} was computed "
@@ -65,7 +66,7 @@ def run_segmentation(args) -> int:
         title = args.title if args.title is not None else _default_title(seg, rec)
         plot_segmentation(X, dt, rec.channels, seg["boundary_prob"], map_boundaries=seg.get("map_boundaries"),
                           trajectory=traj, trajectory_label=traj_label or "", window=args.window,
-                          start=args.start, end=args.end, title=title, degrees=not args.radians, out=args.out,
+                          start=args.start, end=args.end, title=title, degrees=not args.show_radians, out=args.out,
                           width=args.width, **kwargs)
     except PlottingUnavailable as e:
         print(f"actseg plot: {e}", file=sys.stderr)
@@ -137,7 +138,9 @@ def add_parser(subparsers) -> None:
     s.add_argument("--fps", type=float, default=None, help="frame rate override, as given to segment")
     s.add_argument("--start", type=float, default=None, help="first second shown")
     s.add_argument("--end", type=float, default=None, help="last second shown")
-    s.add_argument("--radians", action="store_true", help="angles in radians (default degrees)")
+    s.add_argument("--show-radians", action="store_true", help="draw angles in radians (default degrees)")
+    from actseg.client.reading_options import add_reading_options
+    add_reading_options(s.add_argument_group("reading INPUT (as given to segment)"))
     s.add_argument("--title", default=None)
     s.add_argument("--width", type=float, default=7.0, help="figure width in inches (default 7)")
     s.set_defaults(func=run_segmentation)

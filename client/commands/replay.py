@@ -31,7 +31,9 @@ def run(args) -> int:
     if args.batch < 1:
         return _fail("--batch must be >= 1")
     try:
-        inp = load_replay_input(args.input, channels=args.channels, fps=args.fps)
+        from actseg.client.reading_options import reading_kwargs
+        inp = load_replay_input(args.input, channels=args.channels, fps=args.fps,
+                                **reading_kwargs(args, "actseg replay"))
     except (OSError, ValueError, KeyError) as exc:
         return _fail(str(exc))
     if inp.X.shape[0] == 0:
@@ -175,6 +177,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--channels", metavar="SPEC", default=None,
                    help="channel selection: names, globs or presets (see actseg channels)")
     p.add_argument("--fps", type=float, default=None, help="frame-rate override")
+    from actseg.client.reading_options import add_reading_options
+    add_reading_options(p)
     p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the daemon (default 30)")
     from actseg.client.curve import add_curve_arguments
     add_curve_arguments(p)
