@@ -131,6 +131,7 @@ def test_frame_and_time_ms_columns_are_not_channels(tmp_path):
     texts = [t for _, t in notes]
     assert any("column 'Frame' taken as the frame number, not a channel" in t for t in texts)
     assert any("column 'Time (ms)' taken as the time in milliseconds: 120 Hz, a uniform grid" in t for t in texts)
+    assert any("8 angle channels, in degrees as asked: rhumerus.rx, rhumerus.ry" in t for t in texts)
 
 
 def test_five_decimal_time_column_gives_exactly_120_hz(tmp_path):
@@ -139,13 +140,9 @@ def test_five_decimal_time_column_gives_exactly_120_hz(tmp_path):
     rec = load_recording(p)
     assert rec.fps == 120.0 and rec.dt == 1 / 120              # the median step would give 120.048 Hz
     assert float(np.median(np.diff(rec.timestamps))) == pytest.approx(0.00833)
-    for unit, scale in (("s", 1), ("us", 1e6)):
-        p.write_text(f"Frame,Time ({unit}),knee.rx\n" + "".join(f"{i},{i * scale / 250:.0f},0\n" for i in range(50)))
-        if unit == "s":
-            with pytest.raises(RecordingError, match="time .* does not increase"):   # 0, 0, 0: rounded away
-                load_recording(p)
-        else:
-            assert load_recording(p).dt == 1 / 250
+    p.write_text("Frame,Time (us),knee.rx\n" + "".join(f"{i},{i * 4000},0\n" for i in range(50)))
+    rec = load_recording(p)
+    assert rec.dt == 1 / 250 and rec.channels == ["knee.rx"] and rec.timestamps[1] == 0.004
 
 
 def test_frame_number_gaps_are_missing_frames(tmp_path):

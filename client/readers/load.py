@@ -128,7 +128,7 @@ def load_recording(path, *, channels=None, fps=None, asf=None, degrees=None, ang
                 raise RecordingError(
                     f"{path}: {len(suspicious)} of {int(mask.sum())} angle channels are beyond +-2*pi (a full "
                     f"turn in radians) in most frames ({_listing(shown)}): they look like degrees; pass --degrees "
-                    f"(degrees=True), or --radians (degrees=False) if they are radians that turn that far")
+                    f"(Python: degrees=True), or --radians (degrees=False) if they are radians that turn that far")
         in_degrees = bool(raw.degrees)
     else:
         in_degrees = bool(degrees)
@@ -137,6 +137,9 @@ def load_recording(path, *, channels=None, fps=None, asf=None, degrees=None, ang
                                      f"{'degrees' if raw.degrees else 'radians'}; taken as "
                                      f"{'degrees' if in_degrees else 'radians'} as asked"))
     X = degrees_to_radians(X, mask) if in_degrees else np.array(X, dtype=np.float64)
+    unit_text = "degrees" if in_degrees else "radians"
+    unit_text += (" as asked" if degrees is not None else " as the file says" if raw.degrees is not None
+                  else ": the file does not say, and they lie within +-2*pi in most frames")
 
     unwrapped = []
     if unwrap is not False and mask.any():
@@ -152,6 +155,9 @@ def load_recording(path, *, channels=None, fps=None, asf=None, degrees=None, ang
 
     # the notes, about the channels kept
     kept_set, kept_joints = set(kept), {joint_of(n) for n in kept}
+    if raw.undetermined is not None and mask.any():     # CSV/NPZ: angles judged by name, unit maybe undeclared
+        notes.append(("note", f"{path}: {int(mask.sum())} angle channels, in {unit_text}: "
+                              f"{_listing([n for n, m in zip(kept, mask) if m])}"))
     shown = [(n, k) for n, k in unwrapped if n in kept_set or (axis_angle and joint_of(n) in kept_joints)]
     if shown:
         notes.append(("note", f"{path}: unwrapped {len(shown)} of {int(mask.sum())} angle channels "
