@@ -113,11 +113,12 @@ def load_recording(path, *, channels=None, fps=None, asf=None, degrees=None, ang
         mask[chosen] = True
         if added:
             notes.append(("note", f"{path}: taken as angles as asked: {_listing(added)}"))
-    elif undetermined.any() and (unwrap is True or (degrees is not None and not mask.any())):
+    others = undetermined & ~mask
+    if others.any() and (unwrap is True or (degrees is not None and angles is None and not mask.any())):
         why = "unwrapping was asked" if unwrap is True else "a unit was given and no column is named as an angle"
-        notes.append(("note", f"{path}: {int(undetermined.sum())} channels not named as angles taken as angles "
-                              f"({why}): {_listing([n for n, u in zip(names, undetermined) if u])}"))
-        mask |= undetermined
+        notes.append(("note", f"{path}: {int(others.sum())} channels not named as angles taken as angles "
+                              f"({why}): {_listing([n for n, u in zip(names, others) if u])}"))
+        mask |= others
 
     # the unit
     if degrees is None:
