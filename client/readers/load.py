@@ -98,8 +98,8 @@ def load_recording(path, *, channels=None, fps=None, asf=None, degrees=None, ang
     elif ext == ".amc":
         dt = 1.0 / CMU_FPS
     else:
-        raise RecordingError(f"{path}: the file carries no rate (no time column named time, t or timestamp); "
-                             f"pass fps=")
+        raise RecordingError(f"{path}: the file carries no rate (no time column: 'time', 't' or 'timestamp', "
+                             f"with a unit if not seconds, e.g. 'Time (ms)'); pass fps= (--fps)")
 
     X, names, mask = raw.X, list(raw.channels), np.array(raw.angle_mask, dtype=bool)
     undetermined = (np.zeros(len(names), dtype=bool) if raw.undetermined is None
