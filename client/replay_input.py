@@ -58,11 +58,16 @@ def _recorded_session(path: Path, channels, fps) -> ReplayInput | None:
         counters = np.asarray(z["counters"], dtype=np.int64)
         ts = np.asarray(z["timestamps"], dtype=np.float64)
         dt = float(z["dt"])
-        names = [str(c) for c in z["channels"]] if "channels" in z.files else [f"ch{i}" for i in range(X.shape[1])]
         settings = json.loads(str(z["settings"])) if "settings" in z.files else None
+        if "channels" in z.files:
+            names = [str(c) for c in z["channels"]]
+        else:
+            # the stream's own names as it was opened: a stream opened without names replays without them
+            names = [str(c) for c in (settings or {}).get("channels", [f"ch{i}" for i in range(X.shape[1])])]
     if fps is not None:
         dt = 1.0 / float(fps)
     if channels is not None:
+        names = names or [f"ch{i}" for i in range(X.shape[1])]
         keep = _select(names, channels)
         X, names = X[:, keep], [names[i] for i in keep]
     if X.shape[0] != counters.shape[0] or ts.shape[0] != X.shape[0]:
@@ -71,17 +76,24 @@ def _recorded_session(path: Path, channels, fps) -> ReplayInput | None:
     return ReplayInput(np.ascontiguousarray(X), dt, names, counters, ts, str(path), settings, first)
 
 
-def load_replay_input(path, channels=None, fps=None) -> ReplayInput:
+def load_replay_input(path, channels=None, fps=None, degrees=None, angles=None, unwrap=None,
+                      report=None) -> ReplayInput:
+    """degrees, angles, unwrap, report: as load_recording's, for capture files (a recorded session is replayed
+    as archived: already in radians, as it was streamed)."""
     path = Path(path)
     recorded = _recorded_session(path, channels, fps)
     if recorded is not None:
+        if degrees is not None or angles is not None or unwrap is not None:
+            raise ValueError(f"{path} is a recorded session, replayed exactly as it was streamed: "
+                             f"--degrees/--radians, --angles and --unwrap/--no-unwrap do not apply")
         return recorded
     try:
         from actseg.client.readers import load_recording
     except ImportError:
         load_recording = None
     if load_recording is not None:
-        rec = load_recording(path, channels=channels, fps=fps)
+        rec = load_recording(path, channels=channels, fps=fps, degrees=degrees, angles=angles, unwrap=unwrap,
+                             report=report)
         X, dt, names, ts = rec.X, rec.dt, list(rec.channels), rec.timestamps
     else:
         with np.load(path, allow_pickle=False) as z:

@@ -67,8 +67,9 @@ def test_replay_through_daemon_equals_local(daemon, tmp_path):
     updates = [x for x in lines if x["type"] == "update"]
     # 120 Hz input, analysed at 30 Hz: one update row per block of 4 frames, named by its first input frame
     assert [x["frame"] for x in updates] == list(range(0, 360, 4)) and {x["lag"] for x in updates} == {20}
-    assert all(set(x) == {"type", "stream", "seq", "frame", "lag", "p"} for x in updates)
-    assert all({"type", "stream", "frame", "time", "p"} <= set(x) for x in lines if x["type"] == "boundary")
+    assert all(set(x) == {"type", "stream", "seq", "frame", "lag", "p", "ts"} for x in updates)
+    assert all(set(x) == {"type", "stream", "frame", "time", "p", "seq", "id", "revision", "final", "confirmed"}
+               for x in lines if x["type"] == "boundary")
 
     # The same engine, called directly on the block means with the movement preset (3 s: too short for the
     # stream to calibrate itself): the service adds nothing to the numbers.
