@@ -177,6 +177,36 @@ def binning_segment_logpost(S, alpha, R, log_weight, log_evidence):
 
 
 @njit(cache=True)
+def binning_segment_logpost_at(S, alpha, R, log_weight, log_evidence, j):
+    """``out[c]`` = log P(frames c .. c+j-1 form one segment | D) for one length ``j`` (one column of
+    ``binning_segment_logpost``, in O(T * M_max))."""
+    T, Lmax = S.shape
+    K = log_weight.shape[0]
+    out = np.full(T, NEG_INF)
+    for c in range(T - j + 1):
+        s = S[c, j - 1]
+        if s == NEG_INF:
+            continue
+        end = c + j
+        if c == 0:
+            out[c] = s + (log_weight[0] if end == T else R[end, 1]) - log_evidence
+            continue
+        ntop = min(K - 1, c)
+        mx = NEG_INF
+        for n in range(1, ntop + 1):
+            v = alpha[c, n - 1] + (log_weight[n] if end == T else R[end, n + 1])
+            if v > mx:
+                mx = v
+        if mx == NEG_INF:
+            continue
+        acc = 0.0
+        for n in range(1, ntop + 1):
+            acc += np.exp(alpha[c, n - 1] + (log_weight[n] if end == T else R[end, n + 1]) - mx)
+        out[c] = s + mx + np.log(acc) - log_evidence
+    return out
+
+
+@njit(cache=True)
 def binning_sample(S, alpha, counts, uniforms):
     """Exact posterior samples given the boundary count of each sample.
 
