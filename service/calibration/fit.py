@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from actseg.service.offline.band import budget_band, prior_band
+
 from .evidence import RenewalEvidence
 from .granularity import ACTIVITY_COEF_VAR, ACTIVITY_ORDER, activities_profile, data_scale
 from .profile import GRANULARITIES, Profile
@@ -74,7 +76,10 @@ def _calibrate_activities(X, dt, *, nu, channels, progress) -> CalibrationResult
 
     prof = activities_profile(X, dt, nu=nu, channels=channels)
     progress("activity level: evidence of the noise factors (for information)")
-    ev = RenewalEvidence(X, dt, max_segment_len=prof.max_segment_len(dt), nu=nu)
+    T = X.shape[0]
+    Lmax = min(prior_band(prof.hazard(dt), T), budget_band(T))      # see actseg.service.offline.band
+    prof.max_segment_s = float(Lmax * dt)
+    ev = RenewalEvidence(X, dt, max_segment_len=Lmax, nu=nu)
     scale = data_scale(X)
     h = prof.hazard(dt)
     values = [ev(ACTIVITY_ORDER, f * scale, ACTIVITY_COEF_VAR, h) for f in ACTIVITY_REPORT_FACTORS]
@@ -83,7 +88,9 @@ def _calibrate_activities(X, dt, *, nu, channels, progress) -> CalibrationResult
                    False)
     surface = {"noise_factors": list(ACTIVITY_REPORT_FACTORS), "data_sd": [float(v) for v in scale],
                "log_evidence": values, "hazard": h}
-    return CalibrationResult(prof, [fit], surface, ev.evaluations, 0.0, X.shape[0], dt)
+    return CalibrationResult(prof, [fit], surface, ev.evaluations, 0.0, X.shape[0], dt,
+                             extra={"band": {"chosen_by": "prior tail", "start_frames": int(Lmax), "frames": int(Lmax),
+                                             "s": float(Lmax * dt), "limit_frames": int(budget_band(T))}})
 
 
 def summary_rows(res: CalibrationResult) -> list[dict]:

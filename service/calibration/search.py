@@ -15,14 +15,19 @@ How, within a bounded number of evaluations (each one segment table + one forwar
 2. local refinement of the `refine_orders` best orders from their best grid point: L-BFGS-B on
    (log noise_sd per channel, log coef_var[, logit hazard]) with finite-difference gradients, box-bounded,
    at most `max_refine_evals` evaluations each;
-3. the order with the highest refined evidence wins (ties in favour of the lower order).
+3. the order with the highest refined evidence wins (ties in favour of the lower order);
+4. the band check: the evidence is banded at Lmax frames (segments longer are impossible), so the band must not
+   decide the answer. Lmax starts at the shortest band whose prior tail at the search's hazard is negligible
+   (actseg.service.offline.band.prior_band; max_segment_s fixes it instead); then the renewal fit at every
+   order's optimum is checked for segments at the cap (band.cap_report), and if any reaches it the band is
+   doubled (up to the recording and band.MAX_BAND_CELLS) and the search repeated. The result's
+   ``extra["band"]`` (and the profile's [evidence] band table) says what was chosen and what reached it.
 The evidence is smooth and unimodal along every axis we have looked at on real data (the printed surface
 shows it), so the grid's half-decade cell plus a local optimiser is enough; the grid also stops the optimiser
 from starting on the flat far side of a scale.
 
-Speed (one 2.6 GHz core): ~20-25 ms per evaluation for 40 s of 8 channels at 30 Hz with max_segment_s = 4 s;
-a full calibration of orders 0..4 (~210 grid + 2 x <=150 refinement evaluations, ~450-550 in all) takes 10-15 s
-(bench/results/granularity_report.md). The cost per evaluation is proportional to T * Lmax: `analysis_fps`
+Speed: a full calibration of orders 0..4 is ~210 grid + 2 x <=150 refinement evaluations (~450-550 in all);
+the cost per evaluation is proportional to T * Lmax: `analysis_fps`
 decimates first (see profile.py for why the profile then belongs to that rate), `max_seconds` calibrates on the
 first part only.
 """
@@ -35,6 +40,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
+from actseg.service.offline.band import budget_band, cap_report, expected_at_cap, prior_band
+
 from .evidence import RenewalEvidence
 from .profile import Profile
 
@@ -44,7 +51,6 @@ COEF_VAR_GRID = (10.0, 1e2, 1e3, 1e4, 1e5, 1e6)
 LOG_SD_BOUNDS = (math.log(1e-5), math.log(10.0))
 LOG_CV_BOUNDS = (math.log(1e-2), math.log(1e9))
 MOVEMENT_MEAN_SEGMENT_S = 1.0     # the hazard the movement evidence is computed under (dt / 1 s per frame)
-MOVEMENT_MAX_SEGMENT_S = 4.0      # offline band: a movement segment longer than 4 s has ~no posterior mass
 
 
 @dataclass
@@ -102,7 +108,7 @@ def decimate(X: np.ndarray, dt: float, analysis_fps: float | None) -> tuple[np.n
 
 
 def calibrate_movements(X: np.ndarray, dt: float, *, orders=DEFAULT_ORDERS, mean_segment_s: float = MOVEMENT_MEAN_SEGMENT_S,
-                        max_segment_s: float = MOVEMENT_MAX_SEGMENT_S, fit_hazard: bool = False,
+                        max_segment_s: float | None = None, fit_hazard: bool = False,
                         per_channel: bool = True, refine_orders: int = 2, max_refine_evals: int = 150,
                         noise_grid=NOISE_GRID, coef_var_grid=COEF_VAR_GRID, nu: float | None = None,
                         velocity_prec: float = 1.0, channels=(), progress=lambda text: None) -> CalibrationResult:
@@ -112,10 +118,62 @@ def calibrate_movements(X: np.ndarray, dt: float, *, orders=DEFAULT_ORDERS, mean
     if T < 2:
         raise ValueError("calibration needs at least 2 frames")
     t0 = time.perf_counter()
-    ev = RenewalEvidence(X, dt, max_segment_len=max(1, int(round(max_segment_s / dt))), nu=nu,
-                         velocity_prec=velocity_prec)
     h0 = min(0.5, dt / mean_segment_s)
     orders = sorted({int(o) for o in orders})
+    if max_segment_s is not None:
+        Lmax = max(1, min(T, int(round(max_segment_s / dt))))
+        band = {"chosen_by": "option", "start_frames": Lmax}
+    else:
+        Lmax = min(prior_band(h0, T), budget_band(T))
+        band = {"chosen_by": "prior tail", "start_frames": Lmax}
+    evaluations = 0
+    while True:
+        res = _calibrate_banded(X, dt, Lmax, h0, orders=orders, fit_hazard=fit_hazard, per_channel=per_channel,
+                                refine_orders=refine_orders, max_refine_evals=max_refine_evals,
+                                noise_grid=noise_grid, coef_var_grid=coef_var_grid, nu=nu,
+                                velocity_prec=velocity_prec, progress=progress)
+        evaluations += res.evaluations
+        check = evidence_band_check(res.extra.pop("_ev"), res.fits, res.best)
+        if band["chosen_by"] == "option" or not check["reached"] or Lmax >= budget_band(T):
+            break
+        Lmax = min(budget_band(T), 2 * Lmax)     # the data reach the band: it must not decide the answer
+        progress(f"evidence band reached: recalibrating with segments up to {Lmax} frames")
+    best = res.best
+    band.update(frames=int(Lmax), s=float(Lmax * dt), limit_frames=int(budget_band(T)), **check)
+    res.extra["band"] = band
+    res.evaluations = evaluations
+    res.seconds = time.perf_counter() - t0
+    res.profile = Profile(granularity="movements", order=best.order, noise_sd=[float(v) for v in best.noise_sd],
+                          coef_var=float(best.coef_var), nu=nu, velocity_prec=float(velocity_prec), fps=1.0 / dt,
+                          mean_segment_s=float(dt / best.hazard), max_segment_s=float(Lmax * dt),
+                          channels=list(channels))
+    return res
+
+
+def evidence_band_check(ev: RenewalEvidence, fits, best: OrderFit) -> dict:
+    """Does the band decide the answer? The renewal fit at each order's optimum: a MAP segment of exactly Lmax
+    frames, or a posterior expectation of such segments above band.CAP_TOLERANCE (band.cap_report), at any
+    order's optimum (a capped order could otherwise lose to an uncapped one). Reported for the chosen one."""
+    from actseg.service.offline import RenewalSmoother
+
+    reached, out = [], {}
+    for fit in fits:
+        model = ev.model(fit.order, np.asarray(fit.noise_sd, dtype=float), fit.coef_var)
+        res = RenewalSmoother(model, hazard=fit.hazard, max_segment_len=ev.max_segment_len).fit(ev.X)
+        cap = cap_report(res, ev.dt)
+        if cap is not None:
+            reached.append(fit.order)
+        if fit is best:
+            out = {"expected_segments_at_cap": expected_at_cap(res),
+                   "map_segments_at_cap": [] if cap is None else cap["map_segments"]}
+    return {"reached": bool(reached), "orders_at_cap": reached, **out}
+
+
+def _calibrate_banded(X, dt, Lmax, h0, *, orders, fit_hazard, per_channel, refine_orders, max_refine_evals,
+                      noise_grid, coef_var_grid, nu, velocity_prec, progress) -> CalibrationResult:
+    """The search of the module doc with the evidence banded at Lmax frames."""
+    T, L = X.shape
+    ev = RenewalEvidence(X, dt, max_segment_len=Lmax, nu=nu, velocity_prec=velocity_prec)
     noise_grid, coef_var_grid, grid = _grid(ev, orders, list(noise_grid), list(coef_var_grid), h0, progress)
     fits = []
     for a, order in enumerate(orders):
@@ -128,12 +186,7 @@ def calibrate_movements(X: np.ndarray, dt: float, *, orders=DEFAULT_ORDERS, mean
         fits[a] = _refine(ev, fits[a], fit_hazard, per_channel, max_refine_evals, T)
     surface = {"orders": orders, "noise_grid": list(noise_grid), "coef_var_grid": list(coef_var_grid),
                "hazard": h0, "log_evidence": grid.tolist()}
-    best = max(fits, key=lambda f: (f.log_evidence, -f.order))
-    profile = Profile(granularity="movements", order=best.order, noise_sd=[float(v) for v in best.noise_sd],
-                      coef_var=float(best.coef_var), nu=nu, velocity_prec=float(velocity_prec), fps=1.0 / dt,
-                      mean_segment_s=float(dt / best.hazard), max_segment_s=float(max_segment_s),
-                      channels=list(channels))
-    return CalibrationResult(profile, fits, surface, ev.evaluations, time.perf_counter() - t0, T, dt)
+    return CalibrationResult(None, fits, surface, ev.evaluations, 0.0, T, dt, extra={"_ev": ev})
 
 
 def _grid(ev, orders, noise_grid, cv_grid, h0, progress, max_extensions: int = 6):

@@ -34,9 +34,10 @@ import numpy as np
 from .segmenter import BoundaryUpdate, OnlineSegmenter
 
 # The online calibration budget (calibrate()'s options): one order, a 4 x 4 grid (it extends itself past an edge
-# holding the maximum), <= 40 refinement evaluations, movement segments of at most 2 s. Offline `actseg calibrate`
-# also chooses the order and uses the full grid.
-ONLINE_CALIBRATION = {"orders": (3,), "refine_orders": 1, "max_refine_evals": 40, "max_segment_s": 2.0,
+# holding the maximum), <= 40 refinement evaluations; the evidence band is chosen from the window and the hazard
+# and checked (max_segment_s None: see actseg.service.calibration.search), so that it cannot decide the profile.
+# Offline `actseg calibrate` also chooses the order and uses the full grid.
+ONLINE_CALIBRATION = {"orders": (3,), "refine_orders": 1, "max_refine_evals": 40, "max_segment_s": None,
                       "noise_grid": (0.001, 0.00316, 0.01, 0.0316), "coef_var_grid": (1e3, 1e4, 1e5, 1e6)}
 MIN_CALIBRATION_FRAMES = 10
 
