@@ -53,8 +53,10 @@ def test_segment_with_the_profile_equals_the_api(calibrated, excerpt, tmp_path):
     d = json.loads(out.read_text())
     p = Profile.load(path)
     assert d["method"] == "renewal" and d["hazard"] == pytest.approx(p.hazard(dt))
-    assert d["max_segment_len"] == 120 and d["profile"]["order"] == 3 and d["decimation"] == 1
-    res = RenewalSmoother(p.model(8, dt), hazard=p.hazard(dt), max_segment_len=120).fit(X)
+    # the band: the prior tail (1 + 299/30) (29/30)^L <= 1e-3 at L = 275 frames of 300 (not the profile's 4 s)
+    assert d["max_segment_len"] == 275 and d["band"]["chosen_by"] == "prior tail" and d["cap_reached"] is None
+    assert d["profile"]["order"] == 3 and d["decimation"] == 1
+    res = RenewalSmoother(p.model(8, dt), hazard=p.hazard(dt), max_segment_len=275).fit(X)
     np.testing.assert_allclose(d["boundary_prob"], res.boundary_prob, atol=1e-12)
     assert d["log_evidence"] == pytest.approx(res.log_evidence, rel=1e-12)
     # an explicit option still wins over the profile

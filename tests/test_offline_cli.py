@@ -64,7 +64,8 @@ def test_binning_json_contract_and_agreement_with_the_api(recording, tmp_path, c
 
 def test_renewal_json(recording, tmp_path):
     path, X = recording
-    d = run_cli(tmp_path, path, "--method", "renewal", "--hazard", 0.01, "--max-segment-s", 2.5, "--trajectory")
+    d = run_cli(tmp_path, path, "--priors", "paper", "--method", "renewal", "--hazard", 0.01, "--max-segment-s", 2.5,
+                "--trajectory")
     assert "posterior_M" not in d and d["method"] == "renewal"
     res = RenewalSmoother(GaussWishartPoly(dims=3, dt=1 / FPS), hazard=0.01, max_segment_len=150).fit(X)
     np.testing.assert_allclose(d["boundary_prob"], res.boundary_prob, atol=1e-12)
@@ -88,6 +89,7 @@ def test_channel_selection_and_bernoulli_model(tmp_path):
 def test_impossible_settings_are_reported_not_raised(recording, tmp_path, capsys):
     path, _ = recording
     # 5 s with segments of at most 0.5 s needs >= 9 boundaries
-    assert main(["segment", str(path), "--max-segment-s", "0.5", "--max-boundaries", "3", "--quiet"]) == 1
+    assert main(["segment", str(path), "--priors", "paper", "--max-segment-s", "0.5", "--max-boundaries", "3",
+                 "--quiet"]) == 1
     assert "raise --max-boundaries" in capsys.readouterr().err
     assert main(["segment", str(tmp_path / "nope.npz"), "--quiet"]) == 1

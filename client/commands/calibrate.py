@@ -87,6 +87,16 @@ def print_calibration(res, console=None) -> None:
             t.add_row(f"{f:g}", f"{v:.1f}")
         console.print(t)
     sd = prof.noise_sd if isinstance(prof.noise_sd, list) else [prof.noise_sd]
+    band = res.extra.get("band")
+    if band:
+        grown = f", grown from {band['start_frames']}" if band["frames"] > band["start_frames"] else ""
+        text = f"evidence band: segments up to {band['frames']} frames ({band['s']:.4g} s; {band['chosen_by']}{grown})"
+        if "expected_segments_at_cap" in band:
+            text += (f"; at the chosen settings the posterior expects {band['expected_segments_at_cap']:.2g} "
+                     "segments of that length")
+        if band.get("reached"):
+            text += f" [bold yellow]- reached at order(s) {band['orders_at_cap']}[/bold yellow]"
+        console.print(text)
     console.print(f"profile: order {prof.order}, noise_sd {', '.join(f'{v:.4g}' for v in sd)}, "
                   f"coef_var {prof.coef_var:.4g}, mean segment {prof.mean_segment_s:g} s, "
                   f"max segment {prof.max_segment_s:g} s, at {prof.fps:.4g} Hz")
@@ -102,8 +112,8 @@ def calibration_options(p, *, include_granularity: bool = True) -> None:
     g.add_argument("--analysis-fps", type=float, default=30.0, metavar="F",
                    help="calibrate (and later segment) at about this rate, decimating the input (default 30; "
                         "0: the input's rate)")
-    g.add_argument("--orders", type=int, nargs="+", default=[0, 1, 2, 3, 4], metavar="K",
-                   help="candidate polynomial orders, chosen by evidence (default 0 1 2 3 4)")
+    g.add_argument("--orders", type=int, nargs="+", default=None, metavar="K",
+                   help="candidate polynomial orders, chosen by evidence (default 0 1 2 3 4; segment --order K: K)")
     g.add_argument("--fit-hazard", action="store_true",
                    help="also choose the hazard (mean segment duration) by evidence (default: 1 s mean)")
     g.add_argument("--velocity-prec", type=float, default=None, metavar="F",
@@ -113,14 +123,24 @@ def calibration_options(p, *, include_granularity: bool = True) -> None:
                    help="evidence evaluations allowed to the local refinement of each of the two best orders "
                         "(default 150; 0: the coarse grid only)")
     g.add_argument("--max-seconds", type=float, default=None, metavar="S",
-                   help="calibrate on the first S seconds only (default: all)")
+                   help="calibrate on the first S seconds only (frames at dt = 1; default: all)")
 
 
-def run_calibration(args, X, dt, channels, source, stage=lambda text: None):
+def run_calibration(args, X, dt, channels, source, stage=lambda text: None, unit_scale: float = 1.0):
+    """Calibrate X at the model's frame interval dt; ``unit_scale``: model seconds per unit of the data's own
+    time (--max-seconds), 1 unless the recording has no physical rate (segment.analysis_clock)."""
     from actseg.service.calibration import calibrate
+    from actseg.service.calibration.search import DEFAULT_ORDERS
 
-    return calibrate(X, dt, granularity=args.granularity, analysis_fps=args.analysis_fps or None,
-                     max_seconds=args.max_seconds, orders=tuple(args.orders), fit_hazard=args.fit_hazard,
+    orders = args.orders
+    if orders is None:
+        order = getattr(args, "order", None)       # segment --order K: calibrate order K only
+        orders = DEFAULT_ORDERS if order is None else (order,)
+    max_seconds = None if args.max_seconds is None else args.max_seconds * unit_scale
+    band = getattr(args, "max_segment_s", None)
+    extra = {} if band is None or args.granularity != "movements" else {"max_segment_s": band * unit_scale}
+    return calibrate(X, dt, granularity=args.granularity, analysis_fps=args.analysis_fps or None, **extra,
+                     max_seconds=max_seconds, orders=tuple(orders), fit_hazard=args.fit_hazard,
                      refine_orders=2 if args.refine_evals > 0 else 0, max_refine_evals=max(1, args.refine_evals),
                      velocity_prec=1.0 if args.velocity_prec is None else args.velocity_prec, channels=list(channels), source=source, progress=stage)
 
@@ -137,11 +157,22 @@ def run(args) -> int:
     if rec.X.shape[0] < 2 or rec.X.shape[1] < 1:
         print(f"actseg calibrate: {args.input}: too few frames or no channels", file=sys.stderr)
         return 1
-    from actseg.client.commands.segment import _progress, _Stages
+    from actseg.client.commands.segment import _progress, _Stages, analysis_clock
 
+    dt, clock_note = analysis_clock(rec.dt)
+    if clock_note and not args.quiet:
+        print(f"actseg calibrate: note: {clock_note}", file=sys.stderr)
     try:
         with _progress(args.quiet) as progress:
-            res = run_calibration(args, rec.X, rec.dt, rec.channels, str(args.input), _Stages(progress))
+            res = run_calibration(args, rec.X, dt, rec.channels, str(args.input), _Stages(progress),
+                                  unit_scale=dt / rec.dt)
+        if clock_note:
+            res.profile.provenance["rate_note"] = clock_note
+        band = res.extra.get("band") or {}
+        if band.get("reached"):     # even with --quiet
+            print(f"actseg calibrate: warning: the evidence band ({band['frames']} frames, {band['s']:.4g} s) is "
+                  f"reached at order(s) {band['orders_at_cap']} ({band['chosen_by']}); raise --max-segment-s",
+                  file=sys.stderr)
         if args.name:
             res.profile.name = args.name
         res.profile.save(args.out)
@@ -186,5 +217,8 @@ def add_parser(subparsers) -> None:
     g.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120)")
     g.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
     calibration_options(p)
+    p.add_argument("--max-segment-s", type=float, default=None, metavar="X",
+                   help="movements: band the evidence at segments of at most X seconds (frames at dt = 1), fixed "
+                        "(default: from the prior's tail, doubled while the fit reaches it)")
     p.add_argument("--quiet", action="store_true", help="no progress display and no tables")
     p.set_defaults(func=run)
