@@ -49,6 +49,8 @@ def print_calibration(res, console=None) -> None:
 
     console = console or _console()
     prof = res.profile
+    if prof.provenance.get("rate_note"):     # no physical rate: the seconds below are units of 30 frames
+        console.print(f"note: {prof.provenance['rate_note']}; below, 1 s = {1 / res.dt:.4g} frames")
     console.print(f"[bold]calibration[/bold] ({prof.granularity}): {res.T} frames at {1 / res.dt:.4g} Hz"
                   + (f" (decimated by {res.decimation})" if res.decimation > 1 else "")
                   + f", {res.evaluations} evidence evaluations in {res.seconds:.1f} s")

@@ -284,6 +284,8 @@ def _resolve_profile(args, source: str, rec, dt_model: float, unit_scale: float,
 
         args.granularity = args.granularity or "movements"
         res = run_calibration(args, rec.X, dt_model, rec.channels, str(args.input), stage, unit_scale=unit_scale)
+        if unit_scale != 1.0:
+            res.profile.provenance["rate_note"] = analysis_clock(1.0)[1]
         return res.profile, res
     return None, None
 
@@ -381,6 +383,10 @@ def run(args) -> int:
     warning = cap_warning(out, "frames" if clock_note else "s")
     if warning:       # even with --quiet: a capped answer must not pass unnoticed
         print(f"actseg segment: warning: {warning}", file=sys.stderr)
+    band = (calibration.extra.get("band") or {}) if calibration is not None else {}
+    if band.get("reached"):
+        print(f"actseg segment: warning: the calibration's evidence band ({band['frames']} frames) is reached at "
+              f"order(s) {band['orders_at_cap']} ({band['chosen_by']}); raise --max-segment-s", file=sys.stderr)
     if not args.quiet:
         if calibration is not None:
             from actseg.client.commands.calibrate import print_calibration
@@ -407,7 +413,8 @@ def add_parser(subparsers) -> None:
                         "renewal: the online engine's constant-hazard prior (default when calibrated or with "
                         "--profile)")
     p.add_argument("--json", metavar="OUT", default=None,
-                   help="write T, dt, boundary_prob, map_boundaries, log_evidence, posterior_M (binning), ... here")
+                   help="write T, dt, boundary_prob, map_boundaries, log_evidence, band, cap_reached, priors, "
+                        "posterior_M (binning), ... here")
     g = p.add_argument_group("observation model (the parameters of GaussWishartPoly)")
     g.add_argument("--model", choices=("gauss-wishart", "bernoulli-beta"), default="gauss-wishart",
                    help="gauss-wishart: polynomial segments of joint angles (default); bernoulli-beta: 0/1 event "
