@@ -40,7 +40,8 @@ def timed(fn):
 
 
 def cli_seconds(X, dt):
-    """The CLI with its default settings, in-process (no interpreter start-up), on an .npz of X."""
+    """The CLI with the settings of the table (the paper's priors, binning, segments up to 2 s), in-process (no
+    interpreter start-up), on an .npz of X."""
     import tempfile
 
     from actseg.client.cli import main as cli
@@ -49,7 +50,8 @@ def cli_seconds(X, dt):
         path = os.path.join(tmp, "rec.npz")
         np.savez(path, X=X, dt=dt)
         t0 = time.perf_counter()
-        assert cli(["segment", path, "--json", os.path.join(tmp, "out.json"), "--quiet"]) == 0
+        assert cli(["segment", path, "--priors", "paper", "--max-segment-s", "2", "--json",
+                    os.path.join(tmp, "out.json"), "--quiet"]) == 0
         return time.perf_counter() - t0
 
 
@@ -92,7 +94,7 @@ def main():
         ("renewal smoother DP (same table)", t_ren),
         ("binning: 1000 exact samples", t_samp),
         ("binning: predictive trajectory", t_traj),
-        ("`actseg segment` with defaults (read, fit, JSON)", t_cli),
+        ("`actseg segment --priors paper --max-segment-s 2` (read, fit, JSON)", t_cli),
     ]
     w = max(len(r[0]) for r in rows)
     print(f"{'step'.ljust(w)}  seconds")
