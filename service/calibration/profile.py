@@ -5,7 +5,9 @@ the daemon and the Python API).
     [model]          order, noise_sd (one value per channel), coef_var, nu (absent: L + 2), velocity_prec
                      (1 = the paper's prior; > 1 the zero-velocity prior), fps (the rate the scales belong to)
     [segmentation]   mean_segment_s (the constant hazard is dt / mean_segment_s per frame), max_segment_s
-                     (offline band), method ("renewal": the prior the scales were calibrated under)
+                     (the band the calibration's evidence used, checked not to decide it; `segment --profile`
+                     chooses its own band from the recording, see actseg.service.offline.band), method
+                     ("renewal": the prior the scales were calibrated under)
     [online]         lag, max_hypotheses (absent: the stream's / daemon's defaults)
     channels         the channel names the noise scales belong to, in order
     [provenance]     input file, date, analysis rate, decimation, log evidence, evaluations, seconds
