@@ -165,3 +165,16 @@ def test_prior_band_and_the_cap_mass():
         assert expected_at_cap(res) == pytest.approx(float(np.exp(full[np.isfinite(full)]).sum()), rel=1e-9)
     assert at_cap([10, 35], 60, 25) == [(10, 35), (35, 60)] and at_cap([10], 60, 60) == []
     assert math.isfinite(expected_at_cap(res))
+
+
+def test_an_outside_bvh_file_gets_no_invented_boundaries(tmp_path, capsys):
+    """5 s of the bvh-python project's MocapBank file (60 channels, 30 Hz; nobody here recorded it): the old 2-s
+    cap put MAP boundaries at exactly 2.00 and 4.00 s; the band of the whole recording leaves the one at 3.87 s."""
+    path = DATA / "bvh" / "mocapbank_excerpt.bvh"
+    capped = _segment(tmp_path, path, "--priors", "paper", "--max-segment-s", 2, name="capped.json")
+    assert capped["map_boundaries"] == [60, 120] and capped["cap_reached"]["map_segments"] == [[0, 60], [60, 120]]
+    assert "segments reach the cap of 60 frames" in capsys.readouterr().err
+    d = _segment(tmp_path, path, "--priors", "paper")
+    assert d["T"] == 150 and d["max_segment_len"] == 150 and d["cap_reached"] is None
+    assert d["map_boundaries"] == [116] and d["map_boundary_times"] == pytest.approx([3.87], abs=0.005)
+    assert d["log_evidence"] - capped["log_evidence"] == pytest.approx(1266.87, abs=0.01)
