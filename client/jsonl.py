@@ -59,8 +59,7 @@ def lines(msg) -> list[dict]:
             return [{"type": "update", "stream": msg.stream, "seq": msg.seq, "frame": msg.frame + i * msg.step,
                      "lag": msg.lag, "p": float(v), "ts": ts[i]} for i, v in enumerate(p.tolist())]
         return [{"type": "update", "stream": msg.stream, "seq": msg.seq, "frame": msg.frame + i * msg.step,
-                 "lag": msg.lag,
-                 "p": row[msg.lag], "q": row, "ts": ts[i]} for i, row in enumerate(p.tolist())]
+                 "lag": msg.lag, "p": row[msg.lag], "q": row, "ts": ts[i]} for i, row in enumerate(p.tolist())]
     if isinstance(msg, Boundary):
         return [{"type": "boundary", "stream": msg.stream, "frame": msg.frame, "time": msg.time, "p": msg.p,
                  "seq": msg.seq, "id": msg.id, "revision": msg.revision, "final": msg.final,
