@@ -1,8 +1,10 @@
-"""The model options of `actseg replay` (the same names and meanings as `actseg segment`'s):
---order --noise-sd --coef-var --nu --hazard --lag --max-hypotheses.
+"""The model options of the commands that open streams (`replay`, `bridge`, `demo`; the same names and meanings
+as `actseg segment`'s): --order --noise-sd --coef-var --nu --hazard --lag --max-hypotheses --decimation.
 
-Left out, a setting is sent as nil and the daemon's [model] defaults apply (built in: order 3, noise_sd 0.05,
-coef_var 160, nu = L + 2, hazard 1/120, lag 30, max_hypotheses 192); `--local` uses the built-in defaults.
+Left out, a setting is sent as nil and the daemon's [model] defaults apply; `--local` uses the built-in ones: the
+stream is analysed at about 30 Hz, and with no model option it starts on the movement preset and calibrates
+itself on its first seconds (protocol/SPEC.md, `open`). Naming any of --order .. --hazard fixes the settings:
+the named ones, the paper's priors for the rest (order 3, noise_sd 0.05 rad, coef_var 160, a 1-s mean segment).
 """
 from __future__ import annotations
 
@@ -35,22 +37,32 @@ def replay_speed(text: str):
     return value
 
 
-def add_model_options(parser: argparse.ArgumentParser, max_hypotheses: bool = True) -> None:
-    g = parser.add_argument_group("model (left out: the daemon's defaults; with --local the built-in ones)")
-    g.add_argument("--order", type=int, default=None, help="polynomial order K of each segment (default 3)")
+def add_model_options(parser: argparse.ArgumentParser, max_hypotheses: bool = True, stream: bool = True) -> None:
+    g = parser.add_argument_group("model (left out: the daemon's defaults; with --local the built-in ones; any of "
+                                  "--order .. --hazard: fixed settings, no self-calibration)")
+    g.add_argument("--order", type=int, default=None,
+                   help="polynomial order K of each segment (default: the preset's 4, then calibrated; fixed: 3)")
     g.add_argument("--noise-sd", type=_noise_sd, default=None, metavar="SD[,SD...]",
-                   help="expected noise s.d. in data units (radians), one value or one per channel (default 0.05)")
+                   help="expected noise s.d. per analysis frame in data units (radians), one value or one per "
+                        "channel (default: the preset's 0.0037, then calibrated; fixed: 0.05)")
     g.add_argument("--coef-var", type=float, default=None,
-                   help="prior coefficient variance relative to the noise, B = I/coef_var (default 160)")
+                   help="prior coefficient variance relative to the noise, B = I/coef_var (default: the preset's "
+                        "1.2e5, then calibrated; fixed: 160)")
     g.add_argument("--nu", type=float, default=None, help="Wishart degrees of freedom (default L + 2)")
     g.add_argument("--hazard", type=float, default=None,
-                   help="P(a segment ends after a frame) (default 1/120: 1 s mean at 120 Hz)")
-    g.add_argument("--lag", type=int, default=None, help="published boundary probabilities q_t(D) at lag D (default 30)")
+                   help="P(a segment ends after an analysis frame) (default: a 1-s mean segment, e.g. 1/30 at 30 Hz)")
+    g.add_argument("--lag", type=int, default=None,
+                   help="published boundary probabilities q(D) at lag D analysis frames (default: 1.5 s of them)")
     if max_hypotheses:
         g.add_argument("--max-hypotheses", type=int, default=None,
                        help="run-length hypotheses kept per stream (default 192)")
+    if stream:
+        g.add_argument("--decimation", type=int, default=None, metavar="M",
+                       help="input frames per analysis frame, averaged (default: the daemon's analysis rate, about "
+                            "30 Hz: 4 at 120 Hz; 1: every frame as it arrives)")
 
 
 def model_settings(args) -> dict:
     return {"order": args.order, "noise_sd": args.noise_sd, "coef_var": args.coef_var, "nu": args.nu,
-            "hazard": args.hazard, "lag": args.lag, "max_hypotheses": args.max_hypotheses}
+            "hazard": args.hazard, "lag": args.lag, "max_hypotheses": args.max_hypotheses,
+            "decimation": getattr(args, "decimation", None)}

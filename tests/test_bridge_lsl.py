@@ -39,7 +39,7 @@ from actseg.protocol import Boundary, StreamClosed, StreamOpened, Update  # noqa
 CLI = [sys.executable, "-m", "actseg.client.cli"]
 LAG = 10
 MODEL = {"order": 3, "noise_sd": None, "coef_var": None, "nu": None, "hazard": None, "lag": LAG,
-         "max_hypotheses": None}
+         "max_hypotheses": None, "decimation": 1}
 UNIQUE = f"{os.getpid()}-{int(time.time() * 1000) % 100000}"   # LSL names no other run on this machine uses
 
 
@@ -126,7 +126,8 @@ def collect(sub, stream, until, timeout=30.0):
 
 
 def frames_published(msgs):
-    return sum(m.p.shape[0] for m in msgs if isinstance(m, Update))
+    """Input frames whose analysis frames are published (a stream's last, partial block comes at its close)."""
+    return sum(m.p.shape[0] * m.step for m in msgs if isinstance(m, Update))
 
 
 # ---------------------------------------------------------------------------------------------------- mapping
@@ -193,7 +194,7 @@ def test_lsl_outlet_through_bridge_and_daemon_equals_local_engine(daemon, arms):
     outlet = pylsl.StreamOutlet(info)
     with Subscriber(daemon.publish, [stream]) as sub, \
             Bridge(["--name", name, "--to", daemon.ingest, "--stream", stream, "--order", "3", "--lag", str(LAG),
-                    "--resolve-timeout", "20"]) as bridge:
+                    "--decimation", "1", "--resolve-timeout", "20"]) as bridge:
         assert sub.wait_ready(10)
         bridge.wait_line("forwarding")
         assert "8 channels in degrees are sent in radians" in bridge.text()

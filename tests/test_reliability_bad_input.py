@@ -17,7 +17,7 @@ from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import Subscriber
 from actseg.protocol import (INGEST, REPLY, Ack, Close, ErrorCode, ErrorMessage, Frames, Heartbeat, Open, Opened,
-                             ProtocolError, StreamClosed, decode, encode)
+                             ProtocolError, StreamClosed, StreamProfile, decode, encode)
 from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 
@@ -126,7 +126,7 @@ class Peer:
             msg = self.reply(timeout=max(0.01, deadline - time.monotonic()))
             if isinstance(msg, ErrorMessage) and msg.code == code:
                 return msg
-            assert isinstance(msg, (Ack, Opened)) or msg.code == ErrorCode.DUPLICATE_FRAMES, msg
+            assert isinstance(msg, (Ack, Opened, StreamProfile)) or msg.code == ErrorCode.DUPLICATE_FRAMES, msg
         raise AssertionError(f"no {code!r} error")
 
     def close(self):

@@ -32,7 +32,9 @@ def test_gaps_nan_and_partial_frames_are_missing_frames_and_counted():
                                                  "actseg_sequence_gaps_total", "actseg_errors_sent_total")}
         with Subscriber(d.publish, ["holes"], report_gaps=True) as sub, RigPublisher(d.ingest) as rig:
             assert sub.wait_ready(10)
-            rig.open("holes", DIMS, DT, lag=LAG, max_hypotheses=R)
+            # the paper's priors at the input's rate: every frame is one analysis frame, compared below
+            rig.open("holes", DIMS, DT, lag=LAG, max_hypotheses=R, order=3, noise_sd=0.05, coef_var=160.0,
+                     hazard=1 / 120, decimation=1)
             for i in range(0, T, 10):
                 rows = [t for t in range(i, i + 10) if t not in gap]
                 for run in np.split(np.array(rows), np.flatnonzero(np.diff(rows) != 1) + 1):

@@ -23,7 +23,7 @@ from actseg.client.boundary_events import standing
 from actseg.protocol import Boundary, Close, Frames, Open, StreamClosed, Update, encode
 from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
+from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
 from actseg.service.daemon.session import StreamSession, resolve_settings
 
 
@@ -239,7 +239,7 @@ def test_boundary_events_reach_a_late_subscriber_through_the_snapshot(daemon):
                 rest.append(m)
     # what the daemon's pipeline publishes for this stream, run in-process: the boundaries that stand
     session = StreamSession("late2", resolve_settings(Open("late2", dims, DT, lag=lag, max_hypotheses=R),
-                                                      ModelDefaults(), Limits()), Limits())
+                                                      PAPER_DEFAULTS, Limits()), Limits())
     published = session.process(Frames("late2", 0, np.arange(200) * DT, X[:200])).published
     published += session.process(Frames("late2", 200, np.arange(200, 300) * DT, X[200:])).published
     published += session.close()

@@ -1,6 +1,7 @@
 """actseg -> LSL: the daemon's published results for one stream, pushed into two LSL outlets.
 
-  <prefix>-boundary-prob   1 channel, double, nominal rate 1/dt: sample for frame b = q_{b+D}(D), the
+  <prefix>-boundary-prob   1 channel, double, nominal rate 1/(dt*m) (m: the stream's decimation; frames b are
+                           the input frames analysis frames start at): sample for frame b = q_{b+D}(D), the
                            probability that frame b starts a segment given the frames up to b + D (what the
                            daemon publishes at lag D), stamped with frame b's time. Frames b < 0 do not exist,
                            and the last D frames never reach lag D, so frame b's sample arrives D frames late.
@@ -38,8 +39,9 @@ class FrameClock:
         self.times = np.full(RING, np.nan)
         self.anchor: tuple[int, float] | None = None   # the newest frame with a known time
 
-    def observe(self, first_frame: int, ts: np.ndarray) -> None:
-        frames = first_frame + np.arange(ts.shape[0], dtype=np.int64)
+    def observe(self, first_frame: int, ts: np.ndarray, step: int = 1) -> None:
+        """Times of update rows: row i stamps the last input frame of its block, first_frame + i*step + step-1."""
+        frames = first_frame + np.arange(ts.shape[0], dtype=np.int64) * step + (step - 1)
         if frames.size > RING:
             frames, ts = frames[-RING:], ts[-RING:]
         idx = frames % RING
@@ -68,6 +70,7 @@ class LslResultsPublisher:
         if stamps not in ("auto", "source", "arrival"):
             raise ValueError(f"stamps must be auto, source or arrival, not {stamps!r}")
         self.pylsl, self.stream, self.stamps = pylsl, stream, stamps
+        self.step = 1                   # the stream's decimation: one probability sample per analysis frame
         self.prefix = prefix or stream
         self.log = log or (lambda text: print(f"actseg bridge: {text}", file=sys.stderr, flush=True))
         self.clock = FrameClock(dt)
@@ -93,10 +96,12 @@ class LslResultsPublisher:
                                           "final, confirmed}, stamped at the boundary frame's time")
         return pylsl.StreamOutlet(info)
 
-    def learn(self, dt: float | None = None, lag: int | None = None) -> None:
-        """The stream's frame interval and lag (from stream_opened, a snapshot, the capture side or an update);
-        the probability outlet is (re)made once the lag is known and whenever either changes."""
+    def learn(self, dt: float | None = None, lag: int | None = None, step: int | None = None) -> None:
+        """The stream's frame interval, lag and decimation (from stream_opened, a snapshot, the capture side or an
+        update); the probability outlet is (re)made once the lag is known and whenever one changes."""
         changed = False
+        if step is not None and step != self.step:
+            self.step, changed = int(step), True
         if dt is not None and dt != self.clock.dt:
             self.clock.dt, changed = float(dt), True
         if lag is not None and lag != self.lag:
@@ -109,7 +114,7 @@ class LslResultsPublisher:
         pylsl = self.pylsl
         dt = self.clock.dt
         info = pylsl.StreamInfo(self.q_name, "BoundaryProbability", 1,
-                                1.0 / dt if dt else pylsl.IRREGULAR_RATE, pylsl.cf_double64,
+                                1.0 / (dt * self.step) if dt else pylsl.IRREGULAR_RATE, pylsl.cf_double64,
                                 f"actseg/{self.stream}/boundary-prob")
         ch = info.desc().append_child("channels").append_child("channel")
         ch.append_child_value("label", f"q_t({self.lag})")
@@ -119,6 +124,7 @@ class LslResultsPublisher:
         meta.append_child_value("stream", self.stream)
         meta.append_child_value("lag_frames", str(self.lag))
         meta.append_child_value("dt", repr(dt) if dt else "unknown")
+        meta.append_child_value("decimation", str(self.step))
         meta.append_child_value("meaning", "P(this frame starts a segment | frames up to lag frames later); "
                                            "stamped with this frame's time")
         self.q_outlet = pylsl.StreamOutlet(info)
@@ -135,7 +141,7 @@ class LslResultsPublisher:
                           "time": msg.time, "p": msg.p, "revision": msg.revision, "final": msg.final,
                           "confirmed": msg.confirmed}, t)
         elif isinstance(msg, StreamOpened):
-            self.learn(msg.dt, msg.lag)
+            self.learn(msg.dt, msg.lag, msg.decimation)
             self._marker({"type": "stream_opened", "stream": msg.stream, "dims": msg.dims, "dt": msg.dt,
                           "lag": msg.lag, "channels": list(msg.channels)}, self.pylsl.local_clock())
         elif isinstance(msg, StreamClosed):
@@ -156,16 +162,16 @@ class LslResultsPublisher:
     def _update(self, msg: Update) -> None:
         col = msg.p if msg.p.ndim == 1 else msg.p[:, msg.lag]
         n = col.shape[0]
-        self.learn(lag=msg.lag)
+        self.learn(lag=msg.lag, step=msg.step)
         ts = np.asarray(msg.ts, dtype=np.float64)
         if self.stamps == "auto":
             self._decide_stamps(ts)
         now = self.pylsl.local_clock()
         if self.stamps == "arrival" or (self.stamps == "auto" and not np.isfinite(ts).any()):
-            back = (n - 1 - np.arange(n)) * (self.clock.dt or 0.0)
+            back = (n - 1 - np.arange(n)) * (self.clock.dt or 0.0) * self.step
             ts = now - back
-        self.clock.observe(msg.frame, ts)
-        b = msg.frame + np.arange(n, dtype=np.int64) - msg.lag     # the frame each q_t(D) is about
+        self.clock.observe(msg.frame, ts, self.step)
+        b = msg.frame + (np.arange(n, dtype=np.int64) - msg.lag) * self.step    # the input frame each q(D) is about
         ok = b >= 0
         if not ok.any():
             return

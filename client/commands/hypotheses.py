@@ -95,5 +95,5 @@ def add_parser(subparsers) -> None:
                    help=f"use the first this many seconds (the exact filter grows with the square of the length; "
                         f"default {DEFAULT_MAX_SECONDS:g})")
     p.add_argument("--quiet", action="store_true", help="no progress display")
-    add_model_options(p, max_hypotheses=False)   # --candidates says which counts
+    add_model_options(p, max_hypotheses=False, stream=False)   # --candidates says which counts
     p.set_defaults(func=run)

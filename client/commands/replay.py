@@ -40,7 +40,7 @@ def run(args) -> int:
         return _fail(f"{args.input}: no frames")
     stream = args.stream or default_stream_name(args.input)
     settings = model_settings(args)
-    settings.update(granularity=args.granularity, decimation=args.decimation)
+    settings["granularity"] = args.granularity
     if args.profile is not None:
         try:
             inp, settings = _apply_profile(args, inp, settings)
@@ -183,7 +183,4 @@ def add_parser(subparsers) -> None:
                    help="what a segment is (default movements); without model options or --profile the stream "
                         "starts on this level's preset and calibrates itself on its first seconds, as a live rig's "
                         "stream does")
-    g.add_argument("--decimation", type=int, default=None, metavar="M",
-                   help="input frames per analysis frame (default: the daemon's analysis rate, about 30 Hz; "
-                        "1: every frame as it arrives)")
     p.set_defaults(func=run)

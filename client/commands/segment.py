@@ -291,12 +291,14 @@ def _resolve_profile(args, source: str, rec, dt_model: float, unit_scale: float,
 
 
 def _apply_rate(profile, X, dt, quiet: bool):
-    """Decimate to the profile's rate when the input is at an integer multiple of it (see profile.check_rate)."""
+    """Decimate to the profile's rate when the input is at an integer multiple of it (see profile.check_rate): NaN-aware
+    block means of k frames, the analysis frames a live stream at that rate analyses."""
     k, message = profile.check_rate(dt)
     if message and not quiet:
         print(f"actseg segment: {'note' if k else 'warning'}: {message}", file=sys.stderr)
     if k > 1:
-        return X[::k], dt * k, k
+        from actseg.service.online.decimation import block_means
+        return block_means(X, k), dt * k, k
     return X, dt, 1
 
 
