@@ -96,3 +96,32 @@ def test_a_decimated_stream_equals_the_offline_smoother_at_its_rate():
     np.testing.assert_allclose(q_last[::-1][1:], offline[1:], rtol=0, atol=1e-9)
     events = [b for b in out if isinstance(b, Boundary)]
     assert events and all(b.frame % m == 0 and abs(b.time - b.frame * dt) < 1e-12 for b in events)
+
+
+def test_replay_local_and_offline_segment_agree_at_the_same_analysis_rate(tmp_path):
+    """`segment --profile` (renewal smoother on the block means at the profile's 30 Hz) and `replay --local` of the
+    same 120 Hz excerpt with the same profile: the last update's q(0..D), D covering the whole excerpt, is the
+    offline boundary posterior, frame for frame."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from actseg.service.calibration.granularity import preset
+
+    amc = Path(__file__).resolve().parent / "data" / "cmu" / "86_01_excerpt.amc"
+    prof = tmp_path / "p.toml"
+    preset("movements").save(prof)
+    cli = [sys.executable, "-m", "actseg.client.cli"]
+    seg_json, lines = tmp_path / "seg.json", tmp_path / "local.jsonl"
+    common = [str(amc), "--channels", "arms", "--profile", str(prof)]
+    subprocess.run([*cli, "segment", *common, "--json", str(seg_json), "--quiet"], check=True, capture_output=True)
+    offline = json.loads(seg_json.read_text())
+    n = offline["T"]
+    assert offline["dt"] == 4 / 120 and n == 90                 # 360 frames at 120 Hz, analysed at 30 Hz
+    subprocess.run([*cli, "replay", *common, "--local", "--jsonl", str(lines), "--all-lags", "--lag", str(n - 1),
+                    "--max-hypotheses", "4096", "--batch", "7", "--quiet"], check=True, capture_output=True)
+    updates = [json.loads(x) for x in lines.read_text().splitlines() if '"type": "update"' in x]
+    assert [u["frame"] for u in updates] == list(range(0, 360, 4))
+    q_last = np.asarray(updates[-1]["q"])
+    np.testing.assert_allclose(q_last[::-1][1:], np.asarray(offline["boundary_prob"])[1:], rtol=0, atol=1e-9)

@@ -253,7 +253,7 @@ def test_publish_lsl_pushes_probabilities_and_events_into_lsl(daemon, arms):
     with Bridge(["--publish-lsl", "--from", daemon.publish, "--control", daemon.control, "--stream", stream,
                  "--until-closed"]) as bridge, RigPublisher(daemon.ingest) as rig:
         bridge.wait_line("publishing stream")
-        rig.open(stream, 8, dt, names, order=3, lag=LAG)     # stream_opened: the bridge makes its outlets
+        rig.open(stream, 8, dt, names, order=3, lag=LAG, decimation=1)   # stream_opened: the bridge makes its outlets
         found = {}
         for suffix in ("boundary-prob", "boundaries"):
             hits = pylsl.resolve_byprop("name", f"{stream}-{suffix}", 1, 20.0)
@@ -306,7 +306,8 @@ def test_one_bridge_both_ways_and_sigterm_closes_cleanly(daemon, arms):
     name = f"actseg-test-both-{UNIQUE}"
     outlet = pylsl.StreamOutlet(_info(name, count=8, srate=1 / dt, labels=names))
     with Bridge(["--name", name, "--to", daemon.ingest, "--publish-lsl", "--from", daemon.publish,
-                 "--lsl-prefix", name, "--lag", str(LAG), "--order", "3", "--lsl-config", str(LSL_CFG)]) as bridge:
+                 "--lsl-prefix", name, "--lag", str(LAG), "--order", "3", "--decimation", "1",
+                 "--lsl-config", str(LSL_CFG)]) as bridge:
         bridge.wait_line("publishing stream")
         inlets = {}
         for suffix in ("boundary-prob", "boundaries"):

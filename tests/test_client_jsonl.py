@@ -20,13 +20,15 @@ def field_names(cls) -> set:
 def test_jsonl_lines_carry_every_field_and_standing_works_on_them(tmp_path):
     out = tmp_path / "local.jsonl"
     assert main(["replay", str(AMC), "--channels", "arms", "--local", "--jsonl", str(out), "--stream", "amc",
-                 "--lag", "120", "--quiet"]) == 0
+                 "--lag", "120", "--order", "3", "--decimation", "1", "--quiet"]) == 0   # the paper's priors, 120 Hz
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     assert [r["type"] for r in (rows[0], rows[-1])] == ["stream_opened", "stream_closed"]
     assert set(rows[0]) == field_names(StreamOpened) and rows[0]["dt"] == 1 / 120 and rows[0]["lag"] == 120
-    assert rows[-1] == {"type": "stream_closed", "stream": "amc", "seq": 381, "frames": 360, "reason": "close"}
+    assert rows[1]["type"] == "stream_profile" and rows[1]["status"] == "fixed" and rows[1]["order"] == 3
+    assert rows[-1] == {"type": "stream_closed", "stream": "amc", "seq": 382, "frames": 360, "reason": "close"}
     updates = [r for r in rows if r["type"] == "update"]
-    assert len(updates) == 360 and all(set(r) == field_names(Update) for r in updates)
+    # one line per analysis frame, at its input frame: the message's step is spelled out in the frames
+    assert len(updates) == 360 and all(set(r) == field_names(Update) - {"step"} for r in updates)
     assert [r["ts"] for r in updates[:3]] == [0.0, 1 / 120, 2 / 120]
 
     events = [r for r in rows if r["type"] == "boundary"]
@@ -43,7 +45,7 @@ def test_jsonl_lines_carry_every_field_and_standing_works_on_them(tmp_path):
 
     # the same events from the messages themselves
     inp = load_replay_input(AMC, channels="arms")
-    messages = list(replay_local(inp, "amc", {"lag": 120}))
+    messages = list(replay_local(inp, "amc", {"lag": 120, "order": 3, "decimation": 1}))
     assert [r for m in messages for r in lines(m)] == rows
     assert [(m.id, m.frame, m.revision) for m in standing(m for m in messages if isinstance(m, Boundary))] == \
         [(r["id"], r["frame"], r["revision"]) for r in kept]

@@ -99,18 +99,21 @@ def test_backpressure_blocks_until_acknowledged(daemon):
 def test_async_rig_and_subscriber(daemon):
     X = np.cumsum(np.random.default_rng(1).normal(scale=0.02, size=(30, DIMS)), axis=0)
 
+    nonlocal_profile = []
+
     async def scenario():
         sub = AsyncSubscriber(daemon.publish, ["async"])
         assert await sub.wait_ready(10)
         async with AsyncRigPublisher(daemon.ingest) as rig:
-            opened = await rig.open("async", DIMS, DT, lag=4, max_hypotheses=8)
+            opened = await rig.open("async", DIMS, DT, lag=4, max_hypotheses=8, order=3, decimation=1)
             assert not opened.resumed
             for i in range(10):
                 await rig.send("async", X[i], ts=i * DT)
             await rig.send_batch("async", X[10:], np.arange(10, 30) * DT)
             with pytest.raises(DaemonError):
-                await rig.open("async", DIMS, DT, lag=5, max_hypotheses=8)      # different settings
+                await rig.open("async", DIMS, DT, lag=5, max_hypotheses=8, order=3, decimation=1)   # different
             closed = await rig.close_stream("async")
+            nonlocal_profile.append(rig.last_profile("async").status)
         got = []
         async for msg in sub:
             got.append(msg)
@@ -120,9 +123,11 @@ def test_async_rig_and_subscriber(daemon):
         return closed, got
 
     closed, got = asyncio.run(scenario())
+    rig_profile_status = nonlocal_profile[0]              # the rig learned the profile in use from its replies
     assert closed.frames == 30
     p = np.concatenate([m.p for m in got if isinstance(m, Update)])
     from actseg.service import GaussWishartPoly, OnlineSegmenter
     ref = OnlineSegmenter(GaussWishartPoly(dims=DIMS, order=3, dt=DT), lag=4, max_hypotheses=8).run(X)[:, 4]
     assert np.array_equal(p, ref)
     assert [m.seq for m in got] == list(range(len(got)))
+    assert got[1].TYPE == "stream_profile" and got[1].status == "fixed" and rig_profile_status == "fixed"

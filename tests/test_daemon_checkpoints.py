@@ -149,7 +149,9 @@ def test_sigterm_checkpoints_and_the_stream_resumes_after_restart(tmp_path):
     with DaemonProcess({}, args=args, metrics=False) as d:
         with ControlClient(d.control) as ctl:
             snap = ctl.snapshot("calm")
-            assert snap.next_counter == 30 and snap.frame == 29 and ctl.status().durable
+            # analysed at 30 Hz: the last analysis frame starts at input frame 24; frames 28-29, the block in
+            # progress, came back with the checkpoint
+            assert snap.next_counter == 30 and (snap.frame, snap.step) == (24, 4) and ctl.status().durable
         with RigPublisher(d.ingest) as rig:
             again = rig.open("calm", DIMS, DT, lag=LAG, max_hypotheses=R)
             assert again.resumed and again.next_counter == 30

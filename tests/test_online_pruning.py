@@ -47,10 +47,11 @@ def test_the_command_reports_and_recommends():
            "--candidates", "8,400", "--max-seconds", "1.5", "--quiet"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert "180 frames" in out.stdout and "8 channels" in out.stdout
+    # 1.5 s of 120 Hz input is 45 analysis frames at the daemon's 30 Hz
+    assert "45 analysis frames (1.5 s at 30 Hz, decimation 4)" in out.stdout and "8 channels" in out.stdout
     rows = {line.split()[0]: float(line.split()[1]) for line in out.stdout.splitlines()
             if line.strip().split()[0] in ("8", "400")}
-    assert rows["400"] == 0.0 and rows["8"] > 1e-6                          # 400 >= 180 frames: exact; 8 is not
+    assert rows["400"] == 0.0 and rows["8"] > 1e-6                          # 400 >= 45 frames: exact; 8 is not
     assert "smallest within 1e-09: max_hypotheses = 400" in out.stdout
     none = subprocess.run(cmd[:-1] + ["--candidates", "2", "--tolerance", "0", "--quiet"], capture_output=True,
                           text=True, timeout=300)

@@ -52,9 +52,9 @@ def test_segment_of_a_degrees_csv(tmp_path, capsys):
     csv = write_degrees_csv(tmp_path / "deg.csv", arms())
     assert main(["segment", str(csv), "--quiet", "--json", str(tmp_path / "a.json")]) == 1
     assert "look like degrees; pass --degrees" in capsys.readouterr().err
-    assert main(["segment", str(csv), "--degrees", "--quiet", "--json", str(tmp_path / "d.json")]) == 0
-    assert main(["segment", str(AMC86), "--channels", "arms", "--quiet", "--json", str(tmp_path / "amc.json")]) == 0
-    assert main(["segment", str(csv), "--radians", "--quiet", "--json", str(tmp_path / "r.json")]) == 0
+    assert main(["segment", str(csv), "--degrees", "--priors", "paper", "--quiet", "--json", str(tmp_path / "d.json")]) == 0
+    assert main(["segment", str(AMC86), "--channels", "arms", "--priors", "paper", "--quiet", "--json", str(tmp_path / "amc.json")]) == 0
+    assert main(["segment", str(csv), "--radians", "--priors", "paper", "--quiet", "--json", str(tmp_path / "r.json")]) == 0
     boundaries = {k: json.loads((tmp_path / f"{k}.json").read_text())["map_boundaries"] for k in ("d", "amc", "r")}
     assert boundaries["d"] == boundaries["amc"] == [73, 192, 282]
     assert len(boundaries["r"]) == 16                                          # degrees taken as radians

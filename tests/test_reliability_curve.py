@@ -71,7 +71,7 @@ def test_allowed_client_streams_and_subscribes_exactly(daemon, keys):
     with Subscriber(daemon.publish, ["secure"], context=ctx) as sub, \
             RigPublisher(daemon.ingest, context=ctx) as rig:
         assert sub.wait_ready(10)
-        rig.open("secure", DIMS, DT, lag=LAG, max_hypotheses=R)
+        rig.open("secure", DIMS, DT, lag=LAG, max_hypotheses=R, order=3, decimation=1)   # the paper's, as below
         rig.send_batch("secure", X, np.arange(len(X)) * DT)
         assert rig.close_stream("secure").frames == len(X)
         msgs = []
@@ -147,7 +147,7 @@ def test_replay_and_watch_commands_with_keys(daemon, keys, tmp_path):
         assert "subscribed" in watch.stderr.readline()
         replay = subprocess.run([sys.executable, "-m", "actseg.client.cli", "replay", str(rec), "--to",
                                  daemon.ingest, "--stream", "cli-secure", "--speed", "max", "--lag", str(LAG),
-                                 "--max-hypotheses", str(R), *curve], capture_output=True, text=True, timeout=60)
+                                 "--max-hypotheses", str(R), "--order", "3", "--decimation", "1", *curve], capture_output=True, text=True, timeout=60)
         assert replay.returncode == 0, replay.stderr
         assert watch.wait(30) == 0
     finally:

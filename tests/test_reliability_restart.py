@@ -17,7 +17,7 @@ from actseg.client.control import ControlClient
 from actseg.client.daemon_process import DaemonProcess, free_port
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
-from actseg.protocol import Boundary, StreamClosed, Update
+from actseg.protocol import Boundary, StreamClosed, StreamProfile, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
@@ -52,7 +52,8 @@ def by_frame(msgs):
     for m in msgs:
         if isinstance(m, Update):
             for i, v in enumerate(m.p.tolist()):
-                assert got.setdefault(m.frame + i, v) == v, f"frame {m.frame + i} changed after the restart"
+                f = m.frame + i * m.step
+                assert got.setdefault(f, v) == v, f"frame {f} changed after the restart"
     return got
 
 
@@ -62,16 +63,20 @@ def local_run(path, stream):
                          capture_output=True, text=True, timeout=120, check=True)
     rows = [json.loads(line) for line in out.stdout.splitlines()]
     return ({r["frame"]: r["p"] for r in rows if r["type"] == "update"},
-            sorted({(r["frame"], r["p"]) for r in rows if r["type"] == "boundary"}))   # revisions: same key
+            sorted({(r["frame"], r["p"]) for r in rows if r["type"] == "boundary"}),   # revisions: same key
+            [(r["revision"], r["frame"], r["status"], r["order"], r["noise_sd"]) for r in rows
+             if r["type"] == "stream_profile"])
 
 
 def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp_path):
-    T = 1200
+    T = 2400
     X = motion(T, seed=7)
     rec = tmp_path / "session.npz"
     np.savez(rec, X=X, dt=DT)
     eps, args = endpoints_args(tmp_path / "state")
-    cfg = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat": {"interval": 0.1}}
+    # the daemon's defaults: analysed at 30 Hz on the movement preset; the stream calibrates itself at 10 s of
+    # analysis time (input frame 1200) and switches at 13 s (input frame 1560); the kill comes in between
+    cfg = {"checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat": {"interval": 0.1}}
     first = DaemonProcess(cfg, args=args).start()
     second = replay = None
     ctx = quick_reconnect_context()
@@ -82,7 +87,7 @@ def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp
         replay = subprocess.Popen(CLI + ["replay", str(rec), "--to", eps["ingest"], "--stream", "crash",
                                          "--speed", "4", "--batch", "4", "--lag", str(LAG), "--max-hypotheses",
                                          str(R), "--timeout", "60"], stderr=subprocess.PIPE, text=True)
-        while max(by_frame(msgs), default=-1) < T // 2:                # half way through the replay ...
+        while max(by_frame(msgs), default=-1) < 1300:                  # the calibration is due or under way ...
             m = sub.recv(timeout=10)
             assert m is not None, "no updates from the first daemon"
             msgs.append(m)
@@ -111,9 +116,13 @@ def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp
     assert killed_at < T - 100, "the kill came too late to test anything"
     assert not [m for m in msgs if isinstance(m, SequenceGap)]
     got = by_frame(msgs)
-    want, want_events = local_run(rec, "crash")
-    assert sorted(got) == list(range(T)) == sorted(want)
-    assert [got[t] for t in range(T)] == [want[t] for t in range(T)]   # bit for bit (JSON floats round-trip)
+    want, want_events, want_profiles = local_run(rec, "crash")
+    assert sorted(got) == list(range(0, T, 4)) == sorted(want)
+    assert [got[t] for t in range(0, T, 4)] == [want[t] for t in range(0, T, 4)]   # bit for bit
+    assert killed_at < 1560                                           # before the switch ...
+    profiles = [(m.revision, m.frame, m.status, m.order, np.asarray(m.noise_sd).tolist()) for m in msgs
+                if isinstance(m, StreamProfile)]
+    assert profiles[-1][:3] == (1, 1560, "calibrated") and profiles[-1] == want_profiles[-1]   # ... the same one
     events = sorted({(m.frame, m.p) for m in msgs if isinstance(m, Boundary)})
     assert events == want_events and events
     assert msgs[-1].frames == T

@@ -80,14 +80,25 @@ def test_a_checkpoint_taken_while_a_calibration_is_under_way_resumes_to_the_same
             assert all(np.array_equal(a.to_dict()[k], b.to_dict()[k]) for k in a.to_dict())
 
 
-def test_a_calibration_that_cannot_succeed_is_an_event_and_the_stream_goes_on():
+def test_a_constant_channel_is_named_and_takes_the_median_noise_scale():
     X = motion()
-    X[:, 1] = 0.25                                       # a constant channel
+    X[:, 1] = 0.25                                       # a locked joint
+    s = session()
+    out = run(s, X) + s.close()
+    profiles = [m for m in out if isinstance(m, StreamProfile)]
+    assert [p.status for p in profiles] == ["calibrated"]
+    assert "c1" in profiles[0].message and "constant" in profiles[0].message
+    noise = np.asarray(profiles[0].noise_sd)
+    assert noise[1] == np.median(noise[[0, 2]])
+
+
+def test_a_calibration_that_cannot_succeed_is_an_event_and_the_stream_goes_on():
+    X = np.zeros((480, 3)) + [0.1, 0.2, 0.3]             # nothing moves
     s = session()
     out = run(s, X) + s.close()
     profiles = [m for m in out if isinstance(m, StreamProfile)]
     assert [p.status for p in profiles] == ["failed"]
-    assert "c1" in profiles[0].message and "constant" in profiles[0].message
+    assert "every channel is constant" in profiles[0].message
     assert profiles[0].order == 4                        # still the preset
     assert sum(u.p.shape[0] for u in out if isinstance(u, Update)) == 480
 

@@ -30,8 +30,10 @@ def run(args) -> int:
     from actseg.client.commands.segment import _progress, _Stages
     from actseg.client.readers import load_recording
     from actseg.service.calibration import make_model
-    from actseg.service.daemon.config import ModelDefaults
-    from actseg.service.daemon.session import engine_bytes
+    from actseg.protocol import Open
+    from actseg.service.daemon.config import Limits, ModelDefaults
+    from actseg.service.daemon.session import SessionError, engine_bytes, resolve_settings
+    from actseg.service.online.decimation import block_means
     from actseg.service.online.pruning import compare_with_exact, smallest_within
 
     try:
@@ -45,23 +47,26 @@ def run(args) -> int:
     if X.shape[0] < 2 or X.shape[1] == 0:
         print(f"actseg hypotheses: {args.input}: too few frames or no channels", file=sys.stderr)
         return 1
-    d = ModelDefaults()                  # a setting left out: what the daemon would use
-
-    def given(value, default):
-        return default if value is None else value
-    order, lag, hazard = given(args.order, d.order), given(args.lag, d.lag), given(args.hazard, d.hazard)
+    # a setting left out: what the daemon would start a stream on (its analysis rate, the preset or the paper's
+    # priors; a self-calibrating stream's later settings depend on its data, see `actseg calibrate`)
     try:
-        model = make_model(X.shape[1], rec.dt, order, given(args.noise_sd, d.noise_sd),
-                           given(args.coef_var, d.coef_var), given(args.nu, d.nu))
-    except (ValueError, TypeError) as e:
-        print(f"actseg hypotheses: {e}", file=sys.stderr)
+        s = resolve_settings(Open("hypotheses", X.shape[1], rec.dt, order=args.order, noise_sd=args.noise_sd,
+                                  coef_var=args.coef_var, nu=args.nu, hazard=args.hazard, lag=args.lag,
+                                  decimation=args.decimation),
+                             ModelDefaults(), Limits(max_hypotheses=2**16, max_stream_bytes=2**40))
+        dta = rec.dt * s["decimation"]
+        X = block_means(X, s["decimation"])
+        order, lag, hazard = s["order"], s["lag"], s["hazard"]
+        model = make_model(X.shape[1], dta, order, s["noise_sd"], s["coef_var"], s["nu"], s["velocity_prec"])
+    except (ValueError, TypeError, SessionError) as e:
+        print(f"actseg hypotheses: {getattr(e, 'message', e)}", file=sys.stderr)
         return 1
     with _progress(args.quiet) as progress:
         exact_us, rows = compare_with_exact(model, X, hazard=hazard, lag=lag, candidates=args.candidates,
                                             stage=_Stages(progress))
     settings = {"dims": X.shape[1], "order": order, "lag": lag}
-    print(f"{rec.source}: {X.shape[0]} frames ({X.shape[0] * rec.dt:.1f} s), {X.shape[1]} channels, order {order}, "
-          f"lag {lag}; exact filter {exact_us:.0f} us/frame")
+    print(f"{rec.source}: {X.shape[0]} analysis frames ({X.shape[0] * dta:.1f} s at {1 / dta:.4g} Hz, decimation "
+          f"{s['decimation']}), {X.shape[1]} channels, order {order}, lag {lag}; exact filter {exact_us:.0f} us/frame")
     print(f"{'max_hypotheses':>14}  {'max |q - exact|':>15}  {'us/frame':>8}  {'memory/stream':>13}")
     for r in rows:
         mem = engine_bytes({**settings, "max_hypotheses": r.max_hypotheses})
@@ -95,5 +100,5 @@ def add_parser(subparsers) -> None:
                    help=f"use the first this many seconds (the exact filter grows with the square of the length; "
                         f"default {DEFAULT_MAX_SECONDS:g})")
     p.add_argument("--quiet", action="store_true", help="no progress display")
-    add_model_options(p, max_hypotheses=False, stream=False)   # --candidates says which counts
+    add_model_options(p, max_hypotheses=False)   # --candidates says which counts
     p.set_defaults(func=run)

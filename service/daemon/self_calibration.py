@@ -26,7 +26,9 @@ import numpy as np
 MOVEMENT_SCHEDULE_S = (10.0, 30.0, 90.0)
 ACTIVITY_SCHEDULE_S = (20.0, 60.0, 180.0, 540.0)
 WINDOW_S = 60.0          # movements: the calibration window; also the history a switch replays (memory bound)
-GRACE_S = 3.0            # a calibration takes effect this much analysis time after it was due
+GRACE_S = 3.0            # a calibration takes effect at least this much analysis time after it was due ...
+GRACE_PER_WINDOW = 0.1   # ... and at least this fraction of its window, times dims / 8 (a fit's cost grows with
+                         # both; the stream keeps its old settings meanwhile, so a long grace only delays the switch)
 MIN_OBSERVED_FRACTION = 0.5
 MIN_FRAMES = 10
 
@@ -43,13 +45,25 @@ class Schedule:
     window: int
     grace: int
 
+    graces: tuple[int, ...] = ()
+
     @classmethod
-    def for_stream(cls, granularity: str, dt: float, at_s=None, window_s: float = WINDOW_S,
+    def for_stream(cls, granularity: str, dt: float, dims: int = 8, at_s=None, window_s: float = WINDOW_S,
                    grace_s: float = GRACE_S) -> "Schedule":
         at_s = at_s if at_s is not None else (ACTIVITY_SCHEDULE_S if granularity == "activities"
                                               else MOVEMENT_SCHEDULE_S)
         at = tuple(sorted({max(MIN_FRAMES, int(round(s / dt))) for s in at_s}))
-        return cls(at, max(MIN_FRAMES, int(round(window_s / dt))), max(0, int(round(grace_s / dt))))
+        window = max(MIN_FRAMES, int(round(window_s / dt)))
+        graces = tuple(max(int(round(grace_s / dt)),
+                           int(round(GRACE_PER_WINDOW * min(N, window) * max(1.0, dims / 8.0)))) for N in at)
+        # a calibration takes effect before the next one is due
+        for k in range(len(at) - 1):
+            if at[k] + graces[k] >= at[k + 1]:
+                raise ValueError("calibration points closer than their grace")
+        return cls(at, window, graces[0] if graces else 0, graces)
+
+    def switch_frame(self, k: int) -> int:
+        return self.at[k] + (self.graces[k] if self.graces else self.grace)
 
 
 @dataclass
@@ -72,6 +86,15 @@ def _failed(message: str, seconds: float) -> Outcome:
     return Outcome("failed", {}, seconds, message)
 
 
+def constant_channels(X: np.ndarray) -> np.ndarray:
+    """Indices of channels that do not change over the fully observed frames of X."""
+    obs = X[~np.isnan(X).any(axis=1)]
+    if not obs.shape[0]:
+        return np.arange(X.shape[1])
+    sd = obs.std(axis=0)
+    return np.flatnonzero(~(sd > 1e-9 * np.maximum(1.0, np.abs(obs).max(axis=0))))
+
+
 def check_window(X: np.ndarray, channels) -> str | None:
     """Why these frames cannot be calibrated on (None: they can)."""
     T = X.shape[0]
@@ -79,44 +102,59 @@ def check_window(X: np.ndarray, channels) -> str | None:
     n = int(observed.sum())
     if n < max(MIN_FRAMES, math.ceil(MIN_OBSERVED_FRACTION * T)):
         return f"{n} of {T} frames are fully observed (at least {MIN_OBSERVED_FRACTION:.0%} are needed)"
-    sd = X[observed].std(axis=0)
-    flat = np.flatnonzero(~(sd > 1e-9 * max(1.0, float(np.abs(X[observed]).max()))))
-    if flat.size:
-        names = [str(channels[i]) if i < len(channels) else str(i) for i in flat[:5]]
-        return f"channel{'s' if flat.size > 1 else ''} {', '.join(names)} constant over the window"
+    if constant_channels(X).size == X.shape[1]:
+        return "every channel is constant over the window"
     return None
+
+
+def _names(channels, idx) -> str:
+    names = [str(channels[i]) if i < len(channels) else str(i) for i in idx[:5]]
+    return ", ".join(names) + (f" and {idx.size - 5} more" if idx.size > 5 else "")
 
 
 def run_calibration(granularity: str, X: np.ndarray, dt: float, channels=(), sd=None) -> Outcome:
     """Fit a stream's priors on its analysis frames X (T, L) at interval dt (seconds).
 
-    movements: type-II maximum likelihood (actseg.service.calibration.calibrate, ONLINE_FIT); activities: the
-    data-scaled recipe with ``sd``, the per-channel s.d. of every frame so far (X is then only checked).
-    Never raises for bad data: the reason is in the outcome."""
+    movements: type-II maximum likelihood (actseg.service.calibration.calibrate, ONLINE_FIT) on the channels
+    that move; a constant channel (a locked joint, an unused DOF) carries no evidence about the scales and gets
+    the median noise scale of the others. activities: the data-scaled recipe with ``sd``, the per-channel s.d. of
+    every frame so far (X is then only checked). Never raises for bad data: the reason is in the outcome."""
     from actseg.service.calibration import calibrate
     from actseg.service.calibration.granularity import activities_profile
 
     X = np.asarray(X, dtype=np.float64)
+    L = X.shape[1]
+    channels = list(channels)
     seconds = float(X.shape[0] * dt)
-    why = check_window(X, list(channels))
+    why = check_window(X, channels)
     if why is not None:
         return _failed(f"cannot calibrate: {why}; the stream goes on with the settings in use", seconds)
+    flat = constant_channels(X)
+    moving = np.setdiff1d(np.arange(L), flat)
     try:
         if granularity == "activities":
-            profile = activities_profile(X, dt, channels=list(channels))
+            profile = activities_profile(X, dt, channels=channels)
             if sd is not None:
                 profile.noise_sd = [float(v) for v in np.maximum(np.asarray(sd, dtype=float), 1e-6)]
+            s = profile.settings(L, dt)
+            noise = np.broadcast_to(np.atleast_1d(np.asarray(s["noise_sd"], dtype=float)), (L,)).copy()
         else:
-            profile = calibrate(X, dt, granularity="movements", analysis_fps=None, channels=list(channels),
+            profile = calibrate(X[:, moving], dt, granularity="movements", analysis_fps=None,
+                                channels=[channels[i] for i in moving] if len(channels) == L else (),
                                 **ONLINE_FIT).profile
-        s = profile.settings(X.shape[1], dt)
+            s = profile.settings(moving.size, dt)
+            noise = np.empty(L)
+            noise[moving] = np.broadcast_to(np.atleast_1d(np.asarray(s["noise_sd"], dtype=float)), (moving.size,))
+            noise[flat] = float(np.median(noise[moving]))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         return _failed(f"calibration failed: {exc}; the stream goes on with the settings in use", seconds)
-    noise = np.atleast_1d(np.asarray(s["noise_sd"], dtype=float))
-    settings = {"order": int(s["order"]), "noise_sd": [float(v) for v in np.broadcast_to(noise, (X.shape[1],))],
+    settings = {"order": int(s["order"]), "noise_sd": [float(v) for v in noise],
                 "coef_var": float(s["coef_var"]), "nu": None if s.get("nu") is None else float(s["nu"]),
                 "velocity_prec": float(s.get("velocity_prec", 1.0)), "hazard": float(s["hazard"])}
-    return Outcome("calibrated", settings, seconds, f"calibrated on {seconds:.1f} s of this stream")
+    message = f"calibrated on {seconds:.1f} s of this stream"
+    if flat.size and granularity != "activities":
+        message += f"; channel{'s' if flat.size > 1 else ''} {_names(channels, flat)} constant: the median noise scale"
+    return Outcome("calibrated", settings, seconds, message)
 
 
 class RunningMoments:

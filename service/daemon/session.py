@@ -327,8 +327,8 @@ class StreamSession:
         # self-calibration (self_calibration.py): the schedule, the fits asked for and returned, frames held
         self.profile_revision = 0
         self.profile_status = "preset" if settings.get("calibrate") else "fixed"
-        self.schedule = (selfcal.Schedule.for_stream(settings.get("granularity") or "movements", self.dt_analysis)
-                         if settings.get("calibrate") else None)
+        self.schedule = (selfcal.Schedule.for_stream(settings.get("granularity") or "movements", self.dt_analysis,
+                                                     self.dims) if settings.get("calibrate") else None)
         self.calib_index = 0                     # the next calibration of the schedule
         self.calib_window: np.ndarray | None = None   # its frames, once due (until its outcome is in)
         self.calib_submitted = False             # the daemon has a fit of calib_window under way
@@ -357,8 +357,9 @@ class StreamSession:
 
     @property
     def frames(self) -> int:
-        """Input frames the stream has taken in (received and filled in)."""
-        return self.next_counter - self.first_counter
+        """Input frames whose analysis frames are published (received and filled in; a stream whose engine
+        failed counts only what it published before)."""
+        return min(self.finished * self.step, self.next_counter - self.first_counter)
 
     def opened_message(self) -> StreamOpened:
         s = self.settings
@@ -511,7 +512,7 @@ class StreamSession:
         """The analysis frame at which the next calibration takes effect (None: none scheduled)."""
         if self.schedule is None or self.calib_index >= len(self.schedule.at):
             return None
-        return self.schedule.at[self.calib_index] + self.schedule.grace
+        return self.schedule.switch_frame(self.calib_index)
 
     def _route(self, X: np.ndarray, ts: np.ndarray, counter: int) -> Admitted | None:
         """Analysis frames X from admit: the part before a pending switch is the engine's work, the rest is held."""
