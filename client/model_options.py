@@ -41,13 +41,13 @@ def add_model_options(parser: argparse.ArgumentParser, max_hypotheses: bool = Tr
     g = parser.add_argument_group("model (left out: the daemon's defaults; with --local the built-in ones; any of "
                                   "--order .. --hazard: fixed settings, no self-calibration)")
     g.add_argument("--order", type=int, default=None,
-                   help="polynomial order K of each segment (default: the preset's 4, then calibrated; fixed: 3)")
+                   help="polynomial order K of each segment (default 3)")
     g.add_argument("--noise-sd", type=_noise_sd, default=None, metavar="SD[,SD...]",
                    help="expected noise s.d. per analysis frame in data units (radians), one value or one per "
-                        "channel (default: the preset's 0.0037, then calibrated; fixed: 0.05)")
+                        "channel (default: the preset's 0.0032, then calibrated; fixed: 0.05)")
     g.add_argument("--coef-var", type=float, default=None,
                    help="prior coefficient variance relative to the noise, B = I/coef_var (default: the preset's "
-                        "1.2e5, then calibrated; fixed: 160)")
+                        "1.5e5, then calibrated; fixed: 160)")
     g.add_argument("--nu", type=float, default=None, help="Wishart degrees of freedom (default L + 2)")
     g.add_argument("--hazard", type=float, default=None,
                    help="P(a segment ends after an analysis frame) (default: a 1-s mean segment, e.g. 1/30 at 30 Hz)")

@@ -217,15 +217,15 @@ def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monke
     want = preset("movements").settings(4, 1 / 30)
     s = resolve_settings(Open("s", 4, 1 / 30, granularity="movements"), ModelDefaults(), Limits())
     assert (s["order"], s["noise_sd"], s["coef_var"]) == (want["order"], want["noise_sd"], want["coef_var"])
-    assert s["order"] == 4 and s["hazard"] == pytest.approx(want["hazard"])
+    assert s["order"] == 3 and s["hazard"] == pytest.approx(want["hazard"])
     s = resolve_settings(Open("s", 4, 1 / 30, granularity="movements", order=2), ModelDefaults(), Limits())
     assert s["order"] == 2                                    # what the open message says wins
     preset("movements").save(tmp_path / "lab7.toml")
     monkeypatch.setenv("ACTSEG_PROFILE_DIR", str(tmp_path))
     s = resolve_settings(Open("s", 4, 1 / 30, profile="lab7"), ModelDefaults(), Limits())
-    assert s["order"] == 4 and s["noise_sd"] == want["noise_sd"]
+    assert s["order"] == 3 and s["noise_sd"] == want["noise_sd"]
     s = resolve_settings(Open("s", 4, 1 / 120, granularity="movements"), ModelDefaults(), Limits())
-    assert s["decimation"] == 4 and s["order"] == 4          # a 120 Hz stream is analysed at the preset's 30 Hz
+    assert s["decimation"] == 4 and s["order"] == 3          # a 120 Hz stream is analysed at the preset's 30 Hz
     s = resolve_settings(Open("s", 4, 1 / 120, profile="lab7"), ModelDefaults(), Limits())
     assert s["decimation"] == 4                               # a 30 Hz profile sets a 120 Hz stream's rate
     for msg in (Open("s", 4, 1 / 120, profile="lab7", decimation=1),    # ... and refuses another
@@ -241,7 +241,7 @@ def test_engine_memory_budget_per_stream():
     small = resolve_settings(Open("s", 30, DT), PAPER_DEFAULTS, Limits())
     assert 0.9e6 < engine_bytes(small) < 1e6                   # L=30, R=192 (the default): about 0.95 MB
     auto = resolve_settings(Open("s", 30, DT), ModelDefaults(), Limits())
-    # order 4 and a 60-s window of 30 Hz analysis frames kept for calibrations and replays (430 kB)
+    # a 60-s window of 30 Hz analysis frames kept for calibrations and replays (430 kB)
     assert 1.3e6 < engine_bytes(auto) < 1.5e6
     with pytest.raises(SessionError) as info:
         resolve_settings(Open("s", 512, DT, max_hypotheses=4096), ModelDefaults(), Limits())

@@ -40,7 +40,7 @@ def run(s, X, batch=7, start=0):
 def test_open_without_model_settings_starts_on_the_preset_and_calibrates():
     s = session()
     assert s.settings["calibrate"] and s.settings["granularity"] == "movements"
-    assert s.model_settings["order"] == 4 and s.model_settings["noise_sd"] == 0.0037
+    assert s.model_settings["order"] == 3 and s.model_settings["noise_sd"] == 0.0032
     assert s.lag == 45                                   # 1.5 s at 30 Hz
     out = s.open_messages()[1:] + run(s, motion())
     profiles = [m for m in out if isinstance(m, StreamProfile)]
@@ -99,7 +99,7 @@ def test_a_calibration_that_cannot_succeed_is_an_event_and_the_stream_goes_on():
     profiles = [m for m in out if isinstance(m, StreamProfile)]
     assert [p.status for p in profiles] == ["failed"]
     assert "every channel is constant" in profiles[0].message
-    assert profiles[0].order == 4                        # still the preset
+    assert (profiles[0].order, profiles[0].noise_sd) == (3, 0.0032)   # still the preset
     assert sum(u.p.shape[0] for u in out if isinstance(u, Update)) == 480
 
 

@@ -53,9 +53,9 @@ def valid_messages():
                                         coef_var=160.0, nu=None, hazard=1 / 120, lag=30, max_hypotheses=256,
                                         decimation=1, calibrate=False)
     yield "stream_opened_self_calibrating", StreamOpened(
-        "rig-1", 0, dims=3, dt=1 / 120, channels=ch, order=4, noise_sd=0.0037, coef_var=1.2e5, nu=None,
+        "rig-1", 0, dims=3, dt=1 / 120, channels=ch, order=3, noise_sd=0.0032, coef_var=1.5e5, nu=None,
         hazard=1 / 30, lag=45, max_hypotheses=192, granularity="movements", decimation=4, calibrate=True)
-    yield "stream_profile_preset", StreamProfile("rig-1", 1, 0, 0, "preset", "movements", 4, 0.0037, 1.2e5, None,
+    yield "stream_profile_preset", StreamProfile("rig-1", 1, 0, 0, "preset", "movements", 3, 0.0032, 1.5e5, None,
                                                  1 / 30)
     yield "stream_profile_calibrated", StreamProfile(
         "rig-1", 87, 1, 1560, "calibrated", "movements", 3, np.array([0.0031, 0.0029, 0.0042]), 1.25e5, None,

@@ -30,11 +30,13 @@ ACTIVITY_MEAN_SEGMENT_S = 5.0
 ACTIVITY_MAX_SEGMENT_S = 20.0     # the longest labelled exercise in CMU 13/14 is 10.8 s
 ACTIVITY_COEF_VAR = 1e4           # order 0: the prior on the mean is N(0, coef_var * noise cov): flat here
 
-# The movement preset (no data to calibrate on, e.g. a stream that names "movements"): the evidence's choice on
-# the five CMU 13/14 arm recordings at 30 Hz - order 4 on every trial, median noise_sd 0.0037 rad, median
-# coef_var 1.2e5 (bench/results/granularity_report.json). Noise scales are per-frame quantities, so the preset
-# belongs to 30 Hz like a calibrated profile (segment/replay decimate to it).
-MOVEMENT_PRESET = {"order": 4, "noise_sd": 0.0037, "coef_var": 1.2e5, "fps": 30.0, "mean_segment_s": 1.0,
+# The movement preset (no data to calibrate on yet: what a self-calibrating stream starts on): the live fit's
+# choice (service/daemon/self_calibration.py, order 3) on the block means at 30 Hz of each of the five CMU 13/14
+# arm recordings as a whole, median noise_sd 0.0032 rad and median coef_var 1.5e5 (the offline fit over orders
+# 0..4 prefers order 4 there with similar scales; the live fit is order 3, so the preset is too, and a stream's
+# switch changes scales, not the model). Noise scales are per-frame quantities, so the preset belongs to 30 Hz
+# like a calibrated profile (segment/replay decimate to it).
+MOVEMENT_PRESET = {"order": 3, "noise_sd": 0.0032, "coef_var": 1.5e5, "fps": 30.0, "mean_segment_s": 1.0,
                    "max_segment_s": 4.0}
 # Without data the activity level cannot learn its covariance; 0.4 rad is the median per-channel s.d. of the
 # CMU 13/14 arm angles.
