@@ -114,3 +114,13 @@ def test_fixed_settings_never_calibrate():
     s = session(order=3, noise_sd=0.01)
     assert not s.settings["calibrate"] and s.schedule is None
     assert s.open_messages()[1].status == "fixed"
+
+
+def test_the_activity_level_takes_its_scales_from_every_frame_seen_so_far():
+    X = motion(T=750, seed=5)                            # 25 s: the first activity calibration is due at 20 s
+    s = session(granularity="activities")
+    assert s.settings["calibrate"] and s.model_settings["order"] == 0
+    out = run(s, X) + s.close()
+    (p,) = [m for m in out if isinstance(m, StreamProfile) and m.revision == 1]
+    assert p.status == "calibrated" and p.order == 0 and p.frame == 600 + 90      # at 20 s + the 3-s grace
+    np.testing.assert_allclose(p.noise_sd, X[:600].std(axis=0), rtol=1e-12)     # the s.d. of frames 0..599

@@ -333,6 +333,7 @@ class StreamSession:
         self.calib_window: np.ndarray | None = None   # its frames, once due (until its outcome is in)
         self.calib_submitted = False             # the daemon has a fit of calib_window under way
         self.calib_outcome: selfcal.Outcome | None = None
+        self.calib_sd = np.zeros(0)              # activities: per-channel s.d. of every frame up to the window's end
         self.preparing = False                   # the daemon is preparing the switch
         self.held_X: list = []                   # analysis frames (and timestamps) held for the switch
         self.held_ts: list = []
@@ -531,38 +532,21 @@ class StreamSession:
         return Admitted(X, ts, counter, t0)
 
     def _remember(self, X: np.ndarray, t0: int) -> None:
-        """Keep frames t0.. for calibrations and replays; take the window of a calibration that becomes due."""
+        """Keep frames t0.. for calibrations and replays; take the window (and, for activities, the statistics of
+        every frame so far) of a calibration that becomes due within them."""
         if self.schedule is None:
             return
-        self.moments.add(X)
         if self.calib_index < len(self.schedule.at) and self.calib_window is None:
             N = self.schedule.at[self.calib_index]
-            if t0 + X.shape[0] >= N > t0 - 1:
+            if t0 <= N <= t0 + X.shape[0]:
                 k = N - t0
                 self.history.append(X[:k])
+                self.moments.add(X[:k])
                 self.calib_window = self.history.last(self.schedule.window)
-                self.calib_sd = self.moments_sd_through(X[k:])
-                self.history.append(X[k:])
-                return
+                self.calib_sd = self.moments.sd()
+                X = X[k:]
         self.history.append(X)
-
-    def moments_sd_through(self, after: np.ndarray) -> np.ndarray:
-        """The per-channel s.d. of every fully observed frame up to the calibration point (``after``: the rows
-        already added past it, taken out again)."""
-        m = selfcal.RunningMoments(self.dims)
-        m.set_state(self.moments.get_state())
-        if after.shape[0]:
-            obs = after[~np.isnan(after).any(axis=1)]
-            if obs.shape[0]:
-                # remove the rows past the point: recompute from the combined moments (exact up to rounding)
-                n = m.n - obs.shape[0]
-                if n > 0:
-                    mean_b, m2_b = obs.mean(axis=0), ((obs - obs.mean(axis=0)) ** 2).sum(axis=0)
-                    mean_a = (m.mean * m.n - mean_b * obs.shape[0]) / n
-                    delta = mean_b - mean_a
-                    m.m2 = m.m2 - m2_b - delta ** 2 * (n * obs.shape[0] / m.n)
-                    m.mean, m.n = mean_a, n
-        return m.sd()
+        self.moments.add(X)
 
     def finish(self, out: FramesOutcome, Q: np.ndarray) -> None:
         """The engine's q block for ``out.work``: the update and the boundary events."""
@@ -735,7 +719,7 @@ class StreamSession:
                 "outcome": None if self.calib_outcome is None else self.calib_outcome.to_state(),
                 "moments": None if self.moments is None else self.moments.get_state()}),
             "calib.window": np.zeros((0, self.dims)) if self.calib_window is None else self.calib_window,
-            "calib.sd": np.asarray(getattr(self, "calib_sd", np.zeros(0)), dtype=float),
+            "calib.sd": np.asarray(self.calib_sd, dtype=float),
         })
         if self.history is not None:
             h = self.history.get_state()
