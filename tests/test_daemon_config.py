@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from actseg.service.daemon.config import ConfigError, DaemonConfig, load_config
+from actseg.service.daemon.config import ConfigError, DaemonConfig, ModelDefaults, load_config
 from actseg.service.daemon.logs import JsonFormatter, setup_logging
 
 REPO = Path(__file__).resolve().parents[1]
@@ -25,7 +25,9 @@ def test_deploy_example_config_loads_and_flags_override(tmp_path):
                       {"ingest": "tcp://127.0.0.1:7000", "metrics_port": 0, "state_dir": str(tmp_path), "publish": None})
     assert cfg.ingest == "tcp://127.0.0.1:7000" and cfg.metrics_port == 0 and cfg.state_dir == str(tmp_path)
     assert cfg.publish == "tcp://127.0.0.1:5556"          # None = not given on the command line
-    assert cfg.model.hazard == 1 / 120 and cfg.limits.max_streams == 256 and cfg.checkpoint.every_frames == 600
+    assert cfg.model.hazard is None and cfg.model.analysis_fps == 30.0 and cfg.model.calibrate == "auto"
+    assert cfg.model == ModelDefaults()                     # the shipped example is the built-in defaults
+    assert cfg.limits.max_streams == 256 and cfg.checkpoint.every_frames == 600
 
 
 @pytest.mark.parametrize("text,needle", [

@@ -295,10 +295,14 @@ def test_example_config_documents_loopback_endpoints_and_model_defaults(example_
     assert cfg["state_dir"] == STATE_DIR
     assert "record_dir" not in cfg                   # recording is opt-in
     assert cfg["checkpoint"]["every_frames"] == 600 and cfg["checkpoint"]["every_seconds"] == 5.0
-    model = cfg["model"]
-    assert (model["order"], model["noise_sd"], model["coef_var"], model["lag"], model["max_hypotheses"]) == \
-        (3, 0.05, 160.0, 30, ModelDefaults().max_hypotheses)
-    assert model["hazard"] == 1 / 120                # exactly the float 1/120
+    # no fixed model settings: streams start on the preset at ~30 Hz and calibrate themselves (the fixed ones
+    # are documented, commented out)
+    d = ModelDefaults()
+    assert cfg["model"] == {"max_hypotheses": d.max_hypotheses, "analysis_fps": d.analysis_fps, "lag_s": d.lag_s,
+                            "granularity": d.granularity, "calibrate": d.calibrate}
+    for key in ("order", "noise_sd", "coef_var", "hazard", "lag"):
+        assert re.search(rf"^# {key} = ", EXAMPLE_CONFIG.read_text(), re.MULTILINE), key
+    assert cfg["calibration"] == {"workers": 1, "timeout_s": 60.0}
     assert all(isinstance(v, (int, float)) and v > 0 for v in cfg["limits"].values()), cfg["limits"]
     assert cfg["log"]["level"] == "info"
 
@@ -338,22 +342,19 @@ def test_config_limits_only_tighten_the_protocol_limits(example_config):
                       "max_message_bytes": "MAX_MESSAGE_BYTES", "max_lag": "MAX_LAG",
                       "max_hypotheses": "MAX_HYPOTHESES"}.items():
         assert limits[key] <= getattr(limits_module, name), key
-    assert example_config["model"]["lag"] <= limits["max_lag"]
+    assert example_config["model"]["lag_s"] * 120 <= limits["max_lag"]      # even a stream analysed at 120 Hz
     assert example_config["model"]["max_hypotheses"] <= limits["max_hypotheses"]
 
 
 def test_config_model_section_builds_the_engine(example_config):
-    try:
-        from actseg.service import GaussWishartPoly, OnlineSegmenter
-    except ImportError as exc:                       # the engine is another part of the project
-        pytest.skip(f"engine not importable: {exc}")
-    model_cfg = dict(example_config["model"])
-    segmenter_keys = {k: model_cfg.pop(k) for k in ("hazard", "lag", "max_hypotheses")}
-    model = GaussWishartPoly(dims=30, dt=1 / 120, **model_cfg)
-    seg = OnlineSegmenter(model, **segmenter_keys)
-    settings = model.to_dict()
-    assert (settings["order"], settings["noise_sd"], settings["coef_var"]) == (3, 0.05, 160.0)
-    assert seg is not None
+    from actseg.protocol import Open
+    from actseg.service.daemon.config import Limits
+    from actseg.service.daemon.session import StreamSession, resolve_settings
+    defaults = ModelDefaults(**example_config["model"])
+    s = resolve_settings(Open("rig", 30, 1 / 120), defaults, Limits())
+    # a 120 Hz rig that names nothing: analysed at 30 Hz on the movement preset, 1.5 s lag, self-calibrating
+    assert (s["decimation"], s["order"], s["noise_sd"], s["lag"], s["calibrate"]) == (4, 3, 0.0032, 45, True)
+    assert StreamSession("rig", s, Limits()).seg is not None
 
 
 # ------------------------------------------------------------------------------------------------------------

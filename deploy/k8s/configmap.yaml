@@ -42,13 +42,25 @@ data:
     # Used for every setting a rig's open-stream message leaves out (the same names and meanings as the model
     # options of `actseg segment` and `actseg replay`). The defaults suit joint angles in radians at 120 Hz.
     [model]
-    order = 3                          # degree of the polynomial mean of each segment
-    noise_sd = 0.05                    # observation noise standard deviation, radians
-    coef_var = 160.0                   # prior variance of the polynomial coefficients
-    # nu = 32                          # Wishart degrees of freedom; left out = the model's default (32 for 30 dims)
-    hazard = 0.008333333333333333      # prior probability that a frame starts a segment: 1/120, one per second
-    lag = 30                           # published boundary probabilities look back 30 frames (0.25 s at 120 Hz)
+    # Left out (as here), a stream that names no model setting starts on its granularity's preset at the analysis
+    # rate and calibrates itself on its own frames (protocol/SPEC.md, "Self-calibration"). Setting any of order ..
+    # hazard here gives every stream fixed settings instead: these, and the paper's priors for the rest.
+    # order = 3                        # degree of the polynomial mean of each segment
+    # noise_sd = 0.05                  # observation noise standard deviation per analysis frame, radians
+    # coef_var = 160.0                 # prior variance of the polynomial coefficients, relative to the noise
+    # nu = 32                          # Wishart degrees of freedom; left out = the model's default (dims + 2)
+    # hazard = 0.0333                  # P(a segment ends after an analysis frame); left out = analysis dt / 1 s
+    # lag = 45                         # analysis frames the published q looks back; left out = lag_s of them
     max_hypotheses = 192               # run-length hypotheses kept per stream (pruned by weight)
+    analysis_fps = 30.0                # streams are analysed at about this rate (block means of m frames); 0: every frame
+    lag_s = 1.5                        # seconds of analysis time the published boundary probabilities look back
+    granularity = "movements"          # what a segment is for a stream that names none: "movements" or "activities"
+    calibrate = "auto"                 # "auto": streams without model settings calibrate themselves; "never"
+
+    # Self-calibrating streams fit their priors in worker processes at the lowest CPU priority.
+    [calibration]
+    workers = 1                        # worker processes (fits queue when all are busy)
+    timeout_s = 60.0                   # a fit not back by then counts as failed; the stream keeps its settings
 
     # --- Limits -----------------------------------------------------------------------------------------------
     # Anything beyond these is answered with an error, counted in the metrics, and never reaches the engine.
