@@ -120,3 +120,38 @@ def test_real_time_pacing(daemon, tmp_path):
     run(["replay", str(path), "--to", daemon.ingest, "--stream", "paced", "--speed", "1.0", "--max-hypotheses", "4"])
     elapsed = time.monotonic() - t0
     assert elapsed >= 29 / 60
+
+
+def test_a_self_calibrating_stream_through_the_daemon_equals_local_and_its_close_waits_off_the_loop(daemon,
+                                                                                                   tmp_path):
+    """15 s at 120 Hz sent as fast as the daemon takes it, then closed at once: the stream's fit (due at 10 s of
+    analysis time) is still under way when the close arrives, so the daemon holds the frames past the switch
+    frame, closes once the fit and the replay are in, and publishes exactly what the in-process pipeline does.
+    Meanwhile its event loop keeps answering."""
+    from actseg.client.control import ControlClient
+    rng = np.random.default_rng(9)
+    T = 1800
+    X = np.cumsum(np.cumsum(rng.normal(scale=2e-4, size=(T, 3)), axis=0), axis=0)
+    for b in range(150, T, 170):
+        X[b:] += rng.normal(scale=0.05, size=3)                  # a new stroke every 1.4 s
+    path = tmp_path / "long.npz"
+    np.savez(path, X=X, dt=1 / 120)
+    watched, local = tmp_path / "watch.jsonl", tmp_path / "local.jsonl"
+    watch = start_watch(daemon, "selfcal", watched)
+    replay = subprocess.Popen([*CLI, "replay", str(path), "--to", daemon.ingest, "--stream", "selfcal", "--speed",
+                               "max", "--batch", "8"], stderr=subprocess.PIPE, text=True)
+    slowest = 0.0
+    with ControlClient(daemon.control) as ctl:
+        while replay.poll() is None:
+            t0 = time.monotonic()
+            ctl.status()
+            slowest = max(slowest, time.monotonic() - t0)
+            time.sleep(0.02)
+    assert replay.returncode == 0, replay.stderr.read()
+    finish(watch)
+    run(["replay", str(path), "--local", "--jsonl", str(local), "--stream", "selfcal", "--batch", "8"])
+    assert watched.read_bytes() == local.read_bytes()
+    profiles = [x for x in read_lines(local) if x["type"] == "stream_profile"]
+    assert [(p["revision"], p["status"], p["frame"]) for p in profiles] == [(0, "preset", 0),
+                                                                           (1, "calibrated", 390 * 4)]
+    assert slowest < 0.5, f"a control round trip took {slowest:.2f} s while the stream calibrated"

@@ -25,7 +25,9 @@ import numpy as np
 #: on every frame so far, so each refinement sees more activities).
 MOVEMENT_SCHEDULE_S = (10.0, 30.0, 90.0)
 ACTIVITY_SCHEDULE_S = (20.0, 60.0, 180.0, 540.0)
-WINDOW_S = 60.0          # movements: the calibration window; also the history a switch replays (memory bound)
+WINDOW_S = 60.0          # movements: the calibration window (the history a stream keeps: its memory bound)
+REPLAY_S = 20.0          # a switch replays this much of the history: at a 1-s mean segment a run length beyond it
+                         # has prior probability e^-20, and the 192 hypotheses kept cover less anyway
 GRACE_S = 3.0            # a calibration takes effect at least this much analysis time after it was due ...
 GRACE_PER_WINDOW = 0.1   # ... and at least this fraction of its window, times dims / 8 (a fit's cost grows with
                          # both; the stream keeps its old settings meanwhile, so a long grace only delays the switch)

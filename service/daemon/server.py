@@ -371,7 +371,7 @@ class Daemon:
         loop = self._loop
         request = session.calibration_request()
         if request is not None:
-            future = self.calibrations.fit(request[1:], session, request[0])
+            future = self.calibrations.fit(request[1:], owner=session)
             self.metrics.calibrations.labels("started").inc()
             log.info("calibration started", extra={"stream": session.stream, "calibration": request[0],
                                                    "frames": int(request[2].shape[0])})
@@ -379,8 +379,13 @@ class Daemon:
                 self._calibrated, s, i, f))
         if session.switch_ready():
             session.preparing = True
-            future = self.calibrations.prepare(session.prepare_switch)
-            future.add_done_callback(lambda f, s=session: loop.call_soon_threadsafe(self._switched, s, f))
+            job = session.switch_job()
+            if job is None:                      # a failed calibration: nothing to replay
+                self._switched(session, None)
+            else:
+                future = self.calibrations.replay(*job, owner=session)
+                future.add_done_callback(lambda f, s=session: loop.call_soon_threadsafe(self._switched, s, f))
+        self._close_if_pending(session)
 
     def _live(self, session: StreamSession) -> bool:
         return not session.closed and self.sessions.get(session.stream) is session
@@ -401,8 +406,8 @@ class Daemon:
             return
         session.preparing = False
         try:
-            prepared = future.result()
-        except Exception as exc:   # the new model could not be built: the stream keeps the one it has
+            prepared = session.prepared(None if future is None else future.result())
+        except Exception as exc:   # the replay or the new model failed: the stream keeps the filter it has
             from actseg.service.daemon.self_calibration import Outcome
             from actseg.service.daemon.session import PreparedSwitch
             log.error("switch failed", extra={"stream": session.stream, "error": f"{type(exc).__name__}: {exc}"})
@@ -419,15 +424,22 @@ class Daemon:
         if self._ingest_wake is not None:
             self._ingest_wake.set()
 
+    def _close_if_pending(self, session: StreamSession) -> None:
+        """A close that waited for the stream's worker (session.close_waits_for_worker) happens now."""
+        if session.pending_close is None or session.close_waits_for_worker() or not self._live(session):
+            return
+        reason, envelope = session.pending_close
+        self._end_stream(session.stream, reason)
+        if envelope is not None:
+            self._rig_messages.append((envelope, Closed(session.stream, session.frames, session.next_counter)))
+            if self._ingest_wake is not None:
+                self._ingest_wake.set()
+
     def _calibration_timeouts(self) -> None:
-        """Fits that did not return within [calibration] timeout_s count as failed (housekeeping)."""
-        for session, index in self.calibrations.overdue(self.cfg.calibration.timeout_s):
-            if self._live(session):
-                from actseg.service.daemon.self_calibration import Outcome
-                session.calibration_done(index, Outcome("failed", {}, 0.0, "calibration timed out; the stream "
-                                                                            "goes on with the settings in use"))
-                self.metrics.calibrations.labels("timed_out").inc()
-                self._advance(session)
+        """Worker jobs that did not return within [calibration] timeout_s fail (housekeeping): a fit's stream
+        keeps its settings, a replay's keeps its filter; either way its callback reports it."""
+        for _session in self.calibrations.overdue(self.cfg.calibration.timeout_s):
+            self.metrics.calibrations.labels("timed_out").inc()
 
     # ------------------------------------------------------------------------------------------ publishing
     def _publish(self, msgs, t_received: float | None) -> None:
@@ -473,7 +485,7 @@ class Daemon:
         loop.add_reader(fd, wake.set)
         try:
             while self._intake_open:
-                if self._durable_acks:
+                if self._durable_acks or self._rig_messages:
                     self._send_durable_acks(raw)
                 if self._outbox:
                     self._flush_outbox()
@@ -732,6 +744,10 @@ class Daemon:
             self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "close",
                         msg.stream)
             return
+        if session.close_waits_for_worker():     # closes (and answers) once its fit or replay is in
+            if session.pending_close is None:
+                session.pending_close = ("close", tuple(envelope))
+            return
         self._end_stream(msg.stream, "close")
         self._reply(raw, envelope, Closed(msg.stream, session.frames, session.next_counter))
 
@@ -835,6 +851,11 @@ class Daemon:
             if idle > 0:
                 for stream, last in list(self.activity.items()):
                     if now - last > idle:
+                        session = self.sessions.get(stream)
+                        if session is not None and session.close_waits_for_worker():
+                            if session.pending_close is None:
+                                session.pending_close = ("idle", None)
+                            continue
                         log.info("closing an idle stream", extra={"stream": stream, "idle_seconds": now - last})
                         self._end_stream(stream, "idle")
 

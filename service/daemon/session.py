@@ -220,6 +220,14 @@ def build_segmenter(settings: dict):
                            max_hypotheses=settings["max_hypotheses"], on_nan="missing")
 
 
+def replay_filter(engine_settings: dict, rows: np.ndarray):
+    """A new segmenter for these settings, run on rows (a switch's replay of a stream's recent frames)."""
+    seg = build_segmenter(engine_settings)
+    if rows.shape[0]:
+        seg.run_finite(seg.check_block(rows))
+    return seg
+
+
 _add_reduce = np.add.reduce
 
 
@@ -339,6 +347,7 @@ class StreamSession:
         self.held_ts: list = []
         self.history = History(self.dims, self.schedule.window) if self.schedule else None
         self.retired = None                      # the segmenter a switch replaced (the daemon frees its lane)
+        self.pending_close: tuple | None = None  # (reason, envelope): the daemon closes it once its worker is done
         self.moments = selfcal.RunningMoments(self.dims) if self.schedule else None
         # checkpoints (the daemon's CheckpointStore writes them; see server.py)
         self.awaiting_resume = False             # restored: a counter gap means frames lost in the crash
@@ -599,19 +608,40 @@ class StreamSession:
         return (S is not None and self.calib_outcome is not None and not self.preparing
                 and self.finished >= S and not self.closed)
 
-    def prepare_switch(self) -> PreparedSwitch:
-        """The heavy part of a switch (the daemon runs it on a thread): a segmenter with the calibrated model,
-        replayed on the history. Reads the session, changes nothing."""
+    def switch_job(self) -> tuple | None:
+        """(engine settings, frames) of the replay a ready switch needs (None: the calibration failed and the
+        stream keeps its filter). ``replay_filter(*job)`` runs it; the daemon runs it in a worker process."""
         outcome = self.calib_outcome
         if outcome.status != "calibrated":
-            return PreparedSwitch(self.calib_index, outcome, None, None)
+            return None
         model = dict(outcome.settings)
         model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
-        seg = build_segmenter(self._engine_settings(model))
-        history = self.history.last(self.schedule.window)
-        if history.shape[0]:
-            seg.run_finite(seg.check_block(history))
-        return PreparedSwitch(self.calib_index, outcome, seg, model)
+        rows = self.history.last(int(round(selfcal.REPLAY_S / self.dt_analysis)))
+        return self._engine_settings(model), rows
+
+    def prepared(self, engine_state: dict | None) -> PreparedSwitch:
+        """The switch a replay's filter state makes ready (None: nothing to replay, the calibration failed)."""
+        from actseg.service import OnlineSegmenter
+
+        outcome = self.calib_outcome
+        if engine_state is None:
+            return PreparedSwitch(self.calib_index, outcome, None, None)
+        settings, _ = self.switch_job()
+        seg = OnlineSegmenter.from_state(_model(settings), engine_state, hazard=settings["hazard"])
+        return PreparedSwitch(self.calib_index, outcome, seg, {k: settings[k] for k in self.model_settings})
+
+    def prepare_switch(self) -> PreparedSwitch:
+        """The switch, made ready inline (`replay --local`): the same filter state a worker's replay gives."""
+        job = self.switch_job()
+        return self.prepared(None if job is None else replay_filter(*job).get_state())
+
+    def close_waits_for_worker(self) -> bool:
+        """A fit or a replay is under way whose result changes what closing now publishes (the stream reaches
+        the switch frame): the daemon closes the stream once it is in, instead of redoing it on its loop."""
+        S = self._switch_frame()
+        total = self.t + (1 if self.blocks.pending else 0)
+        under_way = (self.calib_submitted and self.calib_outcome is None) or self.preparing
+        return S is not None and total >= S and under_way
 
     def apply_switch(self, prepared: PreparedSwitch) -> list:
         """The switch at analysis frame S (= finished): the old policy settles its open events with the
@@ -630,18 +660,21 @@ class StreamSession:
         msgs.append(self.profile_message(outcome))
         self.calib_index += 1
         self.calib_window, self.calib_outcome, self.calib_submitted = None, None, False
-        if self.held_X:
-            X, ts = np.vstack(self.held_X), np.concatenate(self.held_ts)
-            self.held_X, self.held_ts = [], []
-            t0 = self.finished
-            S = self._switch_frame()
-            if S is not None and t0 + X.shape[0] > S:    # frames past the next switch are held again
-                keep = S - t0
-                self.held_X, self.held_ts = [X[keep:]], [ts[keep:]]
-                X, ts = X[:keep], ts[:keep]
-            if X.shape[0]:
-                self._remember(X, t0)
-                msgs.extend(self._publish_block(t0, self.seg.run_finite(X), ts))
+        # the held frames run as they were admitted, one update per frames message, as `process` publishes them
+        chunks = list(zip(self.held_X, self.held_ts))
+        self.held_X, self.held_ts = [], []
+        for X, ts in chunks:
+            if not self.held_X:
+                t0 = self.finished
+                S = self._switch_frame()
+                keep = X.shape[0] if S is None else max(0, min(X.shape[0], S - t0))
+                if keep:
+                    self._remember(X[:keep], t0)
+                    msgs.extend(self._publish_block(t0, self.seg.run_finite(X[:keep]), ts[:keep]))
+                X, ts = X[keep:], ts[keep:]
+            if X.shape[0]:                       # frames past the next switch are held again
+                self.held_X.append(X)
+                self.held_ts.append(ts)
         return msgs
 
     @property
@@ -656,10 +689,12 @@ class StreamSession:
             return []
         msgs: list = []
         if reason != "error":   # (a stream that ends because its engine failed runs nothing more)
-            # a fit or a switch the daemon still has under way is redone here, so that what a close publishes
-            # does not depend on how fast the daemon's workers were
-            if self.calib_submitted and self.calib_outcome is None:
-                self.calib_submitted = False
+            S = self._switch_frame()
+            if S is not None and self.t + (1 if self.blocks.pending else 0) < S:
+                # the stream ends before its next switch: no fit it asked for can change what it publishes
+                self.calib_index, self.calib_window = len(self.schedule.at), None
+            elif self.calib_submitted and self.calib_outcome is None:
+                self.calib_submitted = False     # (the daemon waits for its worker instead: close_waits_for_worker)
             self.preparing = False
             msgs.extend(self.advance_inline())
             X, ts = self.blocks.flush()
@@ -714,6 +749,7 @@ class StreamSession:
             "blocks.rows": self.blocks.get_state()["rows"], "blocks.ts": self.blocks.get_state()["ts"],
             "held.X": np.vstack(self.held_X) if self.held_X else np.zeros((0, self.dims)),
             "held.ts": np.concatenate(self.held_ts) if self.held_ts else np.zeros(0),
+            "held.sizes": np.array([x.shape[0] for x in self.held_X], dtype=np.int64),
             "calibration": json.dumps({
                 "revision": self.profile_revision, "status": self.profile_status, "index": self.calib_index,
                 "outcome": None if self.calib_outcome is None else self.calib_outcome.to_state(),
@@ -759,8 +795,10 @@ class StreamSession:
         if "blocks.rows" in state:
             self.blocks.set_state({"rows": state["blocks.rows"], "ts": state["blocks.ts"]})
             held = np.asarray(state["held.X"], dtype=float).reshape(-1, self.dims)
+            held_ts = np.asarray(state["held.ts"], dtype=float)
+            cuts = np.cumsum(np.asarray(state["held.sizes"], dtype=np.int64))[:-1]
             if held.shape[0]:
-                self.held_X, self.held_ts = [held], [np.asarray(state["held.ts"], dtype=float)]
+                self.held_X, self.held_ts = np.split(held, cuts), np.split(held_ts, cuts)
             cal = json.loads(str(state["calibration"]))
             self.profile_revision, self.profile_status = int(cal["revision"]), str(cal["status"])
             self.calib_index = int(cal["index"])

@@ -49,11 +49,14 @@ def block_means(X: np.ndarray, m: int) -> np.ndarray:
     T, L = X.shape
     full = T // m
     head = X[:full * m].reshape(full, m, L)
-    observed = ~np.isnan(head)
-    count = observed.sum(axis=1)
-    total = np.where(observed, head, 0.0).sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    if np.isfinite(head).all():     # the usual case: plain means (the same sums and division as below)
+        out = head.sum(axis=1) / m
+    else:
+        observed = ~np.isnan(head)
+        count = observed.sum(axis=1)
+        total = np.where(observed, head, 0.0).sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.where(count > 0, total / np.maximum(count, 1), np.nan)
     if T > full * m:
         out = np.vstack([out, _nanmean_rows(X[full * m:])[None, :]])
     return out
@@ -64,8 +67,12 @@ def block_last(ts: np.ndarray, m: int) -> np.ndarray:
     ts = np.asarray(ts, dtype=np.float64)
     if m == 1:
         return ts
-    out = np.empty((ts.shape[0] + m - 1) // m)
-    for j in range(out.shape[0]):
+    T = ts.shape[0]
+    nb = (T + m - 1) // m
+    if not np.isnan(ts).any():
+        return ts[np.minimum(np.arange(1, nb + 1) * m, T) - 1]
+    out = np.empty(nb)
+    for j in range(nb):
         block = ts[j * m:(j + 1) * m]
         seen = block[~np.isnan(block)]
         out[j] = seen[-1] if seen.size else np.nan
@@ -90,38 +97,48 @@ class BlockMeans:
         if m < 1:
             raise ValueError(f"decimation must be >= 1, got {m}")
         self.dims, self.m = int(dims), int(m)
-        self._rows = np.empty((0, self.dims))
-        self._ts = np.empty(0)
+        self._rows = np.empty((self.m, self.dims))     # the block in progress: rows [0, _k)
+        self._ts = np.empty(self.m)
+        self._k = 0
+        self._none = (np.empty((0, self.dims)), np.empty(0))
 
     @property
     def pending(self) -> int:
         """Input rows of the block in progress."""
-        return self._rows.shape[0]
+        return self._k
 
     def push(self, X: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.m == 1:
+        m, k, n = self.m, self._k, X.shape[0]
+        if m == 1:
             return X, ts
-        if self._rows.shape[0]:
-            X = np.vstack([self._rows, X])
-            ts = np.concatenate([self._ts, ts])
-        full = (X.shape[0] // self.m) * self.m
-        self._rows = np.array(X[full:], dtype=np.float64)
-        self._ts = np.array(ts[full:], dtype=np.float64)
-        if not full:
-            return np.empty((0, self.dims)), np.empty(0)
-        return block_means(X[:full], self.m), block_last(ts[:full], self.m)
+        if k + n < m:                  # the block is not complete yet (most messages of a live rig)
+            self._rows[k:k + n] = X
+            self._ts[k:k + n] = ts
+            self._k = k + n
+            return self._none
+        if k:
+            X = np.concatenate((self._rows[:k], X))
+            ts = np.concatenate((self._ts[:k], ts))
+        full = (X.shape[0] // m) * m
+        rest = X.shape[0] - full
+        self._rows[:rest] = X[full:]
+        self._ts[:rest] = ts[full:]
+        self._k = rest
+        return block_means(X[:full], m), block_last(ts[:full], m)
 
     def flush(self) -> tuple[np.ndarray, np.ndarray]:
         """The partial block as one analysis row (none if empty); the block in progress is then empty."""
-        if not self._rows.shape[0]:
-            return np.empty((0, self.dims)), np.empty(0)
-        out = _nanmean_rows(self._rows)[None, :], block_last(self._ts, self._ts.shape[0])
-        self._rows, self._ts = np.empty((0, self.dims)), np.empty(0)
-        return out
+        k = self._k
+        if not k:
+            return self._none
+        self._k = 0
+        return _nanmean_rows(self._rows[:k])[None, :], block_last(self._ts[:k].copy(), k)
 
     def get_state(self) -> dict:
-        return {"rows": self._rows.copy(), "ts": self._ts.copy()}
+        return {"rows": self._rows[:self._k].copy(), "ts": self._ts[:self._k].copy()}
 
     def set_state(self, state: dict) -> None:
-        self._rows = np.asarray(state["rows"], dtype=np.float64).reshape(-1, self.dims)
-        self._ts = np.asarray(state["ts"], dtype=np.float64).reshape(-1)
+        rows = np.asarray(state["rows"], dtype=np.float64).reshape(-1, self.dims)
+        self._k = rows.shape[0]
+        self._rows[:self._k] = rows
+        self._ts[:self._k] = np.asarray(state["ts"], dtype=np.float64).reshape(-1)
