@@ -255,7 +255,7 @@ def engine_tables(e: dict) -> str:
 
 # ============================================================================================== part 2: daemon
 def role_rigs(ingest: str, n_fixed: int, n_cal: int, seconds: float, stagger: float, out: str,
-              control: bool = False) -> None:
+              control: bool = False, close_at: float | None = None) -> None:
     """n_fixed fixed-settings streams for the whole run and n_cal self-calibrating streams that start stagger s
     apart (control: the same streams opened with calibrate=false, so they stay on the preset); one frame per
     message, each frame's ts the wall clock just before its send."""
@@ -277,8 +277,30 @@ def role_rigs(ingest: str, n_fixed: int, n_cal: int, seconds: float, stagger: fl
     data = [stream_data(n_total + 1, seed=100 + k) for k in range(len(names))]
     S = len(names)
     period = 1.0 / FPS
+    closer, close_info = None, {}
+    if close_at is not None:
+        # one more self-calibrating stream on its own socket and thread: it sends from 1 s on and closes at
+        # close_at s of its stream time, while its first fit (due at 10 s) is still under way
+        crig = RigPublisher(ingest, context=ctx, timeout=120)
+        crig.open("closer", L, 1 / FPS, CHANNELS)
+        cdata = stream_data(int(close_at * FPS) + 1, seed=99)
+
+        def close_late():
+            t_go = time.monotonic() + 1.0
+            for i in range(int(close_at * FPS)):
+                wait = t_go + i / FPS - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                crig.send("closer", cdata[i], ts=time.time())
+            close_info["sent"] = time.time()
+            crig.close_stream("closer", timeout=120)
+            close_info["answered"] = time.time()
+            crig.close()
+        closer = threading.Thread(target=close_late, daemon=True)
     print(json.dumps({"ready": True}), flush=True)
     sys.stdin.readline()   # go
+    if closer is not None:
+        closer.start()
     cpu0 = time.process_time()
     t_start = time.monotonic() + 0.05
     wall_start = time.time() + 0.05
@@ -304,6 +326,8 @@ def role_rigs(ingest: str, n_fixed: int, n_cal: int, seconds: float, stagger: fl
                 first_send[k] = ts
             rig.send(names[k], data[k][i], ts=ts)
             j += 1
+    if closer is not None:
+        closer.join()
     profiles = {n: None for n in names}
     close_s = {}
     for n in names:
@@ -317,7 +341,7 @@ def role_rigs(ingest: str, n_fixed: int, n_cal: int, seconds: float, stagger: fl
     Path(out).write_text(json.dumps({"sent": total, "names": names, "first_send": first_send,
                                      "wall_start": wall_start, "max_send_delay_s": late,
                                      "cpu_s": time.process_time() - cpu0, "rig_profiles": profiles,
-                                     "close_s": close_s}))
+                                     "close_s": close_s, "closer": close_info}))
 
 
 def role_subscriber(publish: str, names: list, out: str) -> None:
@@ -418,7 +442,7 @@ def _log_time(ts: str) -> float:
     return datetime.datetime.strptime(ts, "%Y-%m-%dT%H:%M:%S.%fZ").replace(tzinfo=datetime.timezone.utc).timestamp()
 
 
-def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None) -> dict:
+def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None, close_at: float | None = None) -> dict:
     """One run. control: the calibrating streams are opened with calibrate=false; the latency windows are then
     the paired self-calibrating run's (``windows``, seconds from the run's start)."""
     from actseg.client.daemon_process import DaemonProcess
@@ -427,6 +451,7 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None) -> d
     cfg = {"limits": {"max_streams": max(256, n_fixed + n_cal), "publish_hwm": 0, "stream_idle_timeout": 0.0},
            "log": {"level": "info"}}
     names = [f"fixed{k}" for k in range(n_fixed)] + [f"calib{k}" for k in range(n_cal)]
+    names += [] if close_at is None else ["closer"]
     with DaemonProcess(cfg) as d:
         sub_out = tmp / "sub.json"
         sub = subprocess.Popen([sys.executable, str(HERE), "--role", "subscriber", "--endpoint", d.publish,
@@ -436,7 +461,8 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None) -> d
         rig = subprocess.Popen([sys.executable, str(HERE), "--role", "rigs", "--endpoint", d.ingest,
                                 "--streams", str(n_fixed), "--calibrating", str(n_cal), "--seconds", str(args.seconds),
                                 "--stagger", str(args.stagger), "--out", str(rig_out)]
-                               + (["--control"] if control else []),
+                               + (["--control"] if control else [])
+                               + ([] if close_at is None else ["--close-at", str(close_at)]),
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert json.loads(rig.stdout.readline())["ready"]
         sampler = CpuSampler(d.pid)
@@ -491,6 +517,10 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None) -> d
         fit_w = [(t0 + a, t0 + b) for a, b in windows["fit"]]
         sw_w = [(t0 + a, t0 + b) for a, b in windows["switch"]]
     rel = {"fit": [(a - t0, b - t0) for a, b in fit_w], "switch": [(a - t0, b - t0) for a, b in sw_w]}
+    close_w = []
+    if rigr.get("closer"):
+        close_w = [(rigr["closer"]["sent"], rigr["closer"]["answered"])]
+        fit_w = [w for c, w in zip(cals, fit_w) if c["stream"] != "closer"]
 
     def inside(t, windows, margin=0.0):
         m = np.zeros(t.shape, bool)
@@ -513,6 +543,10 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None) -> d
                 "p99_windows": (min(per), float(np.median(per)), max(per)) if per else None}
     lat_stats = {"fit": stats(in_fit), "switch": stats(in_sw), "fit or switch": stats(in_fit | in_sw),
                  "quiet": stats(quiet), "all": stats(valid)}
+    if close_w:
+        in_close = inside(recv_t, close_w, 0.0) & valid
+        lat_stats["close"] = stats(in_close)
+        lat_stats["quiet"] = stats(valid & ~inside(recv_t, close_w + fit_w, args.margin))
 
     # CPU: whole run, and inside the windows (sum of the sample increments whose interval lies inside)
     s = sampler.samples
@@ -538,7 +572,7 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None) -> d
         wall = wall_in(w)
         cpu[label] = {"wall_s": wall, "daemon_s": cpu_in(w),
                       **{f"{k}_s": cpu_in(w, k) for k in kinds}}
-    return {"control": control, "windows": rel, "close_s": rigr["close_s"],
+    return {"control": control, "close_at": close_at, "windows": rel, "close_s": rigr["close_s"], "closer": rigr.get("closer"),
             "streams": n_fixed, "calibrating": n_cal, "seconds": args.seconds, "stagger": args.stagger,
             "sent": rigr["sent"], "processed": int(frames_in), "dropped": int(dropped), "updates": subr["updates"],
             "gaps": subr["gaps"], "rig_max_send_delay_ms": rigr["max_send_delay_s"] * 1e3,
@@ -557,7 +591,12 @@ def daemon_part(args, tmp: Path) -> dict:
         b = daemon_run(args, tmp, control=True, windows=a["windows"])
         print(f"  ... daemon pair {k + 1} of {args.pairs}: control run done", file=sys.stderr, flush=True)
         pairs.append({"selfcal": a, "control": b})
-    return {"pairs": pairs}
+    close = None
+    if args.close_test:
+        short = argparse.Namespace(**{**vars(args), "seconds": 20.0, "calibrating": 0})
+        close = daemon_run(short, tmp, control=False, close_at=args.close_test)
+        print("  ... daemon close test done", file=sys.stderr, flush=True)
+    return {"pairs": pairs, "close_test": close}
 
 
 def daemon_tables(res: dict) -> str:
@@ -589,6 +628,27 @@ def daemon_tables(res: dict) -> str:
         names = [n for n in closes[0] if n.startswith("calib")]
         out.append("Close (rig's close_stream wall s) of the calibrating streams, selfcal / control run: " +
                    ", ".join(f"{n} {closes[0][n]:.2f} / {closes[1].get(n, float('nan')):.2f}" for n in names))
+        out.append("")
+    c = res.get("close_test")
+    if c is not None:
+        out.append(f"### A close while the stream's fit is under way\n")
+        rows = []
+        for label in ("quiet", "close"):
+            st = c["latency_ms"].get(label)
+            if st is None:
+                continue
+            rows.append((label, st["n"], f"{st['p50']:.2f}", f"{st['p99']:.2f}", f"{st['max']:.2f}"))
+        out.append(table(["window", "latency samples", "p50 ms", "p99 ms", "max ms"], rows))
+        out.append("")
+        cl = c.get("closer") or {}
+        fits = [x for x in c["calibrations"] if x["stream"] == "closer"]
+        out.append(f"{c['streams']} fixed streams, 20 s, plus one self-calibrating stream that closes at "
+                   f"{c['close_at']:g} s of its stream time: close answered after "
+                   f"{cl.get('answered', float('nan')) - cl.get('sent', float('nan')):.2f} s; its fit: "
+                   + ", ".join(f"started {x['started'] - cl.get('sent', 0):+.2f} s from the close, returned "
+                               + ("never (logged)" if x["returned"] is None else
+                                  f"{x['returned'] - cl.get('sent', 0):+.2f} s") for x in fits)
+                   + ". close = fixed streams' updates received between the close's send and its answer.")
         out.append("")
     return "\n".join(out)
 
@@ -661,6 +721,11 @@ def main(argv=None) -> int:
     ap.add_argument("--selfcal-seconds", type=float, default=100.0,
                     help="part 1: seconds of input of the self-calibrating run from open (default 100: 3 switches)")
     ap.add_argument("--control", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--close-at", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--close-test", type=float, default=11.0, metavar="S",
+                    help="part 2: one more run of the fixed streams only (20 s) plus a self-calibrating stream "
+                         "that closes at S s of its stream time, while its first fit (due at 10 s) is under way: "
+                         "the fixed streams' latency while that close is answered (default 11; 0: skip)")
     ap.add_argument("--pairs", type=int, default=2,
                     help="part 2: interleaved pairs of runs, self-calibrating then control (default 2)")
     ap.add_argument("--quick", action="store_true",
@@ -669,7 +734,8 @@ def main(argv=None) -> int:
 
     args.batch = [int(b) for b in str(args.batch).split(",")]
     if args.role == "rigs":
-        role_rigs(args.endpoint, args.streams, args.calibrating, args.seconds, args.stagger, args.out, args.control)
+        role_rigs(args.endpoint, args.streams, args.calibrating, args.seconds, args.stagger, args.out, args.control,
+                  args.close_at)
         return 0
     if args.role == "subscriber":
         role_subscriber(args.endpoint, args.names.split(","), args.out)
