@@ -10,6 +10,10 @@
     live_labels  bench/bench_live_labels.py  live standing events vs the human action labels through a real
                                      daemon, next to offline segment (not in the default set, for the same
                                      reason; real-time pacing: a few minutes, --quick streams 8x faster)
+    self_calibration  bench/bench_self_calibration.py  engine time per stream, old defaults vs the analysis
+                                     rate; other streams' latency while streams calibrate, through a real
+                                     daemon (not in the default set: real-time pacing, about 10 minutes;
+                                     --quick about 3)
 
 A benchmark whose file is missing is reported as skipped; one that fails is reported and the others still run.
 Exit status: 0 if every benchmark that exists succeeded, 1 otherwise. Each benchmark runs in a fresh interpreter
@@ -38,6 +42,8 @@ BENCHMARKS = {
     "latency": ("bench_latency.py", "accuracy-latency curve of the live service on real data", ["--fps", "30"]),
     "live_labels": ("bench_live_labels.py", "live standing events vs human action labels, next to offline segment",
                     ["--speed", "8"]),
+    "self_calibration": ("bench_self_calibration.py", "analysis rate's engine saving; latency while streams calibrate",
+                         ["--quick"]),
 }
 DEFAULT = ("engine", "offline", "service")
 
