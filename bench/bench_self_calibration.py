@@ -171,11 +171,11 @@ def engine_part(args) -> dict:
     real_fit = selfcal.run_calibration
 
     def timed_fit(*a, **k):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             return real_fit(*a, **k)
         finally:
-            fit_clock.append(time.perf_counter() - t0)
+            fit_clock.append((time.perf_counter() - t0, time.process_time() - c0))
     selfcal.run_calibration = timed_fit
     # compile / load the kernels for every configuration first (untimed)
     for name in ("old", "preset", "calib"):
@@ -190,9 +190,9 @@ def engine_part(args) -> dict:
         for name in order:
             if name == "selfcal":
                 wall, cpu, n, rev = run_pipeline(settings[name], X, 0, selfcal_s, fit_clock, batch=args.batch[0])
-                fit = sum(fit_clock)
-                fits.append(list(fit_clock))
-                res[name][paths[0]].append({"wall": wall, "cpu": cpu, "fit": fit, "frames": selfcal_s,
+                fits.append([w for w, _ in fit_clock])
+                res[name][paths[0]].append({"wall": wall, "cpu": cpu, "fit": sum(w for w, _ in fit_clock),
+                                            "fit_cpu": sum(c for _, c in fit_clock), "frames": selfcal_s,
                                             "hypotheses": n, "switches": rev})
             else:
                 for b, path in zip(args.batch, paths):
@@ -214,7 +214,7 @@ def _us(r, key="wall", minus=None):
 def engine_tables(e: dict) -> str:
     out = []
     rows = []
-    base = {}
+    base, base_cpu, base_best = {}, {}, {}
     for path in e["runs"]["old"]:
         for name in ("old", "preset", "calib", "selfcal"):
             runs = e["runs"][name][path]
@@ -225,20 +225,25 @@ def engine_tables(e: dict) -> str:
                 variants = [(" (incl. the inline fits)", None), (" (without the fits: the daemon's engine)", "fit")]
             for label, minus in variants:
                 us = np.array([_us(r, "wall", minus) for r in runs])
-                cpu = np.array([_us(r, "cpu", minus) for r in runs])
+                cpu = np.array([_us(r, "cpu", minus and "fit_cpu") for r in runs])
                 med = float(np.median(us))
                 if name == "old":
                     base[path] = med
                 ratio = med / base[path]
+                if name == "old":
+                    base_cpu[path], base_best[path] = float(np.median(cpu)), float(us.min())
+                cpu_ratio = float(np.median(cpu)) / base_cpu[path]
+                best_ratio = float(us.min()) / base_best[path]
                 # ratio per repeat against the same repeat's old run (interleaved pairs)
                 pair = [(_us(r, "wall", minus) / _us(o, "wall")) for r, o in zip(runs, e["runs"]["old"][path])]
                 rows.append((path, name + label, len(runs), f"{1e6 / med:,.0f}", f"{med:.2f}",
                              f"{us.min():.2f}-{us.max():.2f}", f"{np.median(cpu):.2f}",
-                             f"{med * FPS / 1e6 * 1e3:.2f}", f"{ratio:.3f}",
-                             f"{min(pair):.3f}-{max(pair):.3f}", runs[-1]["hypotheses"]))
+                             f"{med * FPS / 1e6 * 1e3:.2f}", f"**{ratio:.3f}**", f"{cpu_ratio:.3f}",
+                             f"{best_ratio:.3f}", f"{min(pair):.3f}-{max(pair):.3f}", runs[-1]["hypotheses"]))
     out.append(table(["path", "configuration", "repeats", "input frames/s", "us per input frame (median)",
-                      "us (min-max)", "CPU us (median)", "engine ms per s of stream", "ratio to old",
-                      "ratio per repeat (min-max)", "hypotheses at end"], rows))
+                      "us (min-max)", "CPU us (median)", "engine ms per s of stream", "ratio to old (median wall)",
+                      "ratio (median CPU)", "ratio (best wall)", "ratio per repeat (min-max)", "hypotheses at end"],
+                     rows))
     out.append("")
     out.append("Configurations: " + "; ".join(f"**{k}**: {v}" for k, v in e["settings"].items()) +
                f". Steady state: {e['warmup_s']:g} s untimed, then {e['engine_seconds']:g} s of 120 Hz input timed; "
@@ -742,7 +747,7 @@ def main(argv=None) -> int:
         return 0
     if args.quick:
         args.repeats, args.engine_seconds, args.selfcal_seconds = 2, 10.0, 40.0
-        args.seconds, args.calibrating = 40.0, 2
+        args.seconds, args.calibrating, args.pairs = 40.0, 2, 1
 
     date = datetime.date.today().isoformat()
     stem = Path(args.out) if args.out else BENCH_DIR / "results" / f"self_calibration_{date}{'_quick' if args.quick else ''}"
