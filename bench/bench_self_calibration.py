@@ -2,10 +2,10 @@
 """The analysis rate's engine saving and self-calibration's effect on other streams (issue 15's two measurable
 targets for the live daemon).
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/bench_self_calibration.py               # both parts, ~4 min
+    OMP_NUM_THREADS=1 .venv/bin/python bench/bench_self_calibration.py               # both parts, ~10-15 min
     .venv/bin/python bench/bench_self_calibration.py --only engine --repeats 7
     .venv/bin/python bench/bench_self_calibration.py --only daemon --streams 30 --calibrating 4 --seconds 60
-    .venv/bin/python bench/bench_self_calibration.py --quick                          # short runs, < 2 min
+    .venv/bin/python bench/bench_self_calibration.py --quick                          # short runs, ~4 min
 
 1. Engine time per stream (target: the new defaults need <= 1/4 of the old ones' engine time). One stream of
    L = 30 joint angles at 120 Hz input (bench_engine.SyntheticStream: continuous piecewise cubics, noise s.d.
@@ -548,6 +548,10 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None, clos
                 "p99_windows": (min(per), float(np.median(per)), max(per)) if per else None}
     lat_stats = {"fit": stats(in_fit), "switch": stats(in_sw), "fit or switch": stats(in_fit | in_sw),
                  "quiet": stats(quiet), "all": stats(valid)}
+    # every second of the run: [second, samples, p50, p99, max] (ms), to find what a spike coincides with
+    sec_all = np.floor(recv_t - t0).astype(int)
+    timeline = [[int(k), int((sec_all == k).sum()), *(float(v) for v in np.percentile(lat_ms[sec_all == k], [50, 99])),
+                 float(lat_ms[sec_all == k].max())] for k in np.unique(sec_all)]
     if close_w:
         in_close = inside(recv_t, close_w, 0.0) & valid
         lat_stats["close"] = stats(in_close)
@@ -577,7 +581,7 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None, clos
         wall = wall_in(w)
         cpu[label] = {"wall_s": wall, "daemon_s": cpu_in(w),
                       **{f"{k}_s": cpu_in(w, k) for k in kinds}}
-    return {"control": control, "close_at": close_at, "windows": rel, "close_s": rigr["close_s"], "closer": rigr.get("closer"),
+    return {"control": control, "close_at": close_at, "windows": rel, "timeline": timeline, "close_s": rigr["close_s"], "closer": rigr.get("closer"),
             "streams": n_fixed, "calibrating": n_cal, "seconds": args.seconds, "stagger": args.stagger,
             "sent": rigr["sent"], "processed": int(frames_in), "dropped": int(dropped), "updates": subr["updates"],
             "gaps": subr["gaps"], "rig_max_send_delay_ms": rigr["max_send_delay_s"] * 1e3,
