@@ -24,7 +24,10 @@ MODEL = ["--lag", "20", "--max-hypotheses", "64"]
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):
     rec = tmp_path_factory.mktemp("recordings")
-    with DaemonProcess({"heartbeat": {"interval": 0.1}}, args=["--record-dir", str(rec)], metrics=False) as d:
+    # max_hold_s: a stream waits for its fit however long it takes, as a local replay does (the deterministic
+    # switch these tests compare against; the default's bounded hold is tested below)
+    with DaemonProcess({"heartbeat": {"interval": 0.1}, "calibration": {"max_hold_s": 600.0}},
+                       args=["--record-dir", str(rec)], metrics=False) as d:
         d.record_dir = rec
         yield d
 
@@ -155,3 +158,27 @@ def test_a_self_calibrating_stream_through_the_daemon_equals_local_and_its_close
     assert [(p["revision"], p["status"], p["frame"]) for p in profiles] == [(0, "preset", 0),
                                                                            (1, "calibrated", 390 * 4)]
     assert slowest < 0.5, f"a control round trip took {slowest:.2f} s while the stream calibrated"
+
+
+def test_a_late_calibration_does_not_stall_the_stream(tmp_path):
+    """With max_hold_s 0 a stream never waits for its fit at the switch frame: every frame is published once, in
+    order, promptly, and the calibration takes effect at the first frame after it returned."""
+    rng = np.random.default_rng(9)
+    T = 2400
+    X = np.cumsum(np.cumsum(rng.normal(scale=2e-4, size=(T, 3)), axis=0), axis=0)
+    with DaemonProcess({"heartbeat": {"interval": 0.1}, "calibration": {"max_hold_s": 0.0}}, metrics=False) as d:
+        out = tmp_path / "late.jsonl"
+        watch = start_watch(d, "late", out)
+        with RigPublisher(d.ingest) as rig:
+            rig.open("late", 3, 1 / 120)
+            rig.send_batch("late", X[:1800], np.arange(1800) / 120)   # at once: the fit is not in at the switch
+            for i in range(1800, T, 12):                              # then 5 s at real time
+                rig.send_batch("late", X[i:i + 12], np.arange(i, i + 12) / 120)
+                time.sleep(0.1)
+            rig.close_stream("late")
+        finish(watch)
+    rows = read_lines(out)
+    frames = [r["frame"] for r in rows if r["type"] == "update"]
+    assert frames == list(range(0, T, 4))
+    profiles = [r for r in rows if r["type"] == "stream_profile"]
+    assert [p["status"] for p in profiles] == ["preset", "calibrated"] and profiles[1]["frame"] > 390 * 4

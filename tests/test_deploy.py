@@ -302,7 +302,7 @@ def test_example_config_documents_loopback_endpoints_and_model_defaults(example_
                             "granularity": d.granularity, "calibrate": d.calibrate}
     for key in ("order", "noise_sd", "coef_var", "hazard", "lag"):
         assert re.search(rf"^# {key} = ", EXAMPLE_CONFIG.read_text(), re.MULTILINE), key
-    assert cfg["calibration"] == {"workers": 1, "timeout_s": 60.0}
+    assert cfg["calibration"] == {"workers": 1, "timeout_s": 60.0, "max_hold_s": 2.0}
     assert all(isinstance(v, (int, float)) and v > 0 for v in cfg["limits"].values()), cfg["limits"]
     assert cfg["log"]["level"] == "info"
 

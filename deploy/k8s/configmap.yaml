@@ -61,6 +61,7 @@ data:
     [calibration]
     workers = 1                        # worker processes (fits queue when all are busy)
     timeout_s = 60.0                   # a fit not back by then counts as failed; the stream keeps its settings
+    max_hold_s = 2.0                   # a stream holds its frames at most this long for a late fit, then goes on
 
     # --- Limits -----------------------------------------------------------------------------------------------
     # Anything beyond these is answered with an error, counted in the metrics, and never reaches the engine.

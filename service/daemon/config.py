@@ -90,6 +90,8 @@ class Calibration:
     """Self-calibrating streams' fits run in worker processes at low CPU priority, off the event loop."""
     workers: int = 1                 # worker processes (fits queue when all are busy)
     timeout_s: float = 60.0          # a fit not back by then counts as failed (the stream keeps its settings)
+    max_hold_s: float = 2.0          # a stream at its switch frame holds its frames at most this long for a late
+                                     # fit; then it goes on and switches when the fit is in (0: never hold)
 
 
 @dataclass(frozen=True)
@@ -199,8 +201,8 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
          f"events.keep_recent in 0..{wire.MAX_EVENTS_IN_SNAPSHOT}"),
         (cfg.heartbeat.interval > 0, "heartbeat.interval > 0"),
         (0 <= cfg.engine.workers <= 256, "engine.workers in 0..256"),
-        (1 <= cfg.calibration.workers <= 64 and cfg.calibration.timeout_s > 0,
-         "calibration.workers in 1..64 and calibration.timeout_s > 0"),
+        (1 <= cfg.calibration.workers <= 64 and cfg.calibration.timeout_s > 0 and cfg.calibration.max_hold_s >= 0,
+         "calibration.workers in 1..64, calibration.timeout_s > 0 and calibration.max_hold_s >= 0"),
         (0 <= cfg.metrics_port <= 65535, "metrics_port in 0..65535"),
     ]
     for ok, what in checks:

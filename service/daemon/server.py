@@ -435,6 +435,18 @@ class Daemon:
             if self._ingest_wake is not None:
                 self._ingest_wake.set()
 
+    def _release_if_late(self, session: StreamSession) -> None:
+        """A stream that has held its frames for [calibration] max_hold_s goes on without waiting (its switch
+        then comes later than scheduled, see StreamSession.release_hold)."""
+        if (session.held_X and session.hold_since is not None and self._live(session)
+                and time.monotonic() - session.hold_since >= self.cfg.calibration.max_hold_s):
+            log.warning("calibration late: the stream goes on and switches when it is in",
+                        extra={"stream": session.stream, "held_frames": session.held})
+            self.metrics.calibrations.labels("late").inc()
+            self._publish(session.release_hold(), None)
+            if self._ingest_wake is not None:
+                self._ingest_wake.set()
+
     def _calibration_timeouts(self) -> None:
         """Worker jobs that did not return within [calibration] timeout_s fail (housekeeping): a fit's stream
         keeps its settings, a replay's keeps its filter; either way its callback reports it."""
@@ -694,6 +706,9 @@ class Daemon:
             self._finish_frames(raw, job, acks)
             session = job[3]
             if session.schedule is not None:
+                if session.held_X and session.hold_since is None:
+                    session.hold_since = time.monotonic()
+                    self._release_if_late(session)
                 self._advance(session)
 
     def _finish_frames(self, raw, job: list, acks: dict) -> None:
@@ -848,6 +863,9 @@ class Daemon:
                 for session in list(self.sessions.values()):
                     self._maybe_checkpoint(session, now)
             self._calibration_timeouts()
+            for session in list(self.sessions.values()):
+                if session.held_X:
+                    self._release_if_late(session)
             if idle > 0:
                 for stream, last in list(self.activity.items()):
                     if now - last > idle:

@@ -348,6 +348,10 @@ class StreamSession:
         self.history = History(self.dims, self.schedule.window) if self.schedule else None
         self.retired = None                      # the segmenter a switch replaced (the daemon frees its lane)
         self.pending_close: tuple | None = None  # (reason, envelope): the daemon closes it once its worker is done
+        self.hold_released = False               # the daemon stopped holding for this calibration (it was late):
+                                                 # it takes effect at the first frame after its result is in
+        self.hold_since: float | None = None     # (daemon) monotonic time the stream started holding
+        self._job_count = 0                      # history.count when the switch's replay was asked for
         self.moments = selfcal.RunningMoments(self.dims) if self.schedule else None
         # checkpoints (the daemon's CheckpointStore writes them; see server.py)
         self.awaiting_resume = False             # restored: a counter gap means frames lost in the crash
@@ -528,7 +532,7 @@ class StreamSession:
         """Analysis frames X from admit: the part before a pending switch is the engine's work, the rest is held."""
         t0 = self.t
         self.t += X.shape[0]
-        S = self._switch_frame()
+        S = None if self.hold_released else self._switch_frame()
         if self.held_X or (S is not None and t0 + X.shape[0] > S):
             keep = 0 if self.held_X else max(0, S - t0)
             if keep < X.shape[0]:
@@ -617,6 +621,7 @@ class StreamSession:
         model = dict(outcome.settings)
         model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
         rows = self.history.last(int(round(selfcal.REPLAY_S / self.dt_analysis)))
+        self._job_count = self.history.count
         return self._engine_settings(model), rows
 
     def prepared(self, engine_state: dict | None) -> PreparedSwitch:
@@ -626,8 +631,12 @@ class StreamSession:
         outcome = self.calib_outcome
         if engine_state is None:
             return PreparedSwitch(self.calib_index, outcome, None, None)
+        count = self._job_count
         settings, _ = self.switch_job()
         seg = OnlineSegmenter.from_state(_model(settings), engine_state, hazard=settings["hazard"])
+        late = self.history.count - count     # frames the stream ran meanwhile (a released hold): caught up here
+        if late:
+            seg.run_finite(seg.check_block(self.history.last(late)))
         return PreparedSwitch(self.calib_index, outcome, seg, {k: settings[k] for k in self.model_settings})
 
     def prepare_switch(self) -> PreparedSwitch:
@@ -641,7 +650,22 @@ class StreamSession:
         S = self._switch_frame()
         total = self.t + (1 if self.blocks.pending else 0)
         under_way = (self.calib_submitted and self.calib_outcome is None) or self.preparing
-        return S is not None and total >= S and under_way
+        return S is not None and total >= S and under_way and not self.hold_released
+
+    def release_hold(self) -> list:
+        """The daemon's fit or replay is late: stop holding, run the held frames with the settings in use and
+        publish them. The calibration then takes effect at the first analysis frame after its result is in
+        (stream_profile names it), not at its scheduled frame: the one case where a live stream's output
+        depends on the daemon's speed."""
+        self.hold_released, self.hold_since = True, None
+        msgs: list = []
+        chunks = list(zip(self.held_X, self.held_ts))
+        self.held_X, self.held_ts = [], []
+        for X, ts in chunks:
+            t0 = self.finished
+            self._remember(X, t0)
+            msgs.extend(self._publish_block(t0, self.seg.run_finite(X), ts))
+        return msgs
 
     def apply_switch(self, prepared: PreparedSwitch) -> list:
         """The switch at analysis frame S (= finished): the old policy settles its open events with the
@@ -660,6 +684,7 @@ class StreamSession:
         msgs.append(self.profile_message(outcome))
         self.calib_index += 1
         self.calib_window, self.calib_outcome, self.calib_submitted = None, None, False
+        self.hold_released, self.hold_since = False, None
         # the held frames run as they were admitted, one update per frames message, as `process` publishes them
         chunks = list(zip(self.held_X, self.held_ts))
         self.held_X, self.held_ts = [], []
@@ -690,7 +715,7 @@ class StreamSession:
         msgs: list = []
         if reason != "error":   # (a stream that ends because its engine failed runs nothing more)
             S = self._switch_frame()
-            if S is not None and self.t + (1 if self.blocks.pending else 0) < S:
+            if S is not None and (self.hold_released or self.t + (1 if self.blocks.pending else 0) < S):
                 # the stream ends before its next switch: no fit it asked for can change what it publishes
                 self.calib_index, self.calib_window = len(self.schedule.at), None
             elif self.calib_submitted and self.calib_outcome is None:
@@ -752,6 +777,7 @@ class StreamSession:
             "held.sizes": np.array([x.shape[0] for x in self.held_X], dtype=np.int64),
             "calibration": json.dumps({
                 "revision": self.profile_revision, "status": self.profile_status, "index": self.calib_index,
+                "hold_released": self.hold_released, "job_count": self._job_count,
                 "outcome": None if self.calib_outcome is None else self.calib_outcome.to_state(),
                 "moments": None if self.moments is None else self.moments.get_state()}),
             "calib.window": np.zeros((0, self.dims)) if self.calib_window is None else self.calib_window,
@@ -802,6 +828,8 @@ class StreamSession:
             cal = json.loads(str(state["calibration"]))
             self.profile_revision, self.profile_status = int(cal["revision"]), str(cal["status"])
             self.calib_index = int(cal["index"])
+            self.hold_released = bool(cal.get("hold_released", False))
+            self._job_count = int(cal.get("job_count", 0))
             self.calib_outcome = None if cal["outcome"] is None else selfcal.Outcome.from_state(cal["outcome"])
             if cal["moments"] is not None:
                 self.moments.set_state(cal["moments"])
