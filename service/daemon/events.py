@@ -6,8 +6,8 @@ Two policies, chosen by the daemon's `[events] policy`:
 "detector" (the default): actseg.service.online.events.BoundaryEventDetector — an event opens as soon as the
 boundary mass of a 0.5 s window within the last D frames reaches the threshold, is located at its most probable
 frame, is revised under the same id ("<stream>:e<n>") and is settled at lag D (final; confirmed or retracted).
-Measured on CMU 13/14 against the offline exact segmentation (bench/results/latency_curve.md), it agrees far
-better than thresholding single frames, whose probability is often spread over neighbours.
+It agrees far better with the offline exact segmentation than thresholding single frames, whose probability is
+often spread over neighbours (docs/decisions/event-detector.md).
 
 "threshold" (ThresholdAtLag): once frame t is absorbed, frame b = t - D is announced with p = q_t(D) if
 p >= threshold. Each frame is decided once, at lag D exactly, so events are final (revision 0). Frame 0

@@ -6,9 +6,8 @@
 
 Receive loops poll, then drain with NOBLOCK until EAGAIN (or a budget, so one flood cannot starve the other
 tasks): one await per wake-up, not per message. The pipeline task owns the ingest ROUTER and the PUB socket: it
-decodes, validates, runs the engine and publishes the results at the end of each drain (handing them to a
-separate publish task cost one more event-loop round trip per message, about a fifth of the daemon's time at
-one message per wake-up). Other tasks that publish (idle timeouts, daemon heartbeats) queue their messages and
+decodes, validates, runs the engine and publishes the results at the end of each drain (a separate publish task
+would add an event-loop round trip per message; docs/decisions/daemon-threads-and-hot-path.md). Other tasks that publish (idle timeouts, daemon heartbeats) queue their messages and
 wake it; the control task owns the control ROUTER, the monitor task the sockets' monitors (monitor.py).
 The pipeline reads messages in batches; a batch's frames run on the engine threads ([engine] workers, one per
 CPU by default; engine_pool.py), each stream on one thread and each thread's streams in one compiled call

@@ -475,7 +475,7 @@ class StreamSession:
             ts_all = np.concatenate([np.full(gap, np.nan), ts])
         # False for any NaN (an overflow only takes the slow path). A ufunc reduction, not a dot: numpy's dot
         # releases the GIL even for 30 numbers, and an engine thread then has to win it back from the loop
-        # thread (a py-spy profile at 50 streams had 15% of its samples waiting on that line).
+        # thread.
         finite = math.isfinite(_add_reduce(x, axis=None))
         if not finite:
             nan_rows = np.isnan(x).any(axis=1)

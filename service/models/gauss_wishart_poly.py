@@ -63,9 +63,8 @@ def slot_capacity(capacity: int) -> int:
 def _slot_rows(prior: np.ndarray, H: int) -> np.ndarray:
     """The prior repeated over H slots (last axis), in memory that starts on a 64-byte boundary. With H a
     multiple of 4 every row of slots then starts on a 32-byte boundary, so the kernel's 256-bit loads never
-    straddle two cache lines. At L = 30 with 257 slots (rows of 2056 bytes) the aligned rows were 2-3% faster
-    in an A/B of the two layouts (50 streams taking turns: 134.7 against 137.7 us a frame, four interleaved
-    runs; one stream 80.4 against 83.9). The numbers are the same bits (tests/test_gw_kernel_speed_equivalence.py)."""
+    straddle two cache lines (measured: docs/decisions/daemon-threads-and-hot-path.md). The numbers are the same
+    bits (tests/test_gw_kernel_speed_equivalence.py)."""
     shape = prior.shape[:-1] + (H,)
     size = int(np.prod(shape))
     buf = np.empty(size + 8)

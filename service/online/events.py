@@ -18,11 +18,11 @@ Opening (trigger="scan", the default). Among the frames f in [t - D, t] owned by
   Repeat while a candidate is found.
   Owned frames are never announced again: that is the hysteresis of this trigger. A boundary is announced at the
   first lag at which the data make it probable, anywhere up to D.
-Opening (trigger="recent", the rule suggested in issue 7). m_t = P(r_t < W) = P(a boundary in the last W frames);
+Opening (trigger="recent"). m_t = P(r_t < W) = P(a boundary in the last W frames);
   when armed and m_t >= ``on_threshold`` the unowned frames of [t - W + 1, t] become a candidate span, and the
   detector disarms until m_t < ``off_threshold``. Kept for comparison: a boundary found later than W frames after
   it is lost (on real data the evidence takes 0.2-0.5 s to build up), and where boundaries come faster than one
-  per W, m_t never falls below off_threshold and the detector stops re-arming (bench/results/latency_curve*.md).
+  per W, m_t never falls below off_threshold and the detector stops re-arming.
 Moving. If the span an open event opened with lies within W frames of a candidate span and the event's p has
   fallen below ``on_threshold`` (the mass has moved next door), the event moves to the candidate span (a revision
   of the same id: frame and p change); otherwise the candidate opens a new event. Measuring "near" from the
@@ -46,21 +46,19 @@ Settings (per stream, ``EventSettings``; in frames, or ``EventSettings.from_seco
     revise_delta          re-publish an open event when p moves by at least this               0.1
     revise_shift          ... or when its frame moves by at least this many frames             0.05 s
     trigger               "scan" or "recent"                                                   "scan"
-``DEFAULT_LAG_S`` and ``DEFAULT_WINDOW_S`` were chosen from bench/bench_latency.py on the CMU subjects 13/14 arms
-recordings: against the offline exact (MAP) segmentation, final events at 1.5 s agree with F1 0.91 (30 Hz) and
-0.93 (120 Hz) with the engine's default priors, 0.96 / 0.99 with calibrated priors, against 0.65 / 0.16 for
-q_t(D) >= 0.5; the first publication comes a median 0.1-0.25 s after the boundary whatever the lag
-(bench/results/latency_curve.md and latency_curve_calibrated.md have the numbers and what shorter lags cost).
+``DEFAULT_LAG_S`` and ``DEFAULT_WINDOW_S`` are where the final events agree closely with the offline exact
+segmentation while the first publication still comes soon after the boundary; the measurements behind them,
+and what shorter lags cost, are in docs/decisions/event-detector.md.
 
 Input: ``feed(frame, q, run_length_probs=None)`` per frame, ``feed_update(BoundaryUpdate)``, or
 ``feed_block(first_frame, Q)`` with the q vectors ``OnlineSegmenter.run`` returns (the engine's lag may exceed D:
 only q_t(0..D) is used). trigger="scan" needs only q. trigger="recent" uses the run-length probabilities when given,
 otherwise recovers P(r_t = r), r < W, from the q vectors by the engine's lag recursion solved for P(r_t = r)
 (exact up to rounding). Cost per frame: O(D + W) for the scan (O(W) for "recent", O(W^2) when it recovers the
-run-length probabilities), plus O(W) per open event, all in one compiled call per ``feed`` or ``feed_block``: at
-the daemon's settings (D 30, W 31) about 1 us a frame fed one at a time, most of it the call itself, 0.3 us a
-frame in a block. Deterministic: the same input gives the same events; ``get_state``/``from_state`` continue
-exactly (the state is the same as before the compiled path: old checkpoints restore).
+run-length probabilities), plus O(W) per open event, all in one compiled call per ``feed`` or ``feed_block``
+(feeding a block amortises the call). Deterministic: the same input gives the same events;
+``get_state``/``from_state`` continue exactly, and the state's layout is kept so that checkpoints written by
+earlier versions restore.
 """
 from __future__ import annotations
 
@@ -70,7 +68,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, types
 
-#: Defaults in seconds, chosen from bench/bench_latency.py (bench/results/latency_curve.md).
+#: Defaults in seconds (why: docs/decisions/event-detector.md).
 DEFAULT_LAG_S = 1.5
 DEFAULT_WINDOW_S = 0.5
 DEFAULT_REVISE_SHIFT_S = 0.05

@@ -12,8 +12,8 @@ from numba import njit
 
 
 # exp(x) is exactly 0.0 in double precision for x < -745.14, but glibc's exp takes a slow path for every such
-# underflow (it sets errno): improbable hypotheses (log weights of -1000 and below are common) made a third of
-# lag_step's and reweight's time. _exp gives the same value without the call.
+# underflow (it sets errno), and improbable hypotheses (log weights of -1000 and below) are common. _exp gives the
+# same value without the call.
 _EXP_ZERO_BELOW = -746.0
 
 
@@ -138,7 +138,7 @@ def lag_step(logw, runlen, n, t, log_h, ring, out):
         u_s(d') = P(frame s-d' starts a segment | x_0..x_s, frame s+1 starts a segment).
     Hence  q_t(d) = P(r_t = d) + sum_{r<d} P(r_t = r) u_{t-r-1}(d-r-1),
     and u_t obeys the same recursion with P(r_t = r) replaced by P(r_t = r) H(r) / sum_r' P(r_t = r') H(r')
-    (H the hazard by run length). For a constant hazard u_t = q_t: the recursion of MODEL.md.
+    (H the hazard by run length). For a constant hazard u_t = q_t (docs/algorithms.md).
     ``ring`` (D x (D+1)) keeps u of the last D frames (row s mod D). O(D^2) a frame, plus O(n) for a
     duration-dependent hazard.
     """

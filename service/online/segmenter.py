@@ -19,12 +19,10 @@ from ..hazards import Hazard, as_hazard
 from ..models.base import ObservationModel
 from .recursion import lag_step, prune, reweight
 
-# The default bound on run-length hypotheses per stream. 192 publishes the same boundary events as the exact
-# filter on every bundled CMU recording (their first 30 s, the daemon's defaults) where 256 does (13 of 14 cases:
-# both miss on 86_09's arm angles, whose segments outlive either bound), with the published q_t(D) within 1e-6 of
-# the exact ones (bench/bench_published.py), and it is what lets one 2-core daemon serve 50 streams of L = 30
-# within p99 5 ms (bench/bench_service.py; 256: 45 streams). `actseg hypotheses RECORDING` tells when a recording
-# needs more.
+# The default bound on run-length hypotheses per stream: on the bundled recordings the smallest count whose
+# published output matches that of larger bounds to about one part in a million, small enough that the state of
+# many streams stays in cache (docs/decisions/max-hypotheses-192.md). `actseg hypotheses RECORDING` tells when a
+# recording needs more.
 DEFAULT_MAX_HYPOTHESES = 192
 
 
