@@ -1,4 +1,4 @@
-"""Where self-calibration work runs: worker processes at the lowest CPU priority, never the event loop.
+"""Where self-calibration work runs: worker processes at the lowest CPU priority (SCHED_IDLE), never the event loop.
 
 Two kinds of job, both plain functions of plain values (arrays, dicts, numbers):
   fit     a calibration window -> an Outcome (self_calibration.run_calibration)
@@ -30,10 +30,15 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def _worker_init(parent: int) -> None:
+    # the streams' engines come first: SCHED_IDLE runs a worker only on CPU time nothing else wants (nice 19
+    # still takes a share of a busy core), nice 19 where the policy is not available
     try:
-        os.nice(19)          # the streams' engines come first; a worker takes the CPU they leave
-    except OSError:
-        pass
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        try:
+            os.nice(19)
+        except OSError:
+            pass
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     import actseg.service.calibration  # noqa: F401  (imported once per worker, not per fit)
