@@ -162,8 +162,18 @@ def run(args) -> int:
         print(f"actseg calibrate: {args.input}: too few frames or no channels", file=sys.stderr)
         return 1
     from actseg.client.commands.segment import _progress, _Stages, analysis_clock
+    from actseg.client.observed import check_observed, coverage
+    from actseg.service.online.decimation import block_means, decimation_for
 
     dt, clock_note = analysis_clock(rec.dt)
+    k = decimation_for(dt, args.analysis_fps or None)
+    cov_input = coverage(rec.X)
+    try:
+        check_observed(str(args.input), cov_input, coverage(block_means(rec.X, k)) if k > 1 else cov_input,
+                       rec.channels, k, args.min_observed)
+    except ValueError as e:
+        print(f"actseg calibrate: {e}", file=sys.stderr)
+        return 1
     if clock_note and not args.quiet:
         print(f"actseg calibrate: note: {clock_note}", file=sys.stderr)
     try:
@@ -220,6 +230,10 @@ def add_parser(subparsers) -> None:
                    help="channel selection: names, globs or presets (shoulders, elbows, arms, hips, knees, legs)")
     g.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120)")
     g.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
+    from actseg.client.observed import MIN_OBSERVED, min_observed_type
+    g.add_argument("--min-observed", type=min_observed_type, default=MIN_OBSERVED, metavar="F",
+                   help=f"refuse a recording in which fewer than this fraction of the analysed frames have every "
+                        f"channel observed (default {MIN_OBSERVED:g}; no observed frame is always refused)")
     from actseg.client.reading_options import add_reading_options
     add_reading_options(g)
     calibration_options(p)

@@ -27,6 +27,13 @@ both at most 2^24 table entries (T * Lmax). After the fit the band is doubled wh
 segment of exactly Lmax frames or the posterior expects more than 1e-3 of them; what still reaches the cap (the
 budget, or a --max-segment-s given) is a warning on stderr and "cap_reached" in the JSON.
 
+Observed data (actseg.client.observed): a frame with any NaN channel is skipped by the model. Fewer than half
+of the analysed frames (the input's, or the analysis rate's block means) with every channel observed is an
+error naming the file and the fraction (--min-observed F accepts less; no observed frame is always an error);
+partially missing frames are reported in the summary and in the JSON ("observed"). Data whose spread is far from
+the noise scale (positions in mm under the paper's 0.05 rad; a calibrated noise scale at the search's limit) get
+a warning on stderr and in the JSON ("hints").
+
 Time scales follow the recording's rate (mean segment 1 s, the band, --max-seconds). A recording at dt = 1 has
 no physical rate (e.g. --fps 1 for a series of samples): it is analysed in frames, with 30 frames per time unit
 (a 30-frame mean segment, the polynomial's relative time in units of 30 frames; the isotropic coefficient prior
@@ -245,6 +252,8 @@ def _summary(out: dict, source: str, channels, elapsed: float) -> str:
     u = "frames" if frames else "s"
     rate = "no physical rate (dt = 1): times in frames" if frames else f"{T * dt:.2f} s at {1 / dt:.6g} Hz"
     lines = [f"{source}: {T} frames, {rate}, {len(channels)} channels"]
+    if out.get("missing_note"):
+        lines.append(f"  missing: {out['missing_note']}")
     pr = out.get("priors")
     if pr:
         lines.append(f"  priors: {pr['text']}")
@@ -316,7 +325,45 @@ def _priors_text(source: str, args, profile, calibration) -> str:
     return "the model's own (--gamma, --delta)"
 
 
+def _observed(args, source: str, X, dt: float, rec):
+    """The coverage of the input and of the frames the model will see (the analysis rate's block means when the
+    input is decimated), checked against --min-observed before any calibration (see actseg.client.observed)."""
+    from actseg.client.observed import check_observed, coverage
+    from actseg.service.online.decimation import block_means, decimation_for
+
+    k = 1
+    if source == "calibrated":
+        k = decimation_for(dt, args.analysis_fps or None)
+    elif source == "profile":
+        from actseg.service.calibration import find_profile
+        k = find_profile(args.profile).check_rate(dt)[0] or 1
+    cov_input = coverage(X)
+    cov_model = coverage(block_means(X, k)) if k > 1 else cov_input
+    check_observed(str(args.input), cov_input, cov_model, rec.channels, k, args.min_observed)
+    return cov_input, cov_model, k
+
+
+def _scale_hint(source: str, X, model, calibration, channels) -> str | None:
+    """The scale hint of actseg.client.observed: the noise scale of priors not fitted to this recording
+    against the data's spread; a calibrated noise scale against the limits of the calibration's search."""
+    from actseg.client import observed
+
+    noise = model.to_dict().get("noise_sd")
+    if noise is None:              # bernoulli-beta: 0/1 data, no scale
+        return None
+    if calibration is not None:
+        if calibration.profile.granularity != "movements":     # activities: noise = a multiple of the data's s.d.
+            return None
+        import math
+        from actseg.service.calibration.search import LOG_SD_BOUNDS
+        noise = np.atleast_1d(calibration.profile.noise_sd_for(len(channels)))
+        return observed.calibration_edge_hint(noise, channels, tuple(math.exp(b) for b in LOG_SD_BOUNDS))
+    where = {"paper": "the paper's priors, radians", "profile": "the profile's"}.get(source, "as given")
+    return observed.scale_hint(X, noise, where)
+
+
 def run(args) -> int:
+    from actseg.client.observed import missing_text
     from actseg.client.readers import load_recording
     from actseg.service.calibration import ProfileError
 
@@ -337,8 +384,10 @@ def run(args) -> int:
         print(f"actseg segment: note: {clock_note}", file=sys.stderr)
     t0 = time.perf_counter()
     profile = calibration = None
+    hints = []
     try:
         source = priors_source(args)
+        cov_input, cov_model, planned = _observed(args, source, X, dt, rec)
         with _progress(args.quiet) as progress:
             stage = _Stages(progress)
             if source in ("profile", "calibrated"):
@@ -356,6 +405,9 @@ def run(args) -> int:
             dt_data = dt * unit
             max_seg_frames = None if args.max_segment_s is None else max(1, int(round(args.max_segment_s / dt_data)))
             model = _build_model(args, X.shape[1], dt, profile)
+            hint = _scale_hint(source, X, model, calibration, rec.channels)
+            if hint:
+                hints.append(hint)
             out = segment_recording(X, dt_data, model, method, max_segment_len=max_seg_frames,
                                     max_boundaries=args.max_boundaries, hazard=hazard, samples=args.samples,
                                     trajectory=args.trajectory, seed=args.seed, stage=stage)
@@ -368,6 +420,12 @@ def run(args) -> int:
                priors={"source": source, "text": _priors_text(source, args, profile, calibration)})
     if clock_note:
         out["rate_note"] = clock_note
+    out["observed"] = {"input": cov_input.to_dict(), "analysis": cov_model.to_dict(), "decimation": planned}
+    missing = missing_text(cov_input, cov_model, planned)
+    if missing:
+        out["missing_note"] = missing
+    if hints:
+        out["hints"] = hints
     if profile is not None:
         settings = profile.settings(X.shape[1], dt)
         settings["noise_sd"] = np.atleast_1d(settings["noise_sd"]).tolist()
@@ -384,6 +442,8 @@ def run(args) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, allow_nan=False)
+    for hint in hints:      # even with --quiet: data at the wrong scale give a confident wrong answer
+        print(f"actseg segment: warning: {hint}", file=sys.stderr)
     warning = cap_warning(out, "frames" if clock_note else "s")
     if warning:       # even with --quiet: a capped answer must not pass unnoticed
         print(f"actseg segment: warning: {warning}", file=sys.stderr)
@@ -460,6 +520,11 @@ def add_parser(subparsers) -> None:
                    help="channel selection: names, globs or presets (shoulders, elbows, arms, hips, knees, legs)")
     g.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120)")
     g.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
+    from actseg.client.observed import MIN_OBSERVED, min_observed_type
+    g.add_argument("--min-observed", type=min_observed_type, default=MIN_OBSERVED, metavar="F",
+                   help=f"refuse a recording in which fewer than this fraction of the analysed frames have every "
+                        f"channel observed (a frame with any NaN channel is skipped; default {MIN_OBSERVED:g}; a "
+                        f"recording with no observed frame is always refused)")
     from actseg.client.reading_options import add_reading_options
     add_reading_options(g)
     g = p.add_argument_group("extras")
