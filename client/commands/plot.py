@@ -5,6 +5,8 @@
       `actseg segment --trajectory`, else the posterior-mean fit of SEG's MAP segmentation), the machine's
       boundary density beneath, and the human segmentation: label/CSV boundaries with their +-window hit
       zones, or, for key presses, the human segmentation density with its +-1 s.d. band (paper Fig. 1C).
+      A segmentation at an analysis rate (a profile or a calibration: SEG's "decimation" k, block means of k
+      input frames at SEG's dt) is drawn over the input's own frames, on the input's time base.
   actseg plot hit-fp EVAL.json [EVAL.json ...] --out roc.png      (alias: roc)
       hit rate against false positives per second for `actseg eval --json` reports, over the Poisson line of
       no discrimination (paper Fig. 4).
@@ -33,9 +35,32 @@ def _map_fit(seg: dict, X: np.ndarray) -> np.ndarray:
     return predictive_trajectory_from_segments(model_from_dict(seg["model"]), X, logpost)
 
 
+def analysis_decimation(seg: dict, T: int, dt: float, input_name, json_name) -> int:
+    """The decimation k that maps the input (T frames at dt) to the segmentation's frames: SEG's own
+    "decimation" (written by `segment` with a profile or a calibration: block means of k frames, at dt * k),
+    else 1 or, for output without the field, the integer ratio of the two frame intervals. Raises ValueError
+    when SEG was not computed from this input (T frames at dt, decimated by k, give ceil(T / k) frames at
+    dt * k)."""
+    seg_T, seg_dt = int(seg["T"]), float(seg["dt"])
+    k = seg.get("decimation")
+    if k is None:
+        ratio = seg_dt / dt
+        k = int(round(ratio)) if round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-6 * ratio else 1
+    k = int(k)
+    expected_T = -(-T // k)
+    if k < 1 or expected_T != seg_T or abs(dt * k - seg_dt) > 1e-9 * seg_dt:
+        at = f", decimated by {k} to {expected_T} frames at dt={dt * k:g} s," if k > 1 else ""
+        raise ValueError(f"{input_name} has {T} frames at dt={dt:g} s{at} but {json_name} was computed for "
+                         f"T={seg_T} at dt={seg_dt:g} s" + (f" (decimation {seg['decimation']})"
+                                                            if "decimation" in seg else "")
+                         + " (same input, --channels and --fps?)")
+    return k
+
+
 def run_segmentation(args) -> int:
     from actseg.client.plotting import PlottingUnavailable, plot_segmentation
     from actseg.client.readers import load_recording
+    from actseg.service.online.decimation import block_means
     from actseg.service.evaluation import HumanSegmentation, KeyPresses, LabelAnnotation, load_human
 
     try:
@@ -44,13 +69,12 @@ def run_segmentation(args) -> int:
         from actseg.client.reading_options import reading_kwargs
         rec = load_recording(args.input, channels=channels, fps=args.fps, **reading_kwargs(args, "actseg plot"))
         X, dt = rec.X, rec.dt
-        if X.shape[0] != int(seg["T"]) or abs(dt - float(seg["dt"])) > 1e-9 * dt:
-            raise ValueError(f"{args.input} has {X.shape[0]} frames at dt={dt:g} s but {args.json} was computed "
-                             f"for T={seg['T']} at dt={seg['dt']:g} s (same input, --channels and --fps?)")
+        k = analysis_decimation(seg, X.shape[0], dt, args.input, args.json)
+        Xa = X if k == 1 else block_means(X, k)      # the frames the segmentation was computed on
         if "trajectory" in seg:
             traj, traj_label = np.asarray(seg["trajectory"], dtype=float), "posterior predictive"
         elif "model" in seg and seg.get("model", {}).get("model") != "bernoulli_beta":
-            traj, traj_label = _map_fit(seg, X), "MAP-segmentation fit"
+            traj, traj_label = _map_fit(seg, Xa), "MAP-segmentation fit"
         else:
             traj, traj_label = None, None
         kwargs = {}
@@ -67,7 +91,7 @@ def run_segmentation(args) -> int:
         plot_segmentation(X, dt, rec.channels, seg["boundary_prob"], map_boundaries=seg.get("map_boundaries"),
                           trajectory=traj, trajectory_label=traj_label or "", window=args.window,
                           start=args.start, end=args.end, title=title, degrees=not args.show_radians, out=args.out,
-                          width=args.width, **kwargs)
+                          width=args.width, decimation=k, **kwargs)
     except PlottingUnavailable as e:
         print(f"actseg plot: {e}", file=sys.stderr)
         return 3

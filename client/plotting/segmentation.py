@@ -21,8 +21,14 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
                       trajectory_label: str = "posterior predictive", human_times=None, window: float = 0.25,
                       human=None, human_boundary_density=None, start: float | None = None,
                       end: float | None = None, title: str | None = None, degrees: bool = True,
-                      channels_per_panel: int = 4, out=None, width: float = 7.0):
+                      channels_per_panel: int = 4, out=None, width: float = 7.0, decimation: int = 1):
     """Draw the figure; save it to ``out`` (PNG) if given; return the matplotlib Figure.
+
+    ``decimation`` k > 1: the segmentation was computed at an analysis rate, on block means of k input frames
+    (analysis frame j = input frames [j*k, (j+1)*k)); boundary_prob, map_boundaries and trajectory are then on
+    that grid (ceil(T/k) frames) while X stays at the input's rate. Everything is drawn on the input's time
+    base: a boundary at analysis frame j at j*k*dt (where its block starts, the time `segment` reports), the
+    density (per second of dt*k) and the trajectory at the block's centre.
 
     X (T, L) angles in radians (shown in degrees unless ``degrees=False``); boundary_prob (T,) the machine's
     P(boundary at frame | D), shown as a density in boundaries per second (prob / dt); map_boundaries frames;
@@ -36,11 +42,20 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
     X = np.asarray(X, dtype=float)
     T, L = X.shape
     prob = np.asarray(boundary_prob, dtype=float)
-    if prob.shape != (T,):
-        raise ValueError(f"boundary_prob has {prob.size} entries for {T} frames")
+    k = max(1, int(decimation))
+    Ta = -(-T // k)                                  # analysis frames: ceil(T / k)
+    if prob.shape != (Ta,):
+        raise ValueError(f"boundary_prob has {prob.size} entries for {Ta} "
+                         + (f"analysis frames ({T} frames decimated by {k})" if k > 1 else "frames"))
     sl = _window(T, dt, start, end)
     t = np.arange(T)[sl] * dt
     t0, t1 = t[0], t[-1]
+    dta = dt * k                                     # the analysis frame interval
+    ta_all = (np.arange(Ta) * k + (k - 1) / 2.0) * dt    # block centres, in the input's seconds
+    asl = (ta_all >= t0 - dta / 2) & (ta_all <= t1 + dta / 2)
+    ta = ta_all[asl]
+    if trajectory is not None and np.shape(trajectory) != (Ta, L):
+        raise ValueError(f"trajectory has shape {np.shape(trajectory)}, not ({Ta}, {L})")
     scale = 180.0 / np.pi if degrees else 1.0
     unit = "deg" if degrees else "rad"
     channels = list(channels) if channels is not None else [f"ch{i}" for i in range(L)]
@@ -53,7 +68,7 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
 
     map_t = None
     if map_boundaries is not None:
-        mb = np.asarray(map_boundaries, dtype=np.int64)
+        mb = np.asarray(map_boundaries, dtype=np.int64) * k      # input frames where the blocks start
         map_t = mb[(mb > 0) & (mb >= sl.start) & (mb < sl.stop)] * dt
     human_t = None
     if human_times is not None:
@@ -69,7 +84,7 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
             colour = style.PALETTE[k % len(style.PALETTE)]
             handles += ax.plot(t, X[sl, i] * scale, color=colour, lw=1.0, label=channels[i])
             if trajectory is not None:
-                ax.plot(t, np.asarray(trajectory)[sl, i] * scale, color="k", lw=0.8, ls="--")
+                ax.plot(ta, np.asarray(trajectory)[asl, i] * scale, color="k", lw=0.8, ls="--")
         if trajectory is not None:
             handles.append(Line2D([], [], color="k", lw=0.8, ls="--", label=trajectory_label))
         if map_t is not None:
@@ -87,9 +102,9 @@ def plot_segmentation(X, dt: float, channels, boundary_prob, *, map_boundaries=N
 
     # ---- machine boundary density -----------------------------------------------------------------------------
     ax = axes[len(groups)]
-    dens = prob[sl] / dt
-    ax.fill_between(t, dens, step="mid", color=style.MACHINE, alpha=0.35, lw=0)
-    ax.plot(t, dens, drawstyle="steps-mid", color=style.MACHINE, lw=0.8, label="machine boundary density")
+    dens = prob[asl] / dta
+    ax.fill_between(ta, dens, step="mid", color=style.MACHINE, alpha=0.35, lw=0)
+    ax.plot(ta, dens, drawstyle="steps-mid", color=style.MACHINE, lw=0.8, label="machine boundary density")
     if human_t is not None:
         for k, b in enumerate(human_t):
             ax.axvspan(b - window, b + window, color=style.HUMAN, alpha=0.15, lw=0,
