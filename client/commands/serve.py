@@ -27,10 +27,19 @@ def run(args) -> int:
         print(json.dumps({"level": "error", "logger": "actseg.daemon", "msg": "invalid configuration",
                           "error": str(exc)}), file=sys.stderr)
         return 2
+    from actseg.service.daemon.addresses import StartupError, check_addresses
+    try:       # before the daemon's imports and warm-up: a port in use is said at once
+        check_addresses(config)
+    except StartupError as exc:
+        print(f"actseg serve: {exc}", file=sys.stderr, flush=True)
+        return 1
     log = setup_logging(args.log_level or config.log.level)
     from actseg.service.daemon.server import run_daemon
     try:
         return run_daemon(config)
+    except StartupError as exc:   # a port in use: one line for the person starting it, no traceback
+        print(f"actseg serve: {exc}", file=sys.stderr, flush=True)
+        return 1
     except OSError as exc:   # e.g. a port already in use
         log.error("could not start", extra={"error": str(exc)})
         return 1

@@ -34,6 +34,7 @@ from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, 
                              ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
                              SnapshotRequest, StatusReply, StatusRequest, StreamsReply, Update, encode)
 from actseg.protocol.codec import decode, encode_update, peek_reference
+from actseg.service.daemon.addresses import StartupError, bind_error, check_addresses
 from actseg.service.daemon.auth import curve_server_from_config
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import DaemonConfig
@@ -142,7 +143,11 @@ class Daemon:
         if self.curve is not None:
             self.curve.apply_server(sock)
         self.monitors.watch(name, sock)      # before bind: no connection goes unseen
-        sock.bind(endpoint)
+        try:
+            sock.bind(endpoint)
+        except zmq.ZMQError as exc:          # taken since check_addresses(), or not probed (ipc://)
+            sock.close(linger=0)
+            raise bind_error(name, endpoint, exc) from None
         self.endpoints[name] = sock.getsockopt_string(zmq.LAST_ENDPOINT)
         return sock
 
@@ -184,6 +189,7 @@ class Daemon:
             policy.flush(Q.shape[0] - 1, Q[-1])    # the first stream to close would compile it otherwise
 
     async def serve(self) -> int:
+        check_addresses(self.cfg)            # a port in use fails here, before the seconds of warm-up below
         loop = asyncio.get_running_loop()
         self._stop_requested = asyncio.Event()
         self._ingest_wake = asyncio.Event()
@@ -211,9 +217,16 @@ class Daemon:
         # collection over ~100k start-up objects stalls every stream for 15+ ms).
         gc.collect()
         gc.freeze()
-        self._bind()
-        if self.cfg.metrics_port:
-            self.metrics_port = self.metrics.serve(self.cfg.metrics_bind, self.cfg.metrics_port)
+        try:
+            self._bind()
+            if self.cfg.metrics_port:
+                try:
+                    self.metrics_port = self.metrics.serve(self.cfg.metrics_bind, self.cfg.metrics_port)
+                except OSError as exc:
+                    raise bind_error("metrics", f"{self.cfg.metrics_bind}:{self.cfg.metrics_port}", exc) from None
+        except StartupError:
+            self._abort_start()
+            raise
         tasks = [asyncio.create_task(coro, name=name) for name, coro in (
             ("pipeline", self._ingest_loop()),
             ("control", self._control_loop()), ("housekeeping", self._housekeeping_loop()),
@@ -230,6 +243,22 @@ class Daemon:
             log.critical("task failed", extra={"task": t.get_name()}, exc_info=t.exception())
         await self._shutdown(tasks)
         return 1 if failed else 0
+
+    def _abort_start(self) -> None:
+        """A bind failed: release what start-up took (threads, the sockets bound so far, the context)."""
+        self.pool.close()
+        self.calibrations.close()
+        self.monitors.close()
+        for name in ("ingest", "pub", "control"):
+            sock = getattr(self, name, None)
+            if sock is not None:
+                sock.close(linger=0)
+        if self.curve is not None:
+            self.curve.stop()
+        if self.ctx is not None:
+            self.ctx.term()
+        if self.store is not None:
+            self.store.close()
 
     def _reload_allow_list(self) -> None:
         """SIGHUP: re-read the allowed Curve client keys (nothing else is reloaded)."""
