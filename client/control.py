@@ -35,11 +35,27 @@ class _ControlBase:
     def _connect(self) -> None:
         if self.sock is not None:
             self.sock.close(linger=0)
+        if getattr(self, "_watch", None) is not None:
+            self._watch.close()
         self.sock = self.ctx.socket(zmq.DEALER)
         self.sock.setsockopt(zmq.LINGER, 0)
+        self._watch = None
+        if not isinstance(self.sock, zmq.asyncio.Socket):     # sync: a timeout says why (connection.py)
+            from actseg.client.connection import ConnectionWatch
+            self._watch = ConnectionWatch(self.sock)
         self.sock.connect(self.endpoint)
 
+    def _no_answer(self, what: str, wait: float) -> str:
+        if self._watch is None:
+            return f"no answer to {what} from {self.endpoint} within {wait:g} s"
+        from actseg.client.connection import uses_curve
+        return self._watch.explain(self.endpoint, wait, uses_curve(self.sock), wants="control").replace(
+            "no answer from", f"no answer to {what} from", 1)
+
     def close(self) -> None:
+        if getattr(self, "_watch", None) is not None:
+            self._watch.close()
+            self._watch = None
         self.sock.close(linger=0)
         if self._own_ctx:
             self.ctx.term()
@@ -56,8 +72,9 @@ class ControlClient(_ControlBase):
         while True:
             left = deadline - time.monotonic()
             if left <= 0 or not self.sock.poll(timeout=max(1, int(left * 1000)), flags=zmq.POLLIN):
+                why = self._no_answer(msg.TYPE, wait)
                 self._connect()    # a late answer must not be taken for the next request's
-                raise DaemonTimeout(f"no answer to {msg.TYPE} from {self.endpoint} within {wait:g} s")
+                raise DaemonTimeout(why)
             frames = self.sock.recv_multipart()
             if frames and frames[0] == b"":
                 return _answer(frames[-1])

@@ -152,6 +152,8 @@ class Subscriber(_Base):
         self.ctx = context or zmq.Context()
         self.sock = self.ctx.socket(zmq.SUB)
         self.topics = _configure(self.sock, streams, rcvhwm)
+        from actseg.client.connection import ConnectionWatch
+        self._watch = ConnectionWatch(self.sock)     # until ready: why no heartbeat comes (refused key, ...)
         self.sock.connect(endpoint)
         self._pollin = [(self.sock, _POLLIN)]    # for zmq_poll: Socket.poll builds a Poller per call
         self.tracker = SequenceTracker()
@@ -187,7 +189,21 @@ class Subscriber(_Base):
                     self._accept(recv_parts(self.sock, zmq.NOBLOCK), self._pending)
                 except zmq.Again:
                     pass
+        if self.ready and self._watch is not None:
+            self._watch.close()
+            self._watch = None
         return self.ready
+
+    def not_ready_reason(self, waited: float) -> str:
+        """Why no daemon heartbeat came in `waited` seconds, from the connection's handshake events: nothing
+        listens, the daemon refused this Curve key (ZAP status 400), the security mechanisms differ, the server
+        key is wrong, or the handshake worked and still nothing came (see actseg.client.connection)."""
+        from actseg.client.connection import uses_curve
+        if self.ready:
+            return f"{self.endpoint} is live"
+        if self._watch is None:
+            return f"no daemon heartbeat from {self.endpoint} within {waited:g} s"
+        return self._watch.explain(self.endpoint, waited, uses_curve(self.sock), wants="publish")
 
     def _control_client(self) -> ControlClient:
         if self.control_endpoint is None:
@@ -211,6 +227,9 @@ class Subscriber(_Base):
     def close(self) -> None:
         if self._control is not None:
             self._control.close()
+        if self._watch is not None:
+            self._watch.close()
+            self._watch = None
         self.sock.close(linger=0)
         if self._own_ctx:
             self.ctx.term()

@@ -12,7 +12,10 @@ JSON lines (--jsonl OUT, or stdout when it is not a terminal), every field of ev
 An event is published again at each revision (same id); its final line says whether it stands
 (confirmed) or is retracted. actseg.client.boundary_events.standing(lines) gives the events that stand.
 Lost messages (sequence gaps) are reported on stderr. With --control the view first catches up from a snapshot
-of each named stream. "actseg watch: subscribed" on stderr means the subscription is live.
+of each named stream. "actseg watch: subscribed" on stderr means the subscription is live. Without a daemon
+heartbeat within --ready-timeout it exits with status 1 and says why, as far as the connection's handshake tells
+(nothing listens there; the daemon refused this Curve key; it requires Curve; the server key is wrong); --wait
+keeps listening instead (a daemon still to start).
 """
 from __future__ import annotations
 
@@ -46,9 +49,13 @@ def run(args) -> int:
     try:
         if sub.wait_ready(args.ready_timeout):
             print(f"actseg watch: subscribed to {args.from_}", file=sys.stderr, flush=True)
+        elif not args.wait:
+            print(f"actseg watch: {sub.not_ready_reason(args.ready_timeout)}; giving up (--wait keeps listening)",
+                  file=sys.stderr, flush=True)
+            return 1
         else:
-            print(f"actseg watch: no daemon heartbeat from {args.from_} yet; still listening", file=sys.stderr,
-                  flush=True)
+            print(f"actseg watch: {sub.not_ready_reason(args.ready_timeout)}; still listening (--wait)",
+                  file=sys.stderr, flush=True)
         if args.control and args.stream:
             from actseg.client.errors import DaemonError, DaemonTimeout
             for stream in args.stream:
@@ -118,7 +125,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--control", metavar="ENDPOINT", default=None,
                    help="the daemon's control endpoint: catch up on --stream from a snapshot first")
     p.add_argument("--ready-timeout", type=float, default=5.0,
-                   help="seconds to wait for the first daemon heartbeat (default 5)")
+                   help="seconds to wait for the first daemon heartbeat (default 5); without one, exit with status "
+                        "1 saying why (nothing listens, the daemon refused this Curve key, ...) unless --wait")
+    p.add_argument("--wait", action="store_true",
+                   help="keep listening when no daemon heartbeat came within --ready-timeout (a daemon that is "
+                        "still to start)")
     p.add_argument("--idle-timeout", type=float, default=None,
                    help="exit with status 1 after this many seconds without any message")
     from actseg.client.curve import add_curve_arguments
