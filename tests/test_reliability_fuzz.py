@@ -188,8 +188,8 @@ def test_daemon_handles_any_message_sequence(sequence):
 
 
 def test_at_least_ten_thousand_messages_were_generated():
-    if MESSAGES["count"] == 0:
-        pytest.skip("run together with test_daemon_handles_any_message_sequence")
+    if MESSAGES["count"] == 0:       # run on its own (or the fuzz test was deselected): generate them here
+        test_daemon_handles_any_message_sequence()
     assert MESSAGES["count"] >= 10_000, MESSAGES["count"]
 
 
