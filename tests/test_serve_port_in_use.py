@@ -1,10 +1,13 @@
 """Issue 18 item 9: `actseg serve` on an address already in use (ingest, publish, control or the metrics port a
 second daemon always collides on) says so in one line naming the address and the flag / config key, with no
-traceback, exits non-zero, and does it before the start-up's engine warm-up (real processes on 127.0.0.1)."""
+traceback, exits non-zero, and does it before the start-up's engine warm-up (real processes on 127.0.0.1).
+In a terminal the line is the sentence itself; piped (a supervisor's log) it is a JSON log line carrying it."""
 from __future__ import annotations
 
 import asyncio
+import json
 import os
+import pty
 import resource
 import subprocess
 import sys
@@ -25,8 +28,9 @@ def first_daemon():
         yield d
 
 
-def _serve(tmp_path, **taken):
-    """Run a second `actseg serve` whose addresses are free except those in `taken`; (rc, stderr, cpu s, wall s)."""
+def _serve(tmp_path, tty=False, **taken):
+    """Run a second `actseg serve` whose addresses are free except those in `taken`, stderr on a pipe or (tty)
+    a pseudo-terminal; (rc, stderr, cpu s, wall s)."""
     argv = [sys.executable, "-m", "actseg.client.cli", "serve", "--state-dir", str(tmp_path / "state")]
     for name in ("ingest", "publish", "control"):
         argv += [f"--{name}", taken.get(name, f"tcp://127.0.0.1:{free_port()}")]
@@ -34,11 +38,29 @@ def _serve(tmp_path, **taken):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"), OMP_NUM_THREADS="1")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
-    proc = subprocess.run(argv, env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
+    if tty:
+        master, slave = pty.openpty()
+        proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
+        os.close(slave)
+        chunks = []
+        while True:
+            try:
+                data = os.read(master, 4096)
+            except OSError:                 # EIO: the child closed the terminal
+                break
+            if not data:
+                break
+            chunks.append(data)
+        os.close(master)
+        returncode = proc.wait(300)
+        stderr = b"".join(chunks).decode().replace("\r\n", "\n")
+    else:
+        done = subprocess.run(argv, env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
+        returncode, stderr = done.returncode, done.stderr
     wall = time.monotonic() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return proc.returncode, proc.stderr, cpu, wall
+    return returncode, stderr, cpu, wall
 
 
 @pytest.mark.timeout(600)
@@ -50,13 +72,22 @@ def test_a_second_daemon_on_a_taken_address_says_which_in_one_line(first_daemon,
         address, taken = f"127.0.0.1:{first_daemon.metrics_port}", first_daemon.metrics_port
     else:
         address = taken = getattr(first_daemon, name)
-    rc, stderr, cpu, wall = _serve(tmp_path, **{name: taken})
+    rc, stderr, cpu, wall = _serve(tmp_path, tty=True, **{name: taken})
     assert rc == 1, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1, stderr
     assert lines[0].startswith(f"actseg serve: cannot listen on {address} ({name}): the address is already in use")
     assert f"{flag} or the config key `{key}`" in lines[0]
     assert "Traceback" not in stderr
+    assert cpu < MAX_CPU_S, f"{cpu:.1f} s of CPU ({wall:.1f} s wall) before the error"
+    # piped, as under systemd or a container runtime: the same sentence in one JSON log line
+    rc, stderr, cpu, wall = _serve(tmp_path, **{name: taken})
+    assert rc == 1, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    record = json.loads(lines[0])
+    assert record["level"] == "error" and record["address"] == str(address) and record["config_key"] == key
+    assert record["msg"].startswith(f"cannot listen on {address} ({name}): the address is already in use")
     assert cpu < MAX_CPU_S, f"{cpu:.1f} s of CPU ({wall:.1f} s wall) before the error"
     # the first daemon is untouched
     assert first_daemon.proc.poll() is None

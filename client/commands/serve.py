@@ -4,6 +4,9 @@ Settings: built-in defaults < --config FILE (TOML; every key is explained in dep
 Binds loopback by default: ingest tcp://127.0.0.1:5555 (ROUTER), publish :5556 (PUB), control :5557 (ROUTER),
 metrics http://127.0.0.1:9108/metrics. Logs are JSON lines on stderr. SIGTERM/SIGINT: stop intake, drain,
 close streams, exit 0. Under systemd (NOTIFY_SOCKET) it sends READY=1, WATCHDOG=1 and STOPPING=1.
+An address already in use (or otherwise unbindable) ends start-up at once, before the engine warm-up, with exit
+status 1 and one line naming the address and the flag or config key that moves it: the sentence itself when
+stderr is a terminal, a JSON log line with that sentence as its msg otherwise.
 """
 from __future__ import annotations
 
@@ -31,21 +34,30 @@ def run(args) -> int:
     try:       # before the daemon's imports and warm-up: a port in use is said at once
         check_addresses(config)
     except StartupError as exc:
-        print(f"actseg serve: {exc}", file=sys.stderr, flush=True)
-        return 1
+        return _startup_failed(exc)
     log = setup_logging(args.log_level or config.log.level)
     from actseg.service.daemon.server import run_daemon
     try:
         return run_daemon(config)
-    except StartupError as exc:   # a port in use: one line for the person starting it, no traceback
-        print(f"actseg serve: {exc}", file=sys.stderr, flush=True)
-        return 1
+    except StartupError as exc:   # taken between the check and the bind
+        return _startup_failed(exc)
     except OSError as exc:   # e.g. a port already in use
         log.error("could not start", extra={"error": str(exc)})
         return 1
     except Exception as exc:  # zmq.ZMQError (bind failures) and anything unforeseen: logged as JSON, exit 1
         log.critical("daemon failed", extra={"error": f"{type(exc).__name__}: {exc}"}, exc_info=True)
         return 1
+
+
+def _startup_failed(exc) -> int:
+    """One line on stderr, no traceback: the sentence itself in a terminal; under a supervisor (stderr not a
+    terminal: journald, a container runtime) a JSON log line like every other, whose msg is that sentence."""
+    if sys.stderr.isatty():
+        print(f"actseg serve: {exc}", file=sys.stderr, flush=True)
+    else:
+        print(json.dumps({"level": "error", "logger": "actseg.daemon", "msg": str(exc), **exc.fields}),
+              file=sys.stderr, flush=True)
+    return 1
 
 
 def add_parser(subparsers) -> None:

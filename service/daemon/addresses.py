@@ -21,7 +21,11 @@ SETTINGS = {"ingest": ("--ingest", "ingest"), "publish": ("--publish", "publish"
 
 class StartupError(RuntimeError):
     """The daemon cannot start. str() is one line for a person: the address, why, and the flag or config key
-    that moves it."""
+    that moves it; ``fields`` the same as data (socket, address, flag, config_key) for a JSON log line."""
+
+    def __init__(self, text: str, **fields):
+        super().__init__(text)
+        self.fields = fields
 
 
 def _reason(exc: BaseException) -> str:
@@ -44,7 +48,8 @@ def bind_error(name: str, address: str, exc: BaseException) -> StartupError:
                f"--metrics-bind / `metrics_bind` sets the interface)")
     else:
         how = f"choose another endpoint with {flag} or the config key `{key}`"
-    return StartupError(f"cannot listen on {address} ({name}): {_reason(exc)}; {how}")
+    return StartupError(f"cannot listen on {address} ({name}): {_reason(exc)}; {how}", socket=name,
+                        address=address, flag=flag.split()[0], config_key=key, errno=getattr(exc, "errno", None))
 
 
 def _probe_zmq(endpoint: str) -> None:
