@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MIN_OBSERVED = 0.5          # at least this fraction of the analysed frames must have every channel observed
-SCALE_RATIO_HIGH = 100.0    # median channel s.d. / noise_sd above this: the data are far larger than the noise
+SCALE_RATIO_HIGH = 1000.0   # median channel s.d. / noise_sd above this: the data are far larger than the noise
 SCALE_RATIO_LOW = 0.01      # ... below this: the data barely move against the noise scale
 
 

@@ -343,7 +343,7 @@ def _observed(args, source: str, X, dt: float, rec):
     return cov_input, cov_model, k
 
 
-def _scale_hint(source: str, X, model, calibration, channels) -> str | None:
+def _scale_hint(source: str, X, model, calibration, channels, by_hand: bool = False) -> str | None:
     """The scale hint of actseg.client.observed: the noise scale of priors not fitted to this recording
     against the data's spread; a calibrated noise scale against the limits of the calibration's search."""
     from actseg.client import observed
@@ -358,7 +358,8 @@ def _scale_hint(source: str, X, model, calibration, channels) -> str | None:
         from actseg.service.calibration.search import LOG_SD_BOUNDS
         noise = np.atleast_1d(calibration.profile.noise_sd_for(len(channels)))
         return observed.calibration_edge_hint(noise, channels, tuple(math.exp(b) for b in LOG_SD_BOUNDS))
-    where = {"paper": "the paper's priors, radians", "profile": "the profile's"}.get(source, "as given")
+    where = "--noise-sd" if by_hand else {"paper": "the paper's priors, radians",
+                                          "profile": "the profile's"}.get(source, "as given")
     return observed.scale_hint(X, noise, where)
 
 
@@ -405,7 +406,7 @@ def run(args) -> int:
             dt_data = dt * unit
             max_seg_frames = None if args.max_segment_s is None else max(1, int(round(args.max_segment_s / dt_data)))
             model = _build_model(args, X.shape[1], dt, profile)
-            hint = _scale_hint(source, X, model, calibration, rec.channels)
+            hint = _scale_hint(source, X, model, calibration, rec.channels, by_hand=args.noise_sd is not None)
             if hint:
                 hints.append(hint)
             out = segment_recording(X, dt_data, model, method, max_segment_len=max_seg_frames,
