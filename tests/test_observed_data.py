@@ -113,3 +113,7 @@ def test_calibration_at_the_searchs_edge_gets_a_hint(tmp_path, capsys, arms):
     err = capsys.readouterr().err
     assert "the calibrated noise scale is at the largest noise scale the calibration searches (10) for 8 of 8" in err
     assert "hints" in json.loads(out.read_text())
+    assert main(["calibrate", str(path), "--out", str(tmp_path / "um.toml"), "--quiet", "--orders", "1",
+                 "--refine-evals", "0"]) == 0
+    assert "actseg calibrate: warning: the calibrated noise scale is at the largest noise scale the calibration " \
+           "searches (10) for 8 of 8" in capsys.readouterr().err

@@ -187,6 +187,13 @@ def run(args) -> int:
             print(f"actseg calibrate: warning: the evidence band ({band['frames']} frames, {band['s']:.4g} s) is "
                   f"reached at order(s) {band['orders_at_cap']} ({band['chosen_by']}); raise --max-segment-s",
                   file=sys.stderr)
+        if res.profile.granularity == "movements":     # a noise scale at the search's limit: data far from radians
+            from actseg.client.observed import calibration_edge_hint
+            from actseg.service.calibration.search import LOG_SD_BOUNDS
+            hint = calibration_edge_hint(res.profile.noise_sd_for(len(rec.channels)), rec.channels,
+                                         tuple(math.exp(b) for b in LOG_SD_BOUNDS))
+            if hint:   # even with --quiet, like the band warning
+                print(f"actseg calibrate: warning: {hint}", file=sys.stderr)
         if args.name:
             res.profile.name = args.name
         res.profile.save(args.out)
