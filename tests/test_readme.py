@@ -120,7 +120,10 @@ def test_the_live_rig_snippet_runs_against_a_daemon(scratch, capsys):
     from actseg.client.daemon_process import DaemonProcess
     snippet = next(s for s in SNIPPETS if "RigPublisher" in s)
     assert DEFAULT_INGEST in snippet and DEFAULT_PUBLISH in snippet
-    with DaemonProcess() as daemon:
+    # the snippet sends as fast as the daemon takes it; a daemon that waits for the stream's fit however long it
+    # takes prints what the README shows whatever the machine's load (the default waits at most 2 s, then the
+    # switch comes later, or after a close not at all: docs/operations.md)
+    with DaemonProcess({"calibration": {"max_hold_s": 600.0}}) as daemon:
         source = snippet.replace(DEFAULT_INGEST, daemon.ingest).replace(DEFAULT_PUBLISH, daemon.publish)
         _run(source, scratch, "live rig")
     out = capsys.readouterr().out.splitlines()
