@@ -76,7 +76,9 @@ def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp
     eps, args = endpoints_args(tmp_path / "state")
     # the daemon's defaults: analysed at 30 Hz on the movement preset; the stream calibrates itself at 10 s of
     # analysis time (input frame 1200) and switches at 13 s (input frame 1560); the kill comes in between
-    cfg = {"checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat": {"interval": 0.1}}
+    # (max_hold_s: the stream waits for its fit however loaded the machine, so the switch is the scheduled one)
+    cfg = {"checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat": {"interval": 0.1},
+           "calibration": {"max_hold_s": 600.0}}
     first = DaemonProcess(cfg, args=args).start()
     second = replay = None
     ctx = quick_reconnect_context()
