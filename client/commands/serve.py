@@ -7,6 +7,9 @@ close streams, exit 0. Under systemd (NOTIFY_SOCKET) it sends READY=1, WATCHDOG=
 An address already in use (or otherwise unbindable) ends start-up at once, before the engine warm-up, with exit
 status 1 and one line naming the address and the flag or config key that moves it: the sentence itself when
 stderr is a terminal, a JSON log line with that sentence as its msg otherwise.
+A --state-dir belongs to one daemon: it holds a lock on DIR/daemon.lock (with its pid) while it runs, and a second
+`actseg serve` on the same directory exits 1 in the same way, naming the pid of the one that holds it. The OS
+releases the lock when the daemon ends, even by kill -9, so no stale lock is ever left to remove.
 """
 from __future__ import annotations
 
@@ -31,7 +34,10 @@ def run(args) -> int:
                           "error": str(exc)}), file=sys.stderr)
         return 2
     from actseg.service.daemon.addresses import StartupError, check_addresses
-    try:       # before the daemon's imports and warm-up: a port in use is said at once
+    try:       # before the daemon's imports and warm-up: a state dir in use or a port in use is said at once
+        if config.state_dir:
+            from actseg.service.daemon.checkpoints import check_directory_free
+            check_directory_free(config.state_dir)
         check_addresses(config)
     except StartupError as exc:
         return _startup_failed(exc)

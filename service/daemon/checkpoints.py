@@ -6,11 +6,18 @@ any moment leaves either the old or the new checkpoint, never a torn one. The ar
 only (np.load with allow_pickle=False reads them back). A checkpoint that cannot be read at start-up is moved
 aside to <stream>.ckpt.npz.corrupt-<time> and logged, and the daemon starts without that stream.
 
+The directory belongs to one daemon: the store holds an exclusive fcntl.flock on <state_dir>/daemon.lock (which
+holds the daemon's pid) for its whole life. A second daemon on the same directory fails to start with
+StateDirLocked naming the holder, instead of restoring and serving streams the first one serves. The OS drops the
+lock when the process dies, however it dies, so a kill -9 never leaves a stale lock behind.
+
 Writing happens off the event loop (one writer thread, so checkpoints of a stream are written in order); the
 state itself is copied on the loop (get_state), so the engine may continue while the file is written.
 """
 from __future__ import annotations
 
+import errno
+import fcntl
 import logging
 import os
 import time
@@ -20,15 +27,61 @@ from pathlib import Path
 import numpy as np
 
 from actseg.protocol.limits import STREAM_ID_RE
+from actseg.service.daemon.addresses import StartupError
 
 log = logging.getLogger("actseg.daemon.checkpoints")
 SUFFIX = ".ckpt.npz"
+LOCK_NAME = "daemon.lock"
+
+
+class StateDirLocked(StartupError):
+    """Another process holds the state directory's lock; ``pid`` is the holder's (None if it wrote none)."""
+
+    def __init__(self, directory: Path, pid: int | None):
+        holder = f"pid {pid}" if pid is not None else "another process"
+        super().__init__(f"the state directory {directory} is in use by another actseg serve ({holder}); "
+                         f"stop that one first or give this daemon its own --state-dir",
+                         state_dir=str(directory), holder_pid=pid, flag="--state-dir", config_key="state_dir")
+        self.directory, self.pid = directory, pid
+
+
+def lock_directory(directory: Path, write_pid: bool = True) -> int:
+    """Take the directory's exclusive lock and write our pid into the lock file; returns its descriptor, which
+    must stay open for as long as the lock is to be held (closing it, or the process ending, releases it)."""
+    path = directory / LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        try:
+            text = os.pread(fd, 64, 0).decode("ascii", "replace").strip()
+        except OSError:
+            text = ""
+        os.close(fd)
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise StateDirLocked(directory, int(text) if text.isdigit() else None) from None
+        raise
+    if not write_pid:
+        return fd
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def check_directory_free(directory: str | Path) -> None:
+    """Start-up's early check (before the ports and the warm-up): raise StateDirLocked if a daemon holds the
+    directory. The lock is taken and released here; CheckpointStore takes it for good."""
+    directory = Path(directory)
+    if not (directory / LOCK_NAME).exists():
+        return
+    os.close(lock_directory(directory, write_pid=False))
 
 
 class CheckpointStore:
     def __init__(self, directory: str | Path):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
+        self._lock_fd = lock_directory(self.directory)     # first: nothing is read before the directory is ours
         self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="checkpoint")
 
     def path(self, stream: str) -> Path:
@@ -81,6 +134,9 @@ class CheckpointStore:
 
     def close(self) -> None:
         self._writer.shutdown(wait=True)
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)         # releases the lock (the pid stays: it is read only while locked)
+            self._lock_fd = None
 
     def _fsync_dir(self) -> None:
         fd = os.open(self.directory, os.O_RDONLY)
