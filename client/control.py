@@ -1,4 +1,5 @@
-"""Control client: status, list of streams, snapshot of a stream (for subscribers that join late).
+"""Control client: status, list of streams, snapshot of a stream (for subscribers that join late), closing a
+stream (an operator's close, for a stream whose rig is gone).
 
 Uses a DEALER with an empty delimiter frame (the REQ envelope) rather than REQ itself, so that a timed-out
 request does not leave the socket stuck in REQ's send/receive lock-step.
@@ -10,8 +11,8 @@ import time
 import zmq
 import zmq.asyncio
 
-from actseg.protocol import (CONTROL_REPLY, ErrorMessage, ListStreamsRequest, SnapshotRequest, StatusRequest,
-                             decode, encode)
+from actseg.protocol import (CONTROL_REPLY, CloseStreamRequest, ErrorMessage, ListStreamsRequest, SnapshotRequest,
+                             StatusRequest, decode, encode)
 from actseg.client.errors import DaemonError, DaemonTimeout
 
 
@@ -88,6 +89,11 @@ class ControlClient(_ControlBase):
     def snapshot(self, stream: str, timeout: float | None = None):
         return self.request(SnapshotRequest(stream), timeout)
 
+    def close_stream(self, stream: str, timeout: float | None = None):
+        """Close the stream as its rig's close would (subscribers see stream_closed, reason
+        "closed_by_control"); returns the daemon's `closed` (frames absorbed, next_counter)."""
+        return self.request(CloseStreamRequest(stream), timeout)
+
     def __enter__(self):
         return self
 
@@ -120,3 +126,6 @@ class AsyncControlClient(_ControlBase):
 
     async def snapshot(self, stream: str, timeout: float | None = None):
         return await self.request(SnapshotRequest(stream), timeout)
+
+    async def close_stream(self, stream: str, timeout: float | None = None):
+        return await self.request(CloseStreamRequest(stream), timeout)

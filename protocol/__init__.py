@@ -3,7 +3,7 @@ from actseg.protocol.codec import decode, encode, to_wire
 from actseg.protocol.errors import ErrorCode, ProtocolError
 from actseg.protocol.limits import SCHEMA_VERSION
 from actseg.protocol.messages import (ALL, CONTROL, CONTROL_REPLY, DAEMON_TOPIC, INGEST, PUBLISH, REPLY, Ack,
-                                      Boundary, Close, Closed, DaemonHeartbeat, ErrorMessage, Frames, Heartbeat,
+                                      Boundary, Close, Closed, CloseStreamRequest, DaemonHeartbeat, ErrorMessage, Frames, Heartbeat,
                                       ListStreamsRequest, Message, Open, Opened, SnapshotReply, SnapshotRequest,
                                       StatusReply, StatusRequest, StreamClosed, StreamOpened, StreamProfile,
                                       StreamsReply, Update)
@@ -13,5 +13,5 @@ __all__ = [
     "ALL", "INGEST", "REPLY", "PUBLISH", "CONTROL", "CONTROL_REPLY", "Message",
     "Open", "Frames", "Close", "Heartbeat", "Opened", "ErrorMessage", "Ack", "Closed", "StreamOpened", "Update", "Boundary",
     "StreamClosed", "DaemonHeartbeat", "StatusRequest", "ListStreamsRequest", "SnapshotRequest", "StatusReply",
-    "StreamsReply", "SnapshotReply", "StreamProfile",
+    "StreamsReply", "SnapshotReply", "StreamProfile", "CloseStreamRequest",
 ]

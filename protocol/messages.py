@@ -5,8 +5,8 @@ Directions (SPEC.md section per direction):
   REPLY    daemon -> rig        (ROUTER -> DEALER):  opened, error, ack, closed
   PUBLISH  daemon -> subscriber (PUB -> SUB, first frame = topic = stream id): stream_opened, update, boundary,
                                 stream_closed, daemon_heartbeat (topic "$daemon")
-  CONTROL  client -> daemon     (REQ/DEALER -> ROUTER): status, list_streams, snapshot
-  CONTROL_REPLY daemon -> client: status_reply, streams_reply, snapshot_reply, error
+  CONTROL  client -> daemon     (REQ/DEALER -> ROUTER): status, list_streams, snapshot, close_stream
+  CONTROL_REPLY daemon -> client: status_reply, streams_reply, snapshot_reply, closed, error
 """
 from __future__ import annotations
 
@@ -373,6 +373,15 @@ class SnapshotRequest(Message):
 
 
 @dataclass(slots=True, eq=False)
+class CloseStreamRequest(Message):
+    """Close a stream from the control socket (an operator's `actseg streams close`), as its rig's `close`
+    would: final events, `stream_closed` with reason "closed_by_control"; answered with `closed`."""
+    TYPE: ClassVar[str] = "close_stream"
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID),)
+    stream: str
+
+
+@dataclass(slots=True, eq=False)
 class StatusReply(Message):
     TYPE: ClassVar[str] = "status_reply"
     FIELDS: ClassVar[tuple] = (Field("version", Str(max_len=limits.MAX_DAEMON_TEXT, printable=True)),
@@ -445,8 +454,8 @@ def _registry(*classes) -> dict[str, type[Message]]:
 INGEST = _registry(Open, Frames, Close, Heartbeat)
 REPLY = _registry(Opened, ErrorMessage, Ack, Closed, StreamProfile)
 PUBLISH = _registry(StreamOpened, Update, Boundary, StreamClosed, DaemonHeartbeat, StreamProfile)
-CONTROL = _registry(StatusRequest, ListStreamsRequest, SnapshotRequest)
-CONTROL_REPLY = _registry(StatusReply, StreamsReply, SnapshotReply, ErrorMessage)
+CONTROL = _registry(StatusRequest, ListStreamsRequest, SnapshotRequest, CloseStreamRequest)
+CONTROL_REPLY = _registry(StatusReply, StreamsReply, SnapshotReply, Closed, ErrorMessage)
 ALL = {**INGEST, **REPLY, **PUBLISH, **CONTROL, **CONTROL_REPLY}
 
 DAEMON_TOPIC = b"$daemon"   # PUB topic of daemon_heartbeat; '$' cannot appear in a stream id

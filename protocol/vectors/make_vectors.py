@@ -16,7 +16,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from actseg.protocol import (Ack, Boundary, Close, Closed, DaemonHeartbeat, ErrorCode, ErrorMessage, Frames, Heartbeat,
+from actseg.protocol import (Ack, Boundary, Close, Closed, CloseStreamRequest, DaemonHeartbeat, ErrorCode, ErrorMessage, Frames, Heartbeat,
                              ListStreamsRequest, Open, Opened, SnapshotReply, SnapshotRequest, StatusReply,
                              StatusRequest, StreamClosed, StreamOpened, StreamProfile, StreamsReply, Update,
                              encode)
@@ -76,6 +76,7 @@ def valid_messages():
     yield "status", StatusRequest()
     yield "list_streams", ListStreamsRequest()
     yield "snapshot", SnapshotRequest("rig-1")
+    yield "close_stream", CloseStreamRequest("rig-1")
     yield "status_reply", StatusReply("actseg 0.1.0 protocol 1", 12.5, 1, 240, 0, False)
     yield "streams_reply", StreamsReply([{"stream": "rig-1", "dims": 3, "lag": 30, "frames": 240, "seq": 5,
                                           "next_counter": 240}])

@@ -29,7 +29,8 @@ from collections import deque
 import zmq
 import zmq.asyncio
 
-from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, DaemonHeartbeat, ErrorCode,
+from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, CloseStreamRequest, DaemonHeartbeat,
+                             ErrorCode,
                              ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
                              SnapshotRequest, StatusReply, StatusRequest, StreamsReply, Update, encode)
 from actseg.protocol.codec import decode, encode_update, peek_reference
@@ -863,10 +864,37 @@ class Daemon:
                             "snapshot", msg.stream)
                 return
             reply = session.snapshot()
+        elif isinstance(msg, CloseStreamRequest):
+            session = self.sessions.get(msg.stream)
+            if session is None:
+                self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
+                            "close_stream", msg.stream)
+                return
+            log.info("close requested over the control socket", extra={"stream": msg.stream})
+            if session.close_waits_for_worker():     # as a rig's close: once its fit or replay is in
+                if session.pending_close is None:
+                    session.pending_close = ("closed_by_control", None)
+                asyncio.ensure_future(self._answer_control_close(raw, list(envelope), session))
+                return
+            self._end_stream(msg.stream, "closed_by_control")
+            reply = Closed(msg.stream, session.frames, session.next_counter)
         else:  # pragma: no cover - CONTROL has no other types
             self._error(raw, envelope, ErrorCode.BAD_REQUEST, f"cannot serve {msg.TYPE}")
             return
         self._reply(raw, envelope, reply)
+
+    async def _answer_control_close(self, raw, envelope: list, session: StreamSession,
+                                    limit: float = 120.0) -> None:
+        """A control close that waits for the stream's worker: answer `closed` once the stream is gone."""
+        deadline = time.monotonic() + limit
+        while self.sessions.get(session.stream) is session and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        if self.sessions.get(session.stream) is session:
+            self._error(raw, envelope, ErrorCode.INTERNAL, f"stream {session.stream} did not close within "
+                        f"{limit:g} s (its calibration is still running); it closes when that is in",
+                        "close_stream", session.stream)
+            return
+        self._reply(raw, envelope, Closed(session.stream, session.frames, session.next_counter))
 
     # ------------------------------------------------------------------------------------------ housekeeping
     async def _housekeeping_loop(self) -> None:
