@@ -205,9 +205,11 @@ class RigPublisher(_RigBase):
             count += 1
         return count
 
-    def close_stream(self, stream: str, timeout: float | None = None):
-        """Flush, close the stream on the daemon, and return its `closed` (frames absorbed)."""
-        self.flush(stream, timeout)
+    def close_stream(self, stream: str, timeout: float | None = None, flush: bool = True):
+        """Flush, close the stream on the daemon, and return its `closed` (frames absorbed). With flush=False
+        the close goes at once (the daemon still handles every frame sent before it first, in order)."""
+        if flush:
+            self.flush(stream, timeout)
         self.core.take_answer("close", stream)
         self._send(self.core.close_message(stream))
         answer = self._wait(lambda: self.core.take_answer("close", stream), "answer to close", timeout)

@@ -7,12 +7,38 @@
 INPUT is a session recorded by `actseg serve --record-dir` (replayed with its original counters and timestamps),
 an .npz with X (T x L) and dt, or any format actseg.client.readers understands. With --local the output lines are
 exactly those `actseg watch --jsonl` writes for a replay through a daemon with built-in defaults.
+
+Stopping a replay through a daemon. Ctrl-C (SIGINT) or SIGTERM closes the stream on the daemon (subscribers get
+its final events and `stream_closed`), says so in one line and exits 130 (SIGINT) or 143 (SIGTERM). With
+--resume the stream is left open instead, and the same command with --resume continues it where the daemon
+stands (its next counter; also after a daemon restart with --state-dir), giving the same output as a replay that
+was never interrupted. A stream that is already open on the daemon is refused without --resume; the message says
+what to do: --resume, another --stream, `actseg streams close NAME`, or wait for the daemon's idle timeout.
 """
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
+
+IDLE_HINT = "the daemon's idle timeout ([limits] stream_idle_timeout, 60 s unless configured) closes it"
+CLOSE_WAIT_S = 5.0      # on Ctrl-C / SIGTERM: how long to wait for the daemon's `closed`
+
+
+class _Interrupted(Exception):
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, _frame):
+    raise _Interrupted(signum)
+
+
+def _already_open(stream: str, why: str) -> str:
+    return (f"stream {stream} {why}: run the same command with --resume to continue it, choose another --stream, "
+            f"close it with `actseg streams close {stream}` (--control ENDPOINT), or wait until {IDLE_HINT}")
 
 
 def _fail(message: str) -> int:
@@ -109,25 +135,55 @@ def _run_local(args, inp, stream, settings) -> int:
 
 
 def _run_remote(args, inp, stream, settings) -> int:
+    """Interrupts (SIGINT, SIGTERM) raise _Interrupted wherever the replay is; it ends in _interrupted()."""
+    handlers = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handlers[sig] = signal.signal(sig, _raise_interrupted)
+    except ValueError:      # not the main thread: no handlers (a test calling run() from a thread)
+        pass
+    try:
+        return _replay_remote(args, inp, stream, settings)
+    finally:
+        for sig, old in handlers.items():
+            signal.signal(sig, old)
+
+
+def _replay_remote(args, inp, stream, settings) -> int:
     from actseg.client.errors import DaemonError, DaemonTimeout
     from actseg.client.replay_input import batches
     from actseg.client.curve import context_from_args
     from actseg.client.rig import RigPublisher
+    from actseg.protocol import ErrorCode
 
     speed = args.speed
     rel = inp.timestamps - inp.timestamps[0]
-    sent = 0
+    sent = skipped = 0
     t0 = time.perf_counter()
     ctx = context_from_args(args)              # Curve keys given: an encrypted, authenticated connection
-    with RigPublisher(args.to, timeout=args.timeout, context=ctx) as rig:
+    rig = RigPublisher(args.to, timeout=args.timeout, context=ctx)
+    opened = None
+    try:
         try:
-            opened = rig.open(stream, inp.dims, inp.dt, inp.channels, all_lags=args.all_lags,
-                              first_counter=inp.first_counter, **settings)
+            try:
+                opened = rig.open(stream, inp.dims, inp.dt, inp.channels, all_lags=args.all_lags,
+                                  first_counter=inp.first_counter, **settings)
+            except DaemonError as exc:
+                if exc.code == ErrorCode.STREAM_EXISTS:
+                    return _fail(_already_open(stream, "is already open on the daemon with other settings")
+                                 .replace("run the same command with --resume to continue it, ", ""))
+                raise
+            if opened.resumed and not args.resume:
+                return _fail(_already_open(stream, f"is already open on the daemon (next counter "
+                                                   f"{opened.next_counter})"))
             if opened.resumed:
-                return _fail(f"stream {stream} is already open on the daemon (next counter {opened.next_counter})"
-                             "; choose another --stream")
-            start = time.monotonic()
+                skipped = min(inp.X.shape[0], max(0, opened.next_counter - inp.first_counter))
+            start = time.monotonic() - (rel[skipped] / speed if speed is not None and skipped < len(rel) else 0)
             for counter, ts, X, i0, i1 in batches(inp, args.batch):
+                if i1 <= skipped:
+                    continue
+                if i0 < skipped:             # the daemon has the first frames of this batch
+                    ts, X = ts[skipped - i0:], X[skipped - i0:]
                 if speed is not None:
                     due = start + rel[i1 - 1] / speed
                     delay = due - time.monotonic()
@@ -138,15 +194,55 @@ def _run_remote(args, inp, stream, settings) -> int:
             closed = rig.close_stream(stream)
         except (DaemonError, DaemonTimeout) as exc:
             return _fail(str(exc))
-        finally:
-            if ctx is not None:
-                rig.close()
-                ctx.term()
+        except _Interrupted as exc:
+            return _interrupted(args, rig, stream, opened, exc.signum, skipped + sent)
+    finally:
+        rig.close()
+        if ctx is not None:
+            ctx.term()
     if not args.quiet:
         elapsed = time.perf_counter() - t0
-        print(f"actseg replay: {sent} frames of {inp.source} -> {args.to} stream {stream} in {elapsed:.2f} s "
-              f"({sent / max(elapsed, 1e-9):.0f} frames/s); daemon absorbed {closed.frames}", file=sys.stderr)
+        resumed = f" (resumed at frame {skipped})" if opened.resumed else ""
+        print(f"actseg replay: {sent} frames of {inp.source} -> {args.to} stream {stream}{resumed} in "
+              f"{elapsed:.2f} s ({sent / max(elapsed, 1e-9):.0f} frames/s); daemon absorbed {closed.frames}",
+              file=sys.stderr)
     return 0
+
+
+def _interrupted(args, rig, stream, opened, signum, frames) -> int:
+    """Ctrl-C / SIGTERM: close the stream (or, with --resume, leave it open), say so in one line, exit 128+N.
+    Another signal meanwhile gives up waiting."""
+    from actseg.client.errors import DaemonError, DaemonTimeout
+
+    code = 128 + signum
+    name = signal.Signals(signum).name
+    where = f"after {frames} frames"
+    try:
+        if args.resume and opened is not None:
+            try:
+                rig.flush(stream, timeout=2.0)   # so that the daemon's next counter is where this one stopped
+            except (DaemonError, DaemonTimeout):
+                pass
+            print(f"actseg replay: {name}: stopped {where}; stream {stream} left open on the daemon: the same "
+                  f"command with --resume continues it (or `actseg streams close {stream}`)", file=sys.stderr)
+            return code
+        try:
+            closed = rig.close_stream(stream, timeout=CLOSE_WAIT_S, flush=False)
+        except DaemonError as exc:
+            print(f"actseg replay: {name}: stopped {where}; closing stream {stream}: {exc}", file=sys.stderr)
+            return code
+        except DaemonTimeout:
+            print(f"actseg replay: {name}: stopped {where}; the daemon did not confirm closing stream {stream} "
+                  f"within {CLOSE_WAIT_S:g} s: if it is still open, `actseg streams close {stream}` closes it, or "
+                  f"{IDLE_HINT}", file=sys.stderr)
+            return code
+        print(f"actseg replay: {name}: stopped {where}; stream {stream} closed (the daemon absorbed "
+              f"{closed.frames} frames)", file=sys.stderr)
+        return code
+    except _Interrupted:
+        print(f"actseg replay: {name}: stopped {where}; interrupted again: stream {stream} may be left open "
+              f"(`actseg streams close {stream}`, or {IDLE_HINT})", file=sys.stderr)
+        return code
 
 
 def add_parser(subparsers) -> None:
@@ -160,6 +256,9 @@ def add_parser(subparsers) -> None:
     where.add_argument("--local", action="store_true", help="run the engine in-process instead (needs --jsonl)")
     where.add_argument("--jsonl", metavar="OUT", default=None, help="with --local: write JSON lines here (- = stdout)")
     p.add_argument("--stream", metavar="NAME", default=None, help="stream id (default: the input's file name)")
+    p.add_argument("--resume", action="store_true",
+                   help="with --to: continue a stream left open on the daemon from its next counter (and leave it "
+                        "open on Ctrl-C / SIGTERM, so that the same command with --resume continues it)")
     p.add_argument("--speed", type=replay_speed, default=1.0, metavar="FACTOR|max",
                    help="1.0 = real time (default), 2 = twice as fast, max = as fast as possible")
     p.add_argument("--batch", type=int, default=1, metavar="N",
