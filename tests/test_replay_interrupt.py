@@ -177,3 +177,30 @@ def test_streams_list_show_close(daemon, tmp_path):
         rig.close()
     nobody = cli("streams", "list", "--control", "tcp://127.0.0.1:1", "--timeout", "0.5")
     assert nobody.returncode == 1 and "no answer" in nobody.stderr
+
+
+def test_resume_after_a_daemon_restart(recording, tmp_path):
+    """A replay stopped with --resume continues with --resume after the daemon restarted on its --state-dir."""
+    state = tmp_path / "state"
+    stream = "restarted"
+    first = DaemonProcess({"heartbeat": {"interval": 0.1}}, args=["--state-dir", str(state)], metrics=False).start()
+    try:
+        out = tmp_path / "watch.jsonl"
+        watch = start_watch(first, stream, out)
+        replay = replay_proc(first, recording, stream, "--speed", "1", "--resume")
+        rc, err = interrupt_when_going(replay, out, signal.SIGINT)
+        assert rc == 130 and "left open" in err, err
+        watch.kill()
+    finally:
+        assert first.stop() == 0
+    second = DaemonProcess({"heartbeat": {"interval": 0.1}}, args=["--state-dir", str(state)],
+                           metrics=False).start()
+    try:
+        assert second.ready["restored_streams"] == [stream]
+        done = cli("replay", str(recording), "--to", second.ingest, "--stream", stream, "--speed", "max",
+                   "--resume", *MODEL)
+        assert done.returncode == 0, done.stderr
+        assert "resumed at frame" in done.stderr and f"daemon absorbed {T}" in done.stderr, done.stderr
+        assert stream not in open_streams(second)
+    finally:
+        assert second.stop() == 0
