@@ -204,3 +204,39 @@ def test_resume_after_a_daemon_restart(recording, tmp_path):
         assert stream not in open_streams(second)
     finally:
         assert second.stop() == 0
+
+
+def test_a_control_close_of_a_calibrating_stream_publishes_what_a_rigs_close_does(tmp_path):
+    """The close arrives while the stream's fit is under way: the daemon answers once the fit and the replay are
+    in, and the subscriber sees exactly what a rig's close gives (a local replay), but reason closed_by_control."""
+    from actseg.client.control import ControlClient
+    rng = np.random.default_rng(9)
+    n = 1800
+    X = np.cumsum(np.cumsum(rng.normal(scale=2e-4, size=(n, 3)), axis=0), axis=0)
+    for b in range(150, n, 170):
+        X[b:] += rng.normal(scale=0.05, size=3)
+    path = tmp_path / "long.npz"
+    np.savez(path, X=X, dt=1 / 120)
+    with DaemonProcess({"heartbeat": {"interval": 0.1}, "calibration": {"max_hold_s": 600.0}},
+                       metrics=False) as d:
+        watched, local = tmp_path / "watch.jsonl", tmp_path / "local.jsonl"
+        watch = start_watch(d, "selfcal", watched)
+        with RigPublisher(d.ingest, timeout=60) as rig, ControlClient(d.control, timeout=120) as ctl:
+            rig.open("selfcal", 3, 1 / 120, ["ch0", "ch1", "ch2"])
+            ts = np.arange(n) * (1 / 120)          # as the replay's input reader makes them
+            for i in range(0, n, 8):
+                rig.send_batch("selfcal", X[i:i + 8], ts[i:i + 8])
+            deadline = time.monotonic() + 60
+            while ctl.snapshot("selfcal").next_counter < n:
+                assert time.monotonic() < deadline
+                time.sleep(0.02)
+            closed = ctl.close_stream("selfcal")   # (about 5 s here: it waits for the fit, as a rig's would)
+        assert closed.stream == "selfcal" and closed.next_counter == n
+        finish(watch)
+    res = cli("replay", str(path), "--local", "--jsonl", str(local), "--stream", "selfcal", "--batch", "8")
+    assert res.returncode == 0, res.stderr
+    got, want = lines(watched), lines(local)
+    assert got[-1]["reason"] == "closed_by_control" and want[-1]["reason"] == "close"
+    got[-1]["reason"] = "close"
+    assert got == want
+    assert any(x["type"] == "stream_profile" and x["status"] == "calibrated" for x in got)
