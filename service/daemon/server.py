@@ -30,8 +30,7 @@ import zmq
 import zmq.asyncio
 
 from actseg.protocol import (CONTROL, DAEMON_TOPIC, INGEST, Ack, Close, Closed, CloseStreamRequest, DaemonHeartbeat,
-                             ErrorCode,
-                             ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
+                             ErrorCode, ErrorMessage, Frames, Heartbeat, ListStreamsRequest, Open, Opened, ProtocolError,
                              SnapshotRequest, StatusReply, StatusRequest, StreamsReply, Update, encode)
 from actseg.protocol.codec import decode, encode_update, peek_reference
 from actseg.service.daemon.addresses import StartupError, bind_error, check_addresses
@@ -133,6 +132,7 @@ class Daemon:
         self.lanes = LaneRegistry()            # every stream's engine arrays, for the engine threads' lane calls
         self.calibrations = CalibrationWorkers(config.calibration.workers)   # self-calibrating streams' fits
         self._rig_messages: deque = deque()    # (envelope, message): sent to rigs by the pipeline task
+        self._control_closes: set = set()      # tasks answering control closes that wait for a worker
 
     # ------------------------------------------------------------------------------------------ lifecycle
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
@@ -874,7 +874,9 @@ class Daemon:
             if session.close_waits_for_worker():     # as a rig's close: once its fit or replay is in
                 if session.pending_close is None:
                     session.pending_close = ("closed_by_control", None)
-                asyncio.ensure_future(self._answer_control_close(raw, list(envelope), session))
+                task = asyncio.ensure_future(self._answer_control_close(raw, list(envelope), session))
+                self._control_closes.add(task)           # a task nothing refers to may be collected mid-run
+                task.add_done_callback(self._control_closes.discard)
                 return
             self._end_stream(msg.stream, "closed_by_control")
             reply = Closed(msg.stream, session.frames, session.next_counter)
