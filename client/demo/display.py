@@ -105,6 +105,8 @@ class RichDisplay(PlainDisplay):
         from rich.panel import Panel
         from rich.table import Table
 
+        from actseg.client.live_view import profile_text
+
         grid = Table.grid(padding=(0, 2))
         grid.add_column(style="bold", no_wrap=True)
         grid.add_column(overflow="fold")
@@ -113,7 +115,8 @@ class RichDisplay(PlainDisplay):
             grid.add_row("stream", f"{v.stream} ({v.state})")
             grid.add_row("q_t(D)", f"{v.p:.3f} at frame {v.last_frame} ({when}), lag D = {v.lag} frames")
             grid.add_row("last 5 s", self._recent_sparkline() or "-")
-            grid.add_row("boundaries", ", ".join(reversed(v.boundaries)) or "none yet")
+            grid.add_row("profile", profile_text(v.profile))
+            grid.add_row("boundaries", v.boundary_text())
         if not self.view.streams:
             grid.add_row("stream", "waiting for the daemon")
         return Panel(grid, title=self.title, title_align="left", expand=False)
