@@ -108,6 +108,47 @@ def _run_local(args, inp, stream, settings) -> int:
     return 0
 
 
+class _Progress:
+    """Frames sent / total and seconds of the recording, on stderr, only when stderr is a terminal (a rich bar,
+    as `segment` shows); nothing in a pipe or a log, nor with --quiet."""
+
+    def __init__(self, total: int, dt: float, enabled: bool, file=None):
+        self.total, self.dt = total, dt
+        self.bar = None
+        file = file if file is not None else sys.stderr
+        if not enabled:
+            return
+        try:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        except ImportError:
+            return
+        console = Console(file=file)
+        if not console.is_terminal:
+            return
+        self.bar = Progress(TextColumn("replaying"), BarColumn(), MofNCompleteColumn(), TextColumn("frames"),
+                            TextColumn("{task.fields[seconds]}"), TimeElapsedColumn(), console=console,
+                            transient=True)
+        self.task = self.bar.add_task("replay", total=total, seconds=self._seconds(0))
+
+    def _seconds(self, sent: int) -> str:
+        return f"{sent * self.dt:.1f} / {self.total * self.dt:.1f} s"
+
+    def __enter__(self):
+        if self.bar is not None:
+            self.bar.start()
+        return self
+
+    def update(self, sent: int) -> None:
+        if self.bar is not None:
+            self.bar.update(self.task, completed=sent, seconds=self._seconds(sent))
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.stop()
+        return False
+
+
 def _run_remote(args, inp, stream, settings) -> int:
     from actseg.client.errors import DaemonError, DaemonTimeout
     from actseg.client.replay_input import batches
@@ -127,14 +168,16 @@ def _run_remote(args, inp, stream, settings) -> int:
                 return _fail(f"stream {stream} is already open on the daemon (next counter {opened.next_counter})"
                              "; choose another --stream")
             start = time.monotonic()
-            for counter, ts, X, i0, i1 in batches(inp, args.batch):
-                if speed is not None:
-                    due = start + rel[i1 - 1] / speed
-                    delay = due - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                rig.send_batch(stream, X, ts)
-                sent += X.shape[0]
+            with _Progress(inp.X.shape[0], inp.dt, enabled=not args.quiet) as progress:
+                for counter, ts, X, i0, i1 in batches(inp, args.batch):
+                    if speed is not None:
+                        due = start + rel[i1 - 1] / speed
+                        delay = due - time.monotonic()
+                        if delay > 0:
+                            time.sleep(delay)
+                    rig.send_batch(stream, X, ts)
+                    sent += X.shape[0]
+                    progress.update(sent)
             closed = rig.close_stream(stream)
         except (DaemonError, DaemonTimeout) as exc:
             return _fail(str(exc))
@@ -174,7 +217,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the daemon (default 30)")
     from actseg.client.curve import add_curve_arguments
     add_curve_arguments(p)
-    p.add_argument("--quiet", action="store_true", help="no summary on stderr")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (shown on stderr only when it is a terminal) and no summary on stderr")
     add_model_options(p)
     g = p.add_argument_group("profiles (see actseg calibrate)")
     g.add_argument("--profile", metavar="FILE|NAME", default=None,
