@@ -8,19 +8,20 @@ import time
 from actseg.protocol import Boundary
 
 
-def boundary_line(msg: Boundary, offset_s: float) -> str:
+def boundary_line(msg: Boundary) -> str:
+    """One publication of an event: times in seconds from the start of the recording."""
     if not msg.confirmed:
         return f"boundary at {msg.time:6.2f} s (frame {msg.frame}) retracted (p = {msg.p:.2f})"
+    state = "final" if msg.final else "provisional"
     revised = f", revision {msg.revision}" if msg.revision else ""
-    return (f"boundary at {msg.time:6.2f} s (frame {msg.frame}, p = {msg.p:.2f}; {msg.time + offset_s:.2f} s "
-            f"into the trial{revised})")
+    return f"boundary at {msg.time:6.2f} s (frame {msg.frame}, p = {msg.p:.2f}; {state}{revised})"
 
 
 class PlainDisplay:
     """Line-oriented output for logs: nothing is redrawn."""
 
-    def __init__(self, total_frames: int, dt: float, offset_s: float, every_s: float = 2.0, file=None):
-        self.total, self.dt, self.offset = total_frames, dt, offset_s
+    def __init__(self, total_frames: int, dt: float, every_s: float = 2.0, file=None):
+        self.total, self.dt = total_frames, dt
         self.every = every_s
         self.file = file or sys.stdout
         self.sent = 0
@@ -41,7 +42,7 @@ class PlainDisplay:
 
     def message(self, msg) -> None:
         if isinstance(msg, Boundary):
-            self.note(boundary_line(msg, self.offset))
+            self.note(boundary_line(msg))
 
     def progress(self, sent: int, force: bool = False) -> None:
         self.sent = sent
@@ -51,9 +52,9 @@ class PlainDisplay:
         self.last_line = now
         r = self.results
         frame = (r.frames_published - 1) if r is not None else -1
-        q = float(r.q_lag[frame]) if r is not None and frame >= 0 else float("nan")
+        q = r.q_now() if r is not None else float("nan")
         n_b = len(r.boundaries) if r is not None else 0
-        where = (f"daemon at frame {frame}, q_t(D) = {q:.3f}, {n_b} boundaries so far" if frame >= 0
+        where = (f"daemon at frame {frame}, q_t(D) = {q:.3f}, {n_b} standing events so far" if frame >= 0
                  else "waiting for the daemon's first update")
         self.note(f"replayed {sent * self.dt:5.1f} s of {self.total * self.dt:.1f} s ({sent}/{self.total} frames); "
                   f"{where}")
@@ -62,8 +63,8 @@ class PlainDisplay:
 class RichDisplay(PlainDisplay):
     """A progress bar (frames sent) above the live table of `actseg watch` (probability, sparkline, events)."""
 
-    def __init__(self, total_frames: int, dt: float, offset_s: float, console, title: str):
-        super().__init__(total_frames, dt, offset_s, file=console.file)
+    def __init__(self, total_frames: int, dt: float, console, title: str):
+        super().__init__(total_frames, dt, file=console.file)
         from rich.live import Live
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -93,8 +94,8 @@ class RichDisplay(PlainDisplay):
         r = self.results
         if r is None or r.frames_published == 0:
             return ""
-        per_bin = max(1, int(round(seconds / self.dt / bins)))
-        end = r.frames_published
+        per_bin = max(1, int(round(seconds / (self.dt * r.step) / bins)))
+        end = -(-r.frames_published // r.step)
         start = max(0, end - per_bin * bins)
         q = np.nan_to_num(r.q_lag[start:end])
         q = np.pad(q, (0, (-q.size) % per_bin))

@@ -69,7 +69,7 @@ def run_demo(display, inp, stream: str, settings: dict, speed: float | None, *, 
 
     if batch is None:   # about 20 ms of wall time per message at this speed; 2 s of data per message at max
         batch = 240 if speed is None else max(1, int(round(0.02 * speed / inp.dt)))
-    results = StreamResults(inp.X.shape[0])
+    results = StreamResults(inp.X.shape[0], inp.dt)
     display.results = results
     previous = {s: signal.signal(s, _raise_terminated) for s in (signal.SIGTERM, signal.SIGHUP)}
     daemon = DaemonProcess(config=daemon_config or {"heartbeat": {"interval": 0.2}}, metrics=False)
