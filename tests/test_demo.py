@@ -42,6 +42,18 @@ def test_bundled_recording_is_the_cmu_arms_excerpt():
     assert "The data used in this project was obtained from mocap.cs.cmu.edu. The database was created with " \
            "funding from\nNSF EIA-0196217." in readme
     assert DEMO_RECORDING.stat().st_size < 200_000
+    assert "labels" in readme and (DEMO_RECORDING.parent / "LICENSE_labels.md").exists()
+
+
+def test_bundled_recording_is_a_labelled_development_trial():
+    from actseg.client.demo import demo_labels
+    from actseg.client.readers import load_recording
+
+    rec = load_recording(DEMO_RECORDING)
+    labels = demo_labels()
+    # the mocap6 labels of the whole trial: one per 12 frames, covering every frame of the recording
+    assert labels.labels.size == rec.X.shape[0] // 12 + 1
+    assert labels.boundary_times.tolist() == pytest.approx([3.3, 8.2, 11.6, 13.4, 17.1, 22.7])
 
 
 def test_demo_runs_end_to_end_and_draws_the_png(tmp_path):
@@ -76,7 +88,12 @@ def test_demo_runs_end_to_end_and_draws_the_png(tmp_path):
     assert all(f"boundary at {t:6.2f} s (frame {f}," in proc.stdout for t, f, _p in printed)   # live lines too
 
     # not a terminal: plain progress lines; the daemon was stopped and reaped
-    assert re.search(r"replayed\s+30\.2 s of 30\.2 s \(3619/3619 frames\)", proc.stdout)
+    assert re.search(r"replayed\s+25\.1 s of 25\.1 s \(3017/3017 frames\)", proc.stdout)
+    # the human label changes and how many of them the events found, in the same time base
+    assert "6 human label changes (mocap6 action labels): 3.3 s (knee raises)" in proc.stdout
+    from actseg.service.evaluation.matching import match_boundaries
+    hits = match_boundaries([b.time for b in local], [3.3, 8.2, 11.6, 13.4, 17.1, 22.7], window=0.25).hits
+    assert f"{hits} of 6 label changes have an event within 0.25 s" in proc.stdout
     m = re.search(r"daemon \(pid (\d+)\) stopped with SIGTERM, exit status 0", proc.stdout)
     assert m, proc.stdout
     with pytest.raises(ProcessLookupError):
