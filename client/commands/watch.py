@@ -3,6 +3,11 @@
     actseg watch --from tcp://127.0.0.1:5556                         # live table (in a terminal)
     actseg watch --from tcp://127.0.0.1:5556 --stream rig-1 --jsonl out.jsonl --until-closed
 
+The live table (a terminal, no --jsonl -) has one row per stream: its state, the settings it runs on (its latest
+stream_profile: "movements preset", "calibrated 10 s", "fixed", "failed"), q_t(D) now and recently, and its
+standing events (the latest revision of each event id, retracted ones dropped) in time order with their count;
+"?" marks a provisional event (not final yet: it may still move or be retracted).
+
 JSON lines (--jsonl OUT, or stdout when it is not a terminal), every field of every published message:
     {"type": "stream_opened", "stream": s, "seq": n, "dims": L, "dt": seconds, "channels": [...], ...}
     {"type": "update", "stream": s, "seq": n, "frame": t, "lag": D, "p": q_t(D), "ts": seconds}
