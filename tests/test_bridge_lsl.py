@@ -27,7 +27,7 @@ pylsl = pytest.importorskip("pylsl")
 from actseg.client.bridges.lsl_channels import LslMappingError, RunningUnwrap, map_stream  # noqa: E402
 from actseg.client.bridges.lsl_outbound import FrameClock  # noqa: E402
 from actseg.client.daemon_process import DaemonProcess  # noqa: E402
-from actseg.client.demo import DEMO_RECORDING  # noqa: E402
+from actseg.client.demo import DEMO_DATA  # noqa: E402
 from actseg.client.local_replay import replay_local  # noqa: E402
 from actseg.client.readers import load_recording  # noqa: E402
 from actseg.client.replay_input import ReplayInput  # noqa: E402
@@ -45,9 +45,9 @@ UNIQUE = f"{os.getpid()}-{int(time.time() * 1000) % 100000}"   # LSL names no ot
 
 @pytest.fixture(scope="module")
 def arms():
-    """4 s of real shoulder and elbow angles (the demo's CMU excerpt, shipped in the package) with a clear
+    """4 s of real shoulder and elbow angles (CMU 86_01, shipped in the package beside the demo's trial) with a clear
     boundary at frame 154."""
-    rec = load_recording(DEMO_RECORDING)
+    rec = load_recording(DEMO_DATA / "86_01_arms.npz")     # the README's example recording (CMU 86_01 arms)
     return rec.X[:480], rec.dt, list(rec.channels)
 
 
