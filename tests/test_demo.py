@@ -80,7 +80,7 @@ def test_demo_runs_end_to_end_and_draws_the_png(tmp_path):
     from actseg.protocol import Boundary
 
     inp = load_replay_input(DEMO_RECORDING)
-    settings = dict(order=3, noise_sd=None, coef_var=None, nu=None, hazard=None, lag=None, max_hypotheses=None)
+    settings = {}                          # the daemon's defaults: the preset, then self-calibrated
     local = standing([m for m in replay_local(inp, DEMO_STREAM, settings, batch=240) if isinstance(m, Boundary)])
     assert [f for _t, f, _p in printed] == [b.frame for b in local]
     for (t, f, p), b in zip(printed, local):

@@ -49,8 +49,7 @@ def run(args) -> int:
     out = Path(args.out)
     inp = load_replay_input(DEMO_RECORDING)
     labels = demo_labels()
-    settings = model_settings(args)
-    settings["order"] = args.order if args.order is not None else 3
+    settings = model_settings(args)       # left out: the daemon's defaults (preset, then self-calibrated)
     console = Console()
     total = inp.X.shape[0]
     duration = total * inp.dt

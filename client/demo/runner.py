@@ -72,7 +72,10 @@ def run_demo(display, inp, stream: str, settings: dict, speed: float | None, *, 
     results = StreamResults(inp.X.shape[0], inp.dt)
     display.results = results
     previous = {s: signal.signal(s, _raise_terminated) for s in (signal.SIGTERM, signal.SIGHUP)}
-    daemon = DaemonProcess(config=daemon_config or {"heartbeat": {"interval": 0.2}}, metrics=False)
+    # the demo's stream waits for its calibration however long the fit takes on this machine, so that what it shows
+    # does not depend on the load (a live daemon waits at most [calibration] max_hold_s)
+    daemon = DaemonProcess(config=daemon_config or {"heartbeat": {"interval": 0.2}, "calibration": {"max_hold_s": 60.0}},
+                           metrics=False)
     rig = sub = None
     try:
         display.status("starting the daemon")
