@@ -42,12 +42,11 @@ ONLINE_FIT = {"orders": (3,), "refine_orders": 1, "max_refine_evals": 40,
 
 @dataclass(frozen=True)
 class Schedule:
-    """When a stream calibrates, in analysis frames."""
+    """When a stream calibrates, in analysis frames: calibration k is due at at[k] and takes effect at
+    at[k] + graces[k], always before the next one is due."""
     at: tuple[int, ...]
     window: int
-    grace: int
-
-    graces: tuple[int, ...] = ()
+    graces: tuple[int, ...]
 
     @classmethod
     def for_stream(cls, granularity: str, dt: float, dims: int = 8, at_s=None, window_s: float = WINDOW_S,
@@ -56,16 +55,14 @@ class Schedule:
                                               else MOVEMENT_SCHEDULE_S)
         at = tuple(sorted({max(MIN_FRAMES, int(round(s / dt))) for s in at_s}))
         window = max(MIN_FRAMES, int(round(window_s / dt)))
-        graces = tuple(max(int(round(grace_s / dt)),
-                           int(round(GRACE_PER_WINDOW * min(N, window) * max(1.0, dims / 8.0)))) for N in at)
-        # a calibration takes effect before the next one is due
-        for k in range(len(at) - 1):
-            if at[k] + graces[k] >= at[k + 1]:
-                raise ValueError("calibration points closer than their grace")
-        return cls(at, window, graces[0] if graces else 0, graces)
+        nxt = at[1:] + (None,)
+        graces = tuple(min(max(int(round(grace_s / dt)),
+                               int(round(GRACE_PER_WINDOW * min(N, window) * max(1.0, dims / 8.0)))),
+                           (M - N - 1) if M is not None else 2**62) for N, M in zip(at, nxt))
+        return cls(at, window, graces)
 
     def switch_frame(self, k: int) -> int:
-        return self.at[k] + (self.graces[k] if self.graces else self.grace)
+        return self.at[k] + self.graces[k]
 
 
 @dataclass

@@ -440,8 +440,7 @@ class Daemon:
             from actseg.service.daemon.self_calibration import Outcome
             from actseg.service.daemon.session import PreparedSwitch
             log.error("switch failed", extra={"stream": session.stream, "error": f"{type(exc).__name__}: {exc}"})
-            prepared = PreparedSwitch(session.calib_index, Outcome("failed", {}, 0.0, f"switch failed: {exc}"),
-                                      None, None)
+            prepared = PreparedSwitch(Outcome("failed", {}, 0.0, f"switch failed: {exc}"), None, None)
         msgs = session.apply_switch(prepared)
         if session.retired is not None:
             self.lanes.release(session.retired)
@@ -852,24 +851,21 @@ class Daemon:
             self._error(raw, envelope, exc.code, exc.message)
             return
         self.metrics.messages_in.labels(msg.TYPE).inc()
+        session = None
+        if isinstance(msg, (SnapshotRequest, CloseStreamRequest)):
+            session = self.sessions.get(msg.stream)
+            if session is None:
+                self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
+                            msg.TYPE, msg.stream)
+                return
         if isinstance(msg, StatusRequest):
             reply = StatusReply(VERSION, time.monotonic() - self.started, len(self.sessions), self.frames_in,
                                 self.errors_sent, self.durable)
         elif isinstance(msg, ListStreamsRequest):
             reply = StreamsReply([s.summary() for s in list(self.sessions.values())[:4096]])
         elif isinstance(msg, SnapshotRequest):
-            session = self.sessions.get(msg.stream)
-            if session is None:
-                self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
-                            "snapshot", msg.stream)
-                return
             reply = session.snapshot()
         elif isinstance(msg, CloseStreamRequest):
-            session = self.sessions.get(msg.stream)
-            if session is None:
-                self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
-                            "close_stream", msg.stream)
-                return
             log.info("close requested over the control socket", extra={"stream": msg.stream})
             if session.close_waits_for_worker():     # as a rig's close: once its fit or replay is in
                 if session.pending_close is None:

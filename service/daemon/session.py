@@ -259,10 +259,10 @@ class FramesOutcome:
 
 class PreparedSwitch:
     """A calibration's effect, made ready off the event loop: the segmenter replayed on the history."""
-    __slots__ = ("index", "outcome", "segmenter", "model_settings")
+    __slots__ = ("outcome", "segmenter", "model_settings")
 
-    def __init__(self, index, outcome, segmenter, model_settings):
-        self.index, self.outcome, self.segmenter, self.model_settings = index, outcome, segmenter, model_settings
+    def __init__(self, outcome, segmenter, model_settings):
+        self.outcome, self.segmenter, self.model_settings = outcome, segmenter, model_settings
 
 
 class History:
@@ -612,17 +612,19 @@ class StreamSession:
         return (S is not None and self.calib_outcome is not None and not self.preparing
                 and self.finished >= S and not self.closed)
 
+    def _calibrated_settings(self) -> dict:
+        """The engine settings of the calibration's outcome (the stream's own settings, its model replaced)."""
+        model = dict(self.calib_outcome.settings)
+        model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
+        return self._engine_settings(model)
+
     def switch_job(self) -> tuple | None:
         """(engine settings, frames) of the replay a ready switch needs (None: the calibration failed and the
         stream keeps its filter). ``replay_filter(*job)`` runs it; the daemon runs it in a worker process."""
-        outcome = self.calib_outcome
-        if outcome.status != "calibrated":
+        if self.calib_outcome.status != "calibrated":
             return None
-        model = dict(outcome.settings)
-        model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
-        rows = self.history.last(int(round(selfcal.REPLAY_S / self.dt_analysis)))
         self._job_count = self.history.count
-        return self._engine_settings(model), rows
+        return self._calibrated_settings(), self.history.last(int(round(selfcal.REPLAY_S / self.dt_analysis)))
 
     def prepared(self, engine_state: dict | None) -> PreparedSwitch:
         """The switch a replay's filter state makes ready (None: nothing to replay, the calibration failed)."""
@@ -630,14 +632,13 @@ class StreamSession:
 
         outcome = self.calib_outcome
         if engine_state is None:
-            return PreparedSwitch(self.calib_index, outcome, None, None)
-        count = self._job_count
-        settings, _ = self.switch_job()
+            return PreparedSwitch(outcome, None, None)
+        settings = self._calibrated_settings()
         seg = OnlineSegmenter.from_state(_model(settings), engine_state, hazard=settings["hazard"])
-        late = self.history.count - count     # frames the stream ran meanwhile (a released hold): caught up here
+        late = self.history.count - self._job_count   # frames run meanwhile (a released hold): caught up here
         if late:
             seg.run_finite(seg.check_block(self.history.last(late)))
-        return PreparedSwitch(self.calib_index, outcome, seg, {k: settings[k] for k in self.model_settings})
+        return PreparedSwitch(outcome, seg, {k: settings[k] for k in self.model_settings})
 
     def prepare_switch(self) -> PreparedSwitch:
         """The switch, made ready inline (`replay --local`): the same filter state a worker's replay gives."""
