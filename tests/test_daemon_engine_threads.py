@@ -100,19 +100,19 @@ def _run(messages, workers: int, one_at_a_time: bool, prepare=None):
     d = make_daemon(workers)
     if prepare is not None:
         prepare(d)
-    raw = d._ingest_raw
+    raw = d.ingest_raw
     replies, published = [], []
     chunks = [[m] for m in messages] if one_at_a_time else [messages]
     for chunk in chunks:
         raw.inbox.extend([list(m) for m in chunk])
         while raw.inbox:
-            assert d._drain_ingest(raw) > 0
-        d._flush_outbox()
+            assert d.drain(raw) > 0
+        d.flush_outbox()
     for frames in raw.sent:
         msg = decode(frames[1], REPLY)
         if msg.TYPE != "ack":             # acks are per drain by design (ack_interval): not comparable
             replies.append((frames[0], frames[1]))
-    published = list(d._pub_raw.sent)
+    published = list(d.pub_raw.sent)
     d.pool.close()
     return replies, published
 
@@ -131,9 +131,9 @@ def test_batch_sizes_are_counted():
     from tests.test_daemon_metrics import samples
     messages = _session_messages(np.random.default_rng(3), n_streams=2, frames=40)
     d = make_daemon(2)
-    d._ingest_raw.inbox.extend([list(m) for m in messages])
-    while d._ingest_raw.inbox:
-        d._drain_ingest(d._ingest_raw)
+    d.ingest_raw.inbox.extend([list(m) for m in messages])
+    while d.ingest_raw.inbox:
+        d.drain(d.ingest_raw)
     d.pool.close()
     got = samples(d.metrics)
     count = got[("actseg_ingest_batch_messages_count", ())]
@@ -171,7 +171,7 @@ def _fail_engine_of(stream: str, on_call: int):
 def test_a_stream_whose_engine_fails_ends_the_same_way_whatever_the_batch_size(monkeypatch):
     """The failure is in one batch; the stream's later frames, in the same batch or the next ones, are refused
     (as for a stream that is not open) exactly as one message at a time would refuse them."""
-    import actseg.service.daemon.server as server
+    import actseg.service.daemon.pipeline as server
     messages = [m for m in _session_messages(np.random.default_rng(11), n_streams=3, frames=30)
                 if b"heartbeat" not in m[1]]
     serial = _run(messages, workers=1, one_at_a_time=True, prepare=_fail_engine_of("s1", 9))

@@ -1,6 +1,6 @@
 """Property-based fuzz of the daemon's message handling (hypothesis), in-process and over a real socket.
 
-In-process: the daemon's real ingest path (`Daemon._drain_ingest`: decode, validate, session, engine, acks,
+In-process: the daemon's real ingest path (`Pipeline.drain`: decode, validate, session, engine, acks,
 publish queue) is fed from a fake ROUTER socket with sequences of messages that are mostly *nearly* right
 (opens, frames, closes, heartbeats for a few streams, with wrong widths, counters that jump or go back,
 timestamps that decrease, NaN and inf values) plus byte-level mutations and random msgpack. Properties: nothing
@@ -13,7 +13,6 @@ cheapest way to make a server keep per-name state); traced allocations after the
 Real socket: a few thousand generated messages go to an `actseg serve` process while an honest rig streams; the
 daemon stays up, its RSS stays bounded, and the honest stream gets exactly the engine's numbers.
 """
-import asyncio
 import logging
 import time
 import tracemalloc
@@ -30,7 +29,7 @@ from hypothesis import strategies as st
 from actseg.protocol import PUBLISH, REPLY, Close, Heartbeat, Open, StreamClosed, Update, decode, encode
 from actseg.protocol.codec import encode_frames
 from actseg.service.daemon.config import config_from_dict
-from actseg.service.daemon.server import Daemon
+from actseg.service.daemon.pipeline import Pipeline
 
 pytestmark = [pytest.mark.filterwarnings("ignore::RuntimeWarning"), pytest.mark.timeout(300)]
 
@@ -73,34 +72,34 @@ class FakePub:
 
 
 def make_daemon(workers: int = 1):
+    """The daemon's pipeline on its own, with stand-in sockets."""
     from actseg.service.daemon.engine_pool import EnginePool
-    d = Daemon(config_from_dict(CONFIG))
-    d._ingest_raw = FakeRouter()
-    d._pub_raw = FakePub()
-    d._outbox_ready = asyncio.Event()
+    d = Pipeline(config_from_dict(CONFIG))
+    d.ingest_raw = FakeRouter()
+    d.pub_raw = FakePub()
     d.pool = EnginePool(workers)
     return d
 
 
 def pump(d, messages, check=True):
     """Hand `messages` ([identity, payload] lists) to the daemon's drain; check every reply and publication."""
-    raw = d._ingest_raw
+    raw = d.ingest_raw
     raw.inbox.extend(messages)
     while raw.inbox:
         started = time.perf_counter()
-        handled = d._drain_ingest(raw)
+        handled = d.drain(raw)
         assert handled > 0
         assert time.perf_counter() - started < 5.0 * handled, "a message took seconds to handle"
-    d._flush_outbox()
+    d.flush_outbox()
     if check:
         for frames in raw.sent:
             assert len(frames) == 2 and frames[0] in (b"A", b"B")
             decode(frames[1], REPLY)
-        for topic, payload in d._pub_raw.sent:
+        for topic, payload in d.pub_raw.sent:
             msg = decode(payload, PUBLISH)
             assert topic == msg.stream.encode()
     raw.sent.clear()
-    d._pub_raw.sent.clear()
+    d.pub_raw.sent.clear()
 
 
 # -- strategies ----------------------------------------------------------------------------------------------

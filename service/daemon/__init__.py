@@ -1,7 +1,9 @@
-"""actseg.service.daemon: `actseg serve`, the ZeroMQ daemon around one OnlineSegmenter per stream.
+"""actseg.service.daemon: `actseg serve`, the ZeroMQ daemon around one StreamSession per stream.
 
-    config.py    defaults < TOML < flags          session.py  one stream (engine, counters, seq, events)
-    server.py    sockets and asyncio tasks         events.py   boundary-event policy (replaceable)
-    metrics.py   Prometheus                        recorder.py --record-dir session archives
-    logs.py      JSON lines on stderr              sdnotify.py systemd READY/WATCHDOG/STOPPING
+    server.py        lifecycle: bind, restore, serve, drain, stop
+    pipeline.py      ingest -> streams -> publish (the ingest ROUTER and PUB socket's task)
+    control.py       status, list_streams, snapshot, close_stream (the control ROUTER's task)
+    housekeeping.py  watchdog, heartbeats, timed checkpoints, idle streams
+    checkpointer.py  when streams are checkpointed and restored; checkpoints.py the files
+    config.py        defaults < TOML < flags; metrics.py Prometheus; logs.py JSON lines
 """

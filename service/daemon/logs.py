@@ -47,3 +47,39 @@ def setup_logging(level: str = "info", stream=None) -> logging.Logger:
 
     sys.excepthook = excepthook
     return logging.getLogger("actseg.daemon")
+
+
+class RateLimitedLog:
+    """At most `burst` log lines per key per `window` seconds; the rest are counted and reported once.
+
+    Keys hold peer-chosen names (stream ids), so the table is bounded: beyond `max_keys` the oldest windows
+    are reported and forgotten (a flood of fresh names cannot grow the daemon's memory)."""
+
+    def __init__(self, burst: int = 10, window: float = 10.0, max_keys: int = 1024,
+                 logger: logging.Logger | None = None):
+        self.burst, self.window, self.max_keys = burst, window, max_keys
+        self.log = logger or logging.getLogger("actseg.daemon")
+        self._state: dict = {}
+
+    def _evict(self) -> None:
+        for old in list(self._state)[:max(1, len(self._state) // 4)]:   # dicts keep insertion order
+            _start, _count, suppressed = self._state.pop(old)
+            if suppressed:
+                self.log.warning("similar messages suppressed",
+                                 extra={"key": str(old)[:200], "suppressed": suppressed})
+
+    def warning(self, key, msg: str, **extra) -> None:
+        now = time.monotonic()
+        if key not in self._state and len(self._state) >= self.max_keys:
+            self._evict()
+        start, count, suppressed = self._state.get(key, (now, 0, 0))
+        if now - start > self.window:
+            if suppressed:
+                self.log.warning("similar messages suppressed", extra={"key": str(key), "suppressed": suppressed})
+            start, count, suppressed = now, 0, 0
+        if count < self.burst:
+            self.log.warning(msg, extra=extra)
+            count += 1
+        else:
+            suppressed += 1
+        self._state[key] = (start, count, suppressed)

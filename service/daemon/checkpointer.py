@@ -1,0 +1,106 @@
+"""When streams are checkpointed, what a finished checkpoint acknowledges, and the streams restored at start.
+
+The files themselves (format, atomic writes, the writer thread) are checkpoints.py; this module decides when a
+stream is due ([checkpoint] every_frames / every_seconds), copies its state on the event loop and, once the
+writer thread has made it durable, reports the counter it covers so that the rig gets a durable ack."""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from typing import Callable
+
+from actseg.service.daemon.checkpoints import CheckpointStore
+from actseg.service.daemon.recorder import SessionRecorder
+from actseg.service.daemon.session import StreamSession
+
+log = logging.getLogger("actseg.daemon")
+
+
+class Checkpointer:
+    """Checkpoints of the daemon's streams in `store`; `on_durable(session)` runs on the loop after each."""
+
+    def __init__(self, store: CheckpointStore, config, metrics):
+        self.store, self.cfg, self.metrics = store, config, metrics
+        self.on_durable: Callable[[StreamSession], None] = lambda session: None
+        self.loop = None                  # the event loop the writer thread reports back to (set by start)
+
+    def start(self, loop) -> None:
+        self.loop = loop
+
+    def restore(self) -> list[StreamSession]:
+        """Every checkpointed stream, as it was at its checkpoint, awaiting its rig's re-send."""
+        restored = []
+        for stream, state in self.store.load_all():
+            try:
+                recorder = None
+                if self.cfg.record_dir:
+                    recorder = SessionRecorder(self.cfg.record_dir, stream, json.loads(str(state["settings"])))
+                session = StreamSession.from_state(state, self.cfg.limits, self.cfg.events.threshold,
+                                                   self.cfg.events.keep_recent, recorder,
+                                                   policy=self.cfg.events.policy)
+            except Exception as exc:
+                log.error("could not restore a stream", extra={"stream": stream,
+                                                                "error": f"{type(exc).__name__}: {exc}"})
+                continue
+            session.awaiting_resume = True
+            session.durable_counter = session.next_counter - 1
+            session.last_checkpoint = time.monotonic()
+            restored.append(session)
+            log.info("stream restored from its checkpoint", extra={"stream": stream, "frames": session.frames,
+                                                                    "next_counter": session.next_counter})
+        return restored
+
+    def maybe_checkpoint(self, session: StreamSession, now: float) -> None:
+        ck = self.cfg.checkpoint
+        if session.closed or session.checkpoint_pending or session.frames_since_checkpoint == 0:
+            return
+        due = (ck.every_frames and session.frames_since_checkpoint >= ck.every_frames) or \
+            (ck.every_seconds and now - session.last_checkpoint >= ck.every_seconds)
+        if not due:
+            return
+        started = time.perf_counter()
+        state = session.get_state()      # copied here, on the loop; written by the store's thread
+        counter = session.next_counter - 1
+        session.checkpoint_pending = True
+        session.frames_since_checkpoint = 0
+        session.last_checkpoint = now
+        future = self.store.write_async(session.stream, state)
+        loop = self.loop
+
+        def done(f, session=session, counter=counter, started=started):
+            loop.call_soon_threadsafe(self._done, session, counter, f, started)
+        future.add_done_callback(done)
+
+    def _done(self, session: StreamSession, counter: int, future, started: float) -> None:
+        session.checkpoint_pending = False
+        exc = future.exception()
+        if exc is not None:
+            self.metrics.checkpoint_failures.inc()
+            log.error("checkpoint failed", extra={"stream": session.stream, "error": f"{type(exc).__name__}: {exc}"})
+            return
+        self.metrics.checkpoints.inc()
+        self.metrics.checkpoint_seconds.observe(time.perf_counter() - started)
+        if session.closed:
+            return
+        session.durable_counter = max(session.durable_counter, counter)
+        self.on_durable(session)
+
+    def remove(self, stream: str) -> None:
+        """A closed stream's checkpoint goes: a restart must not bring it back."""
+        self.store.remove(stream)
+
+    def final(self, sessions, timeout: float) -> None:
+        """At shutdown: a last checkpoint of every stream (they resume after the restart, they do not close)."""
+        for session in sessions:
+            if session.recorder is not None:
+                session.recorder.flush()
+            self.store.write_async(session.stream, session.get_state())
+        try:
+            self.store.flush(timeout=timeout)
+        except Exception as exc:
+            log.error("final checkpoints incomplete", extra={"error": f"{type(exc).__name__}: {exc}"})
+        self.store.close()
+
+    def close(self) -> None:
+        self.store.close()

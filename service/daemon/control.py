@@ -1,0 +1,94 @@
+"""The control socket: status, list_streams, snapshot and close_stream for operators and late subscribers.
+
+One asyncio task owns the control ROUTER. Requests are answered from the pipeline's streams on the same event
+loop, so a reply always shows a consistent state; nothing here runs an engine."""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import zmq
+
+from actseg.protocol import (CONTROL, Closed, CloseStreamRequest, ErrorCode, ListStreamsRequest, ProtocolError,
+                             SnapshotRequest, StatusReply, StatusRequest, StreamsReply)
+from actseg.protocol.codec import decode
+from actseg.service.daemon.session import StreamSession
+
+log = logging.getLogger("actseg.daemon")
+
+CONTROL_MAX_BYTES = 64 * 1024
+DRAIN_BUDGET = 512            # requests per wake-up before yielding to the other tasks
+LIST_MAX = 4096               # streams in one streams_reply
+CLOSE_WAIT_S = 120.0          # a close_stream waiting for its stream's calibration worker answers by then
+
+
+class ControlServer:
+    def __init__(self, pipeline, version: str, started: float):
+        self.pipeline = pipeline
+        self.version, self.started = version, started
+        self._closes: set = set()      # tasks answering closes that wait for a worker (kept: not collected)
+
+    async def run(self, sock: zmq.asyncio.Socket) -> None:
+        raw = zmq.Socket.shadow(sock.underlying)
+        while True:
+            if not await sock.poll(timeout=1000, flags=zmq.POLLIN):
+                continue
+            for _ in range(DRAIN_BUDGET):
+                try:
+                    frames = raw.recv_multipart(zmq.NOBLOCK)
+                except zmq.Again:
+                    break
+                if len(frames) >= 2:
+                    self.handle(raw, frames[:-1], frames[-1])
+
+    def handle(self, raw, envelope, payload: bytes) -> None:
+        pipeline = self.pipeline
+        replier, metrics = pipeline.replier, pipeline.metrics
+        try:
+            msg = decode(payload, CONTROL)
+        except ProtocolError as exc:
+            metrics.decode_errors.labels(exc.code.name).inc()
+            replier.error(raw, envelope, exc.code, exc.message)
+            return
+        metrics.messages_in.labels(msg.TYPE).inc()
+        session = None
+        if isinstance(msg, (SnapshotRequest, CloseStreamRequest)):
+            session = pipeline.sessions.get(msg.stream)
+            if session is None:
+                replier.error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
+                              msg.TYPE, msg.stream)
+                return
+        if isinstance(msg, StatusRequest):
+            reply = StatusReply(self.version, time.monotonic() - self.started, len(pipeline.sessions),
+                                pipeline.frames_in, replier.errors_sent, pipeline.durable)
+        elif isinstance(msg, ListStreamsRequest):
+            reply = StreamsReply([s.summary() for s in list(pipeline.sessions.values())[:LIST_MAX]])
+        elif isinstance(msg, SnapshotRequest):
+            reply = session.snapshot()
+        elif isinstance(msg, CloseStreamRequest):
+            log.info("close requested over the control socket", extra={"stream": msg.stream})
+            if not pipeline.close_when_free(msg.stream, "closed_by_control"):
+                # as a rig's close: once its fit or replay is in
+                task = asyncio.ensure_future(self._answer_close(raw, list(envelope), session))
+                self._closes.add(task)
+                task.add_done_callback(self._closes.discard)
+                return
+            reply = Closed(msg.stream, session.frames, session.next_counter)
+        else:  # pragma: no cover - CONTROL has no other types
+            replier.error(raw, envelope, ErrorCode.BAD_REQUEST, f"cannot serve {msg.TYPE}")
+            return
+        replier.reply(raw, envelope, reply)
+
+    async def _answer_close(self, raw, envelope: list, session: StreamSession, limit: float = CLOSE_WAIT_S) -> None:
+        """A control close that waits for the stream's worker: answer `closed` once the stream is gone."""
+        sessions = self.pipeline.sessions
+        deadline = time.monotonic() + limit
+        while sessions.get(session.stream) is session and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        if sessions.get(session.stream) is session:
+            self.pipeline.replier.error(
+                raw, envelope, ErrorCode.INTERNAL, f"stream {session.stream} did not close within {limit:g} s "
+                "(its calibration is still running); it closes when that is in", "close_stream", session.stream)
+            return
+        self.pipeline.replier.reply(raw, envelope, Closed(session.stream, session.frames, session.next_counter))

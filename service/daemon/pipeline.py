@@ -1,0 +1,462 @@
+"""The ingest -> streams -> publish pipeline: one asyncio task that owns the ingest ROUTER and the PUB socket.
+
+It decodes and validates each rig message, admits frames into their stream's StreamSession, runs a batch's
+frames on the engine threads ([engine] workers; engine_pool.py, each thread's streams in one compiled call,
+service/online/lane.py), publishes the results at the end of each drain and answers the rigs. A separate
+publish task would add an event-loop round trip per message (docs/decisions/daemon-threads-and-hot-path.md):
+other tasks that publish (heartbeats, idle timeouts, switches) queue their messages here and wake it.
+
+The receive loop polls, then drains with NOBLOCK until EAGAIN or a budget, so that one flood cannot starve the
+other tasks: one await per wake-up, not per message. Malformed input is answered with an error, counted,
+logged (rate-limited) and never reaches an engine; a stream's refused or failing input touches no other stream.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import deque
+
+import zmq
+
+from actseg.protocol import (INGEST, Ack, Close, Closed, ErrorCode, Frames, Heartbeat, Open, Opened, ProtocolError,
+                             Update, encode)
+from actseg.protocol.codec import decode, encode_update, peek_reference
+from actseg.service.daemon.calibration_driver import CalibrationDriver
+from actseg.service.daemon.calibration_workers import CalibrationWorkers
+from actseg.service.daemon.engine_pool import EnginePool, spread
+from actseg.service.daemon.logs import RateLimitedLog
+from actseg.service.daemon.metrics import Metrics
+from actseg.service.daemon.recorder import SessionRecorder
+from actseg.service.daemon.replies import Replier
+from actseg.service.daemon.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
+                                           same_settings)
+from actseg.service.online.lane import LaneBatch, LaneRegistry
+
+log = logging.getLogger("actseg.daemon")
+
+DRAIN_BUDGET = 512            # messages per wake-up before yielding to the other tasks
+DRAIN_SECONDS = 0.020         # ... or this much time
+BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
+_SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
+_SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
+
+
+def _run_lane(batch: LaneBatch) -> None:
+    """One lane of a batch (on an engine thread or the loop thread): one compiled call for all its streams,
+    which holds the GIL only to enter and leave it (service/online/lane.py)."""
+    started = time.perf_counter()
+    batch.run()
+    batch.seconds = time.perf_counter() - started
+
+
+class Pipeline:
+    """The daemon's open streams and the task that feeds them.
+
+    Standalone (tests): `Pipeline(config)`, then set `ingest_raw` / `pub_raw` to socket-like objects and call
+    `drain(raw)`; the daemon passes its shared metrics, engine pool, workers and checkpointer."""
+
+    def __init__(self, config, metrics: Metrics | None = None, ratelog: RateLimitedLog | None = None,
+                 replier: Replier | None = None, calibrations: CalibrationWorkers | None = None,
+                 checkpointer=None):
+        self.cfg = config
+        self.metrics = metrics or Metrics()
+        self.ratelog = ratelog or RateLimitedLog()
+        self.replier = replier or Replier(self.metrics)
+        self.checkpointer = checkpointer
+        self.durable = checkpointer is not None
+        self.calibration = CalibrationDriver(self, calibrations or CalibrationWorkers(config.calibration.workers),
+                                             config, self.metrics)
+        self.sessions: dict[str, StreamSession] = {}
+        self.activity: dict[str, float] = {}     # stream -> when its rig was last heard from (monotonic)
+        self.frames_in = 0
+        self.pool = EnginePool(1)                # the daemon replaces it with the configured engine threads
+        self.lanes = LaneRegistry()              # every stream's engine arrays, for the engine threads' lane calls
+        self.ingest_raw = None                   # synchronous views of the sockets (NOBLOCK drains and sends)
+        self.pub_raw = None
+        self.loop = None
+        self.intake_open = True
+        self._wake = None                        # asyncio.Event: input, or messages queued to send
+        self._outbox: deque = deque()            # (topic, payload, type, t_received or None)
+        self._rig_messages: deque = deque()      # (envelope, message): to rigs, from outside a drain
+
+    # ------------------------------------------------------------------------------------------ queues
+    def start(self, loop, wake: asyncio.Event, ingest_raw, pub_raw) -> None:
+        self.loop, self._wake, self.ingest_raw, self.pub_raw = loop, wake, ingest_raw, pub_raw
+
+    def wake_up(self) -> None:
+        if self._wake is not None:
+            self._wake.set()
+
+    def publish(self, msgs, t_received: float | None) -> None:
+        """Queue messages for the PUB socket; they leave at the end of the current drain (or, for messages from
+        other tasks, when the pipeline task wakes)."""
+        for msg in msgs:
+            if type(msg) is Update:
+                data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
+            else:
+                data = encode(msg, validate=False)
+            self._outbox.append((msg.stream.encode(), data, msg.TYPE, t_received))
+        if msgs:
+            self.wake_up()
+
+    def publish_encoded(self, topic: bytes, payload: bytes, kind: str) -> None:
+        self._outbox.append((topic, payload, kind, None))
+        self.wake_up()
+
+    def send_to_rig(self, envelope, *msgs) -> None:
+        """Replies decided outside a drain (durable acks, switches, deferred closes) go out from this task."""
+        self._rig_messages.extend((envelope, m) for m in msgs)
+        self.wake_up()
+
+    def durable_ack(self, session: StreamSession) -> None:
+        """A checkpoint made the stream's frames up to durable_counter durable: its rig may forget them."""
+        if session.last_peer is not None:
+            self.send_to_rig(session.last_peer, Ack(session.stream, session.durable_counter, True))
+
+    def send_rig_messages(self, raw) -> None:
+        while self._rig_messages:
+            envelope, msg = self._rig_messages.popleft()
+            self.replier.reply(raw, list(envelope), msg)
+
+    def flush_outbox(self) -> None:
+        raw, outbox, latency = self.pub_raw, self._outbox, self.metrics.publish_latency
+        published = self.metrics.published_by_type
+        while outbox:
+            topic, payload, kind, t_received = outbox.popleft()
+            try:
+                # two sends, not send_multipart: that one asks libzmq for options per part
+                raw.send(topic, _SNDMORE_NOBLOCK)
+                raw.send(payload, zmq.NOBLOCK, copy=len(payload) < 65536)
+            except zmq.Again:      # PUB drops at the high-water mark instead; kept for safety
+                self.metrics.frames_dropped.labels("publish_hwm").inc()
+                continue
+            published(kind).inc()
+            if t_received is not None:
+                latency.observe(time.perf_counter() - t_received)
+
+    def live(self, session: StreamSession) -> bool:
+        return not session.closed and self.sessions.get(session.stream) is session
+
+    def add(self, session: StreamSession) -> None:
+        self.sessions[session.stream] = session
+        self.activity[session.stream] = time.monotonic()
+        self.metrics.streams_opened.inc()
+        self.metrics.streams_active.set(len(self.sessions))
+
+    # ------------------------------------------------------------------------------------------ the task
+    async def run(self) -> None:
+        """Wake on the socket's ZMQ_FD (a persistent reader: zmq.asyncio's poll() would register and remove a
+        reader and a timer per wake-up, the main cost at one message per wake), then drain until EAGAIN.
+
+        ZMQ_FD is edge-triggered and our own sends (acks, errors) can consume its edge, so after every drain
+        ZMQ_EVENTS is checked: if input is still pending the loop drains again without waiting."""
+        raw = self.ingest_raw
+        loop = asyncio.get_running_loop()
+        wake = self._wake
+        fd = raw.getsockopt(zmq.FD)
+        pollin = [(raw, zmq.POLLIN)]
+        loop.add_reader(fd, wake.set)
+        try:
+            while self.intake_open:
+                if self._rig_messages:
+                    self.send_rig_messages(raw)
+                if self._outbox:
+                    self.flush_outbox()
+                if not zmq.zmq_poll(pollin, 0):
+                    await wake.wait()
+                    wake.clear()
+                    continue
+                self.drain(raw)
+                self.flush_outbox()
+                if zmq.zmq_poll(pollin, 0):
+                    await asyncio.sleep(0)  # more input: give the other tasks a turn between drains
+        finally:
+            loop.remove_reader(fd)
+
+    def drain(self, raw: zmq.Socket, deadline: float | None = None) -> int:
+        """Receive and handle every queued ingest message (up to the budget); returns how many.
+
+        Messages are taken in batches of up to BATCH_MAX: a batch's frames run on the engine threads together
+        (engine_pool.py), then its updates are published before the next batch is read."""
+        acks: dict = {}
+        handled = 0
+        stop_at = time.perf_counter() + DRAIN_SECONDS
+        empty = False
+        while handled < DRAIN_BUDGET and not empty:
+            batch = []
+            while len(batch) < BATCH_MAX and handled + len(batch) < DRAIN_BUDGET:
+                try:
+                    batch.append((raw.recv_multipart(zmq.NOBLOCK), time.perf_counter()))
+                except zmq.Again:      # the queue is empty: this batch is the drain's last
+                    empty = True
+                    break
+            if not batch:
+                break
+            handled += len(batch)
+            self.metrics.ingest_batch.observe(len(batch))
+            pending: list = []
+            for frames, t_received in batch:
+                if len(frames) != 2:
+                    self._run_pending(raw, pending, acks)
+                    self._multipart(raw, frames)
+                    continue
+                self._intake(raw, frames[:1], frames[1], t_received, acks, pending)
+            self._run_pending(raw, pending, acks)
+            self.flush_outbox()
+            if time.perf_counter() > stop_at or (deadline is not None and time.monotonic() > deadline):
+                break
+        # Acks are throttled per stream (ack_interval); a rig that needs one now (flush, close) asks with a heartbeat.
+        now = time.monotonic()
+        interval = self.cfg.limits.ack_interval
+        for (envelope, stream), session in acks.items():
+            if session.closed:          # closed later in this same drain: its `closed` reply said it all
+                continue
+            session.last_peer = envelope
+            if session.next_counter > session.first_counter and now - session.last_ack >= interval:
+                session.last_ack = now
+                self.replier.reply(raw, list(envelope), Ack(stream, session.next_counter - 1, False))
+            if self.checkpointer is not None:
+                self.checkpointer.maybe_checkpoint(session, now)
+        return handled
+
+    # ------------------------------------------------------------------------------------------ one message
+    def _multipart(self, raw, frames) -> None:
+        """A rig message is one ZeroMQ frame (SPEC): a multipart message is refused whole, never half-used."""
+        if len(frames) < 2:
+            return    # a ROUTER always prepends the peer identity: nothing to answer
+        self.metrics.decode_errors.labels(ErrorCode.MALFORMED.name).inc()
+        self.ratelog.warning(("multipart",), "refused a multipart message", code=ErrorCode.MALFORMED.name,
+                             parts=len(frames) - 1)
+        self.replier.error(raw, frames[:1], ErrorCode.MALFORMED,
+                           f"a message is one ZeroMQ frame, got {len(frames) - 1}")
+
+    def _intake(self, raw, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list) -> None:
+        """Decode one message. Frames for an open stream join `pending`; anything else is handled at once, after
+        the pending frames (so that every peer sees its replies in the order of its messages)."""
+        self.metrics.bytes_in.inc(len(payload))
+        try:
+            msg = decode(payload, INGEST)
+        except ProtocolError as exc:
+            self._run_pending(raw, pending, acks)
+            self.metrics.decode_errors.labels(exc.code.name).inc()
+            ref_type, stream, counter = peek_reference(payload)
+            self.ratelog.warning(("decode", exc.code), "refused an undecodable message",
+                                 code=exc.code.name, error=exc.message, bytes=len(payload), stream=stream)
+            if ref_type == "frames":
+                self.metrics.frames_dropped.labels("invalid").inc()
+            self.replier.error(raw, envelope, exc.code, exc.message, ref_type, stream, counter)
+            return
+        self.metrics.messages_in_by_type(msg.TYPE).inc()
+        if isinstance(msg, Frames):
+            session = self.sessions.get(msg.stream)
+            if session is not None:
+                try:
+                    out = session.admit(msg)
+                except SessionError as exc:
+                    out = exc
+                pending.append([envelope, msg, t_received, session, out])
+                return
+            self._run_pending(raw, pending, acks)
+            self._frames_for_unknown_stream(raw, envelope, msg)
+            return
+        self._run_pending(raw, pending, acks)
+        if isinstance(msg, Open):
+            self._on_open(raw, envelope, msg)
+        elif isinstance(msg, Close):
+            self._on_close(raw, envelope, msg)
+        elif isinstance(msg, Heartbeat):
+            self._on_heartbeat(raw, envelope, msg)
+
+    def _on_open(self, raw, envelope, msg: Open) -> None:
+        reply = self.replier.reply
+        try:
+            settings = resolve_settings(msg, self.cfg.model, self.cfg.limits)
+            existing = self.sessions.get(msg.stream)
+            if existing is not None:
+                if not same_settings(existing.settings, settings):
+                    raise SessionError(ErrorCode.STREAM_EXISTS,
+                                       f"stream {msg.stream} is open with different settings")
+                self.activity[msg.stream] = time.monotonic()
+                existing.awaiting_resume = False     # the rig knows where the stream stands now
+                reply(raw, envelope, Opened(msg.stream, True, existing.next_counter, max(existing.seq, 0),
+                                            self.durable))
+                if existing.durable_counter >= existing.first_counter:
+                    reply(raw, envelope, Ack(msg.stream, existing.durable_counter, True))
+                return
+            if len(self.sessions) >= self.cfg.limits.max_streams:
+                raise SessionError(ErrorCode.TOO_MANY_STREAMS,
+                                   f"this daemon serves at most {self.cfg.limits.max_streams} streams")
+            recorder = SessionRecorder(self.cfg.record_dir, msg.stream, settings) if self.cfg.record_dir else None
+            try:
+                session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
+                                        self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
+            except (ValueError, TypeError) as exc:
+                if recorder is not None:
+                    recorder.finish()
+                raise SessionError(ErrorCode.BAD_SETTINGS, f"the engine refused the settings: {exc}") from None
+        except SessionError as exc:
+            self.ratelog.warning(("open", exc.code), "refused an open", stream=msg.stream, code=exc.code.name,
+                                 error=exc.message)
+            self.replier.error(raw, envelope, exc.code, exc.message, "open", msg.stream)
+            return
+        self.add(session)
+        if session.schedule is not None:
+            self.calibration.workers.ensure_started()   # worker processes start with the first such stream
+        opened = session.open_messages()
+        self.publish(opened, None)
+        reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
+        reply(raw, envelope, opened[-1])
+        log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
+                                         "recording": recorder.base if recorder else None})
+
+    def _frames_for_unknown_stream(self, raw, envelope, msg: Frames) -> None:
+        self.metrics.frames_dropped.labels("unknown_stream").inc(msg.x.shape[0])
+        self.ratelog.warning(("frames", msg.stream), "frames for a stream that is not open",
+                             stream=msg.stream, counter=msg.counter, code=ErrorCode.UNKNOWN_STREAM.name)
+        self.replier.error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "frames",
+                           msg.stream, msg.counter)
+
+    def _run_pending(self, raw, pending: list, acks: dict) -> None:
+        """Run the queued frames through their streams' engines (spread over the engine threads when more than
+        one stream has work), then finish each message in arrival order."""
+        if not pending:
+            return
+        jobs = list(pending)
+        pending.clear()
+        groups: dict = {}
+        for job in jobs:
+            out = job[4]
+            if type(out) is FramesOutcome and out.work is not None:    # (not a refusal, not all duplicates)
+                groups.setdefault(id(job[3]), []).append(job)
+        lanes = []
+        for lane_jobs in spread(list(groups.values()), self.pool.workers) if groups else []:
+            batch = LaneBatch(self.lanes)
+            for job in lane_jobs:
+                batch.add(job[3].seg, job[4].work.X)
+            batch.prepare()
+            batch.owners = lane_jobs
+            lanes.append(batch)
+        # one stream (or one engine thread) is one lane, which run_lanes runs inline: no hand-off
+        self.pool.run_lanes(_run_lane, lanes)
+        for batch in lanes:
+            self.metrics.engine_seconds.inc(batch.seconds)
+            batch.finish()
+            failed: set = set()
+            for job, result in zip(batch.owners, batch.results):
+                session, out = job[3], job[4]
+                if id(session) in failed:
+                    job[4] = _SKIPPED        # after its stream's failure: refused as for a stream not open
+                elif isinstance(result, Exception):
+                    job[4] = session.engine_failed(result, out.work.counter)
+                    failed.add(id(session))
+                else:
+                    session.finish(out, result)
+        for job in jobs:
+            self._finish_frames(raw, job, acks)
+            session = job[3]
+            if session.schedule is not None:
+                self.calibration.after_frames(session)
+
+    def _finish_frames(self, raw, job: list, acks: dict) -> None:
+        envelope, msg, t_received, session, out = job
+        n = msg.x.shape[0]
+        if out is _SKIPPED or self.sessions.get(msg.stream) is not session:
+            self._frames_for_unknown_stream(raw, envelope, msg)   # its stream failed earlier in this batch
+            return
+        self.activity[msg.stream] = time.monotonic()
+        if isinstance(out, SessionError):
+            exc = out
+            self.metrics.frames_dropped.labels(exc.code.name.lower()).inc(n)
+            self.ratelog.warning(("frames", msg.stream, exc.code), "refused frames", stream=msg.stream,
+                                 code=exc.code.name, error=exc.message, counter=msg.counter)
+            self.replier.error(raw, envelope, exc.code, exc.message, "frames", msg.stream, exc.counter)
+            if exc.fatal:
+                log.error("stream failed and is closed", extra={"stream": msg.stream, "error": exc.message})
+                self.end_stream(msg.stream, "error")
+            return
+        m = self.metrics
+        if out.accepted:
+            self.frames_in += out.accepted
+            m.frames_in.inc(out.accepted)
+        if out.missing:
+            m.sequence_gaps.inc()
+            m.missing_frames.inc(out.missing)
+        if out.nan_frames:
+            m.missing_frames.inc(out.nan_frames)
+            if out.partial_frames:
+                m.partial_frames.inc(out.partial_frames)
+        if out.duplicates:
+            m.frames_dropped.labels("duplicate").inc(out.duplicates)
+        if out.late:
+            m.frames_dropped.labels("late").inc(out.late)
+        if out.warning is not None:
+            w = out.warning
+            self.ratelog.warning(("frames", msg.stream, w.code), "dropped frames already seen", stream=msg.stream,
+                                 code=w.code.name, error=w.message, counter=w.counter)
+            self.replier.error(raw, envelope, w.code, w.message, "frames", msg.stream, w.counter)
+        self.publish(out.published, t_received)
+        acks[(tuple(envelope), msg.stream)] = session
+
+    def _on_close(self, raw, envelope, msg: Close) -> None:
+        session = self.sessions.get(msg.stream)
+        if session is None:
+            self.ratelog.warning(("close", msg.stream), "close of a stream that is not open", stream=msg.stream,
+                                 code=ErrorCode.UNKNOWN_STREAM.name)
+            self.replier.error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
+                               "close", msg.stream)
+            return
+        if session.close_waits_for_worker():     # closes (and answers) once its fit or replay is in
+            if session.pending_close is None:
+                session.pending_close = ("close", tuple(envelope))
+            return
+        self.end_stream(msg.stream, "close")
+        self.replier.reply(raw, envelope, Closed(msg.stream, session.frames, session.next_counter))
+
+    def _on_heartbeat(self, raw, envelope, msg: Heartbeat) -> None:
+        if msg.stream is None:
+            return
+        session = self.sessions.get(msg.stream)
+        if session is None:
+            self.ratelog.warning(("heartbeat", msg.stream), "heartbeat for a stream that is not open",
+                                 stream=msg.stream, code=ErrorCode.UNKNOWN_STREAM.name)
+            self.replier.error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
+                               "heartbeat", msg.stream)
+            return
+        self.activity[msg.stream] = time.monotonic()
+        if session.next_counter > session.first_counter:
+            self.replier.reply(raw, envelope, Ack(msg.stream, session.next_counter - 1, False))
+        if session.durable_counter >= session.first_counter:
+            self.replier.reply(raw, envelope, Ack(msg.stream, session.durable_counter, True))
+
+    # ------------------------------------------------------------------------------------------ closing
+    def close_when_free(self, stream: str, reason: str, envelope=None) -> bool:
+        """Close `stream` now, or (its fit or replay still running) once that is in; True if closed now."""
+        session = self.sessions.get(stream)
+        if session is None:
+            return False
+        if session.close_waits_for_worker():
+            if session.pending_close is None:
+                session.pending_close = (reason, envelope)
+            return False
+        self.end_stream(stream, reason)
+        return True
+
+    def end_stream(self, stream: str, reason: str) -> None:
+        session = self.sessions.pop(stream, None)
+        self.activity.pop(stream, None)
+        if session is None:
+            return
+        self.lanes.release(session.seg)
+        try:
+            msgs = session.close(reason)
+            if session.retired is not None:
+                self.lanes.release(session.retired)
+            self.publish(msgs, None)
+        except Exception:   # a failing recorder must not take the daemon down
+            log.exception("closing the stream failed", extra={"stream": stream})
+        if self.checkpointer is not None:
+            self.checkpointer.remove(stream)
+        self.metrics.streams_closed.labels(reason).inc()
+        self.metrics.streams_active.set(len(self.sessions))
+        log.info("stream closed", extra={"stream": stream, "reason": reason, "frames": session.frames})
