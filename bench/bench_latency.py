@@ -18,7 +18,7 @@ For each lag D (0, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5 s, and 2, 3 s to see where it 
   q_t(D) >= 0.5   the daemon's first rule: frame t - D is a boundary when q_t(D) >= 0.5 (at the end of the stream
                   the last D frames are decided with q_{T-1}); its delay is D. Also scored against the offline
                   boundary_prob > 0.5 frames (the rule's own limit for D -> infinity).
-  events          actseg.service.online.events.BoundaryEventDetector with its defaults (trigger "scan", window
+  events          actseg.service.online.boundary_detector.BoundaryEventDetector with its defaults (trigger "scan", window
                   0.5 s, thresholds 0.5): final, confirmed events; delay = first publication of the event -
                   reference boundary (matched pairs), and final publication - reference boundary.
   recent          the same detector with the trigger of issue 7's example (P(r_t < W) >= 0.5), for comparison.
@@ -42,7 +42,7 @@ from actseg.client.readers import load_recording
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.evaluation import match_boundaries
 from actseg.service.offline import RenewalSmoother
-from actseg.service.online.events import (DEFAULT_LAG_S, DEFAULT_WINDOW_S, BoundaryEventDetector,
+from actseg.service.online.boundary_detector import (DEFAULT_LAG_S, DEFAULT_WINDOW_S, BoundaryEventDetector,
                                           EventSettings)
 
 TRIALS = ("13_29", "13_30", "13_31", "14_14", "14_20")

@@ -219,7 +219,7 @@ class Trial:
 
 
 def load_trial(data: Path, name: str) -> Trial:
-    from actseg.client.replay_input import load_replay_input
+    from actseg.client.cli.replay_input import load_replay_input
 
     path = data / "cmu" / "subjects13-14" / f"{name}.amc"
     inp = load_replay_input(path, channels=CHANNELS)       # as `actseg replay --channels arms` reads it
@@ -391,7 +391,7 @@ def run_live(daemon, config: str, trials: list[Trial], args) -> dict:
 
 def run_offline(trial: Trial, options: list[str]) -> dict:
     """`actseg segment INPUT --channels arms OPTIONS --json ... --quiet` through the CLI's own entry point."""
-    from actseg.client.cli import main as cli
+    from actseg.client.cli.main import main as cli
 
     with tempfile.TemporaryDirectory(prefix="live-labels-") as tmp:
         out = Path(tmp) / "segment.json"

@@ -44,7 +44,7 @@ def cli_seconds(X, dt):
     interpreter start-up), on an .npz of X."""
     import tempfile
 
-    from actseg.client.cli import main as cli
+    from actseg.client.cli.main import main as cli
 
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "rec.npz")

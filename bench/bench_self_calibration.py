@@ -22,7 +22,7 @@ targets for the live daemon).
               separately, since the daemon runs them in a worker process)
    Steady state (old, preset, calib): --warmup s of input untimed (the hypothesis set full: 192 analysis frames
    are 6.4 s at 30 Hz), then --engine-seconds s timed. selfcal: from open for --selfcal-seconds s.
-   Measured twice: through the per-stream pipeline StreamSession.process (service/daemon/session.py, what
+   Measured twice: through the per-stream pipeline StreamSession.process (service/stream/session.py, what
    `actseg replay --local` runs; one input frame per frames message, as a live rig sends) and through the bare
    engine, OnlineSegmenter.run_finite on the raw frames (old) or on their block means (new; the block means
    computed in the timed part), one second of input per call. Wall time (perf_counter); CPU time alongside.
@@ -83,7 +83,7 @@ def stream_data(T: int, seed: int) -> np.ndarray:
 def _resolved(kind: str, calibrated: dict | None = None) -> dict:
     from actseg.protocol import Open
     from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-    from actseg.service.daemon.session import resolve_settings
+    from actseg.service.stream.session import resolve_settings
     if kind == "old":
         return resolve_settings(Open("s", L, 1 / FPS, CHANNELS), PAPER_DEFAULTS, Limits())
     if kind == "selfcal":
@@ -98,7 +98,7 @@ def _resolved(kind: str, calibrated: dict | None = None) -> dict:
 
 def calibrated_settings(X: np.ndarray) -> dict:
     """What a stream's calibration at 30 s returns on these frames (the 'calib' configuration's model)."""
-    from actseg.service.daemon import self_calibration as selfcal
+    from actseg.service.stream import self_calibration as selfcal
     from actseg.service.online.decimation import block_means
     A = block_means(X[:int(30 * FPS)], 4)
     out = selfcal.run_calibration("movements", A, 4 / FPS, CHANNELS)
@@ -121,7 +121,7 @@ def run_pipeline(settings: dict, X: np.ndarray, start: int, end: int, fit_clock:
     multiples of batch). (wall s, cpu s, hypotheses at end, switches)."""
     from actseg.protocol import Frames
     from actseg.service.daemon.config import Limits
-    from actseg.service.daemon.session import StreamSession
+    from actseg.service.stream.session import StreamSession
     ses = StreamSession("s", dict(settings), Limits())
     ses.open_messages()
     msgs = [Frames("s", i, np.arange(i, i + batch) / FPS, X[i:i + batch]) for i in range(0, end, batch)]
@@ -139,7 +139,7 @@ def run_pipeline(settings: dict, X: np.ndarray, start: int, end: int, fit_clock:
 
 def run_bare(settings: dict, X: np.ndarray, start: int, end: int, chunk: int = int(FPS)):
     """OnlineSegmenter.run_finite on raw frames (decimation 1) or on block means, one second of input per call."""
-    from actseg.service.daemon.session import build_segmenter
+    from actseg.service.stream.session import build_segmenter
     from actseg.service.online.decimation import block_means
     m = int(settings.get("decimation") or 1)
     seg = build_segmenter(settings)
@@ -158,7 +158,7 @@ def run_bare(settings: dict, X: np.ndarray, start: int, end: int, chunk: int = i
 
 
 def engine_part(args) -> dict:
-    from actseg.service.daemon import self_calibration as selfcal
+    from actseg.service.stream import self_calibration as selfcal
     warm, timed, selfcal_s = int(args.warmup * FPS), int(args.engine_seconds * FPS), int(args.selfcal_seconds * FPS)
     q = int(np.lcm.reduce([4, *args.batch]))
     warm, timed, selfcal_s = (v // q * q for v in (warm, timed, selfcal_s))
@@ -451,7 +451,7 @@ def daemon_run(args, tmp: Path, control: bool, windows: dict | None = None, clos
     """One run. control: the calibrating streams are opened with calibrate=false; the latency windows are then
     the paired self-calibrating run's (``windows``, seconds from the run's start)."""
     from actseg.client.daemon_process import DaemonProcess
-    from actseg.service.daemon import self_calibration as selfcal
+    from actseg.service.stream import self_calibration as selfcal
     n_fixed, n_cal = args.streams, args.calibrating
     cfg = {"limits": {"max_streams": max(256, n_fixed + n_cal), "publish_hwm": 0, "stream_idle_timeout": 0.0},
            "log": {"level": "info"}}

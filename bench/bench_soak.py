@@ -239,7 +239,7 @@ def main(argv=None) -> int:
     if not args.no_verify:       # the daemon's own per-stream pipeline, in-process, one frame per message
         from actseg.protocol import Boundary, Frames, Open, Update
         from actseg.service.daemon.config import Limits, ModelDefaults
-        from actseg.service.daemon.session import StreamSession, resolve_settings
+        from actseg.service.stream.session import StreamSession, resolve_settings
         mismatched = events_expected = events_lost = 0
         for i, s in enumerate(names):
             X = motion(frames_total, args.dims, seed=i)

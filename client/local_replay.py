@@ -4,9 +4,9 @@ messages are the ones a daemon with built-in defaults would publish."""
 from __future__ import annotations
 
 from actseg.protocol import Frames, Open
-from actseg.client.replay_input import ReplayInput, batches
+from actseg.client.cli.replay_input import ReplayInput, batches
 from actseg.service.daemon.config import Events, Limits, ModelDefaults
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.stream.session import StreamSession, resolve_settings
 
 
 def local_session(inp: ReplayInput, stream: str, settings: dict, all_lags: bool = False,

@@ -5,7 +5,7 @@ from hypothesis import given, settings, strategies as st
 from actseg.protocol import Boundary, Frames, Open, Update
 from actseg.service import GaussWishartPoly
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.stream.session import StreamSession, resolve_settings
 from actseg.service.offline import RenewalSmoother
 from actseg.service.online.decimation import BlockMeans, block_means, decimation_for
 

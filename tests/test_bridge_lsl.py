@@ -30,7 +30,7 @@ from actseg.client.daemon_process import DaemonProcess  # noqa: E402
 from actseg.client.demo import DEMO_DATA  # noqa: E402
 from actseg.client.local_replay import replay_local  # noqa: E402
 from actseg.client.readers import load_recording  # noqa: E402
-from actseg.client.replay_input import ReplayInput  # noqa: E402
+from actseg.client.cli.replay_input import ReplayInput  # noqa: E402
 from actseg.client.rig import RigPublisher  # noqa: E402
 from actseg.client.subscriber import Subscriber  # noqa: E402
 from actseg.client.boundary_events import standing
@@ -340,7 +340,7 @@ def test_one_bridge_both_ways_and_sigterm_closes_cleanly(daemon, arms):
 
 def test_cli_refuses_incomplete_arguments(capsys, tmp_path):
     from actseg.client.bridges.lsl_setup import LslUnavailable, import_pylsl
-    from actseg.client.cli import main
+    from actseg.client.cli.main import main
 
     assert main(["bridge", "lsl"]) == 2
     assert "--name NAME" in capsys.readouterr().err

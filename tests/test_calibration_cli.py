@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from actseg.service.calibration import Profile
 from actseg.service.offline import RenewalSmoother
 

@@ -4,10 +4,10 @@ import json
 from pathlib import Path
 
 from actseg.client.boundary_events import standing
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from actseg.client.jsonl import lines
 from actseg.client.local_replay import replay_local
-from actseg.client.replay_input import load_replay_input
+from actseg.client.cli.replay_input import load_replay_input
 from actseg.protocol import Boundary, StreamClosed, StreamOpened, Update
 
 AMC = Path(__file__).resolve().parent / "data" / "cmu" / "86_01_excerpt.amc"

@@ -2,7 +2,7 @@
 import numpy as np
 from rich.console import Console
 
-from actseg.client.live_view import LiveView, sparkline
+from actseg.client.cli.live_view import LiveView, sparkline
 from actseg.client.subscriber import SequenceGap
 from actseg.protocol import Boundary, StreamClosed, StreamOpened, Update
 

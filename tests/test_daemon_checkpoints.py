@@ -13,7 +13,7 @@ from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, Upd
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings
+from actseg.service.stream.session import SessionError, StreamSession, resolve_settings
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 

@@ -5,8 +5,8 @@ import pytest
 from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-from actseg.service.daemon.events import ThresholdAtLag
-from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings
+from actseg.service.stream.event_policy import ThresholdAtLag
+from actseg.service.stream.session import SessionError, StreamSession, resolve_settings
 
 DIMS, LAG, DT = 3, 6, 1 / 120
 
@@ -237,7 +237,7 @@ def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monke
 
 
 def test_engine_memory_budget_per_stream():
-    from actseg.service.daemon.session import engine_bytes
+    from actseg.service.stream.session import engine_bytes
     small = resolve_settings(Open("s", 30, DT), PAPER_DEFAULTS, Limits())
     assert 0.9e6 < engine_bytes(small) < 1e6                   # L=30, R=192 (the default): about 0.95 MB
     auto = resolve_settings(Open("s", 30, DT), ModelDefaults(), Limits())

@@ -6,7 +6,7 @@ import inspect
 import re
 from pathlib import Path
 
-from actseg.client.model_options import add_model_options
+from actseg.client.cli.model_options import add_model_options
 from actseg.service.daemon.config import ModelDefaults
 from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
 

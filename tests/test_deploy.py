@@ -355,7 +355,7 @@ def test_config_limits_only_tighten_the_protocol_limits(example_config):
 def test_config_model_section_builds_the_engine(example_config):
     from actseg.protocol import Open
     from actseg.service.daemon.config import Limits
-    from actseg.service.daemon.session import StreamSession, resolve_settings
+    from actseg.service.stream.session import StreamSession, resolve_settings
     defaults = ModelDefaults(**example_config["model"])
     s = resolve_settings(Open("rig", 30, 1 / 120), defaults, Limits())
     # a 120 Hz rig that names nothing: analysed at 30 Hz on the movement preset, 1.5 s lag, self-calibrating
@@ -611,7 +611,7 @@ def test_kubectl_kustomize_renders_the_three_resources():
 
 def _serve_command_exists() -> None:
     """`actseg serve` is a command of the CLI (a parser that cannot be built fails here, not skips)."""
-    from actseg.client.cli import build_parser
+    from actseg.client.cli.main import build_parser
 
     parser = build_parser()
     sub = next((a for a in parser._actions if a.dest == "command"), None)

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from actseg.service.evaluation import load_machine, poisson_at_fp, simulate_keypresses
 
 

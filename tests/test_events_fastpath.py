@@ -1,6 +1,6 @@
 """The compiled BoundaryEventDetector publishes bitwise what the plain-numpy implementation it replaced did.
 
-``ReferenceDetector`` below is that implementation (service/online/events.py before the compiled path), kept
+``ReferenceDetector`` below is that implementation (service/online/boundary_detector.py before the compiled path), kept
 verbatim apart from its two compiled helpers, here in plain Python. Random and realistic q sequences (engine
 output, boundaries whose mass builds up, spreads and moves, dense noise that opens an event every few frames),
 random settings and both triggers go through both, fed as a block, in chunks or frame by frame (with and without
@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from actseg.service.online.events import (TRIGGERS, BoundaryEvent, BoundaryEventDetector, EventSettings,
+from actseg.service.online.boundary_detector import (TRIGGERS, BoundaryEvent, BoundaryEventDetector, EventSettings,
                                           _pairwise_sum)
 
 _FREE, _FRAME0 = -1, -2

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actseg.service.online.events import (DEFAULT_LAG_S, DEFAULT_WINDOW_S, BoundaryEvent, BoundaryEventDetector,
+from actseg.service.online.boundary_detector import (DEFAULT_LAG_S, DEFAULT_WINDOW_S, BoundaryEvent, BoundaryEventDetector,
                                           EventSettings)
 
 

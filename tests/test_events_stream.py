@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from actseg.service.online.events import BoundaryEventDetector, EventSettings, run_length_head
+from actseg.service.online.boundary_detector import BoundaryEventDetector, EventSettings, run_length_head
 
 DT = 1 / 30
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from actseg.client.readers import load_recording
 
 EXCERPT = "tests/data/cmu/86_01_excerpt.amc"

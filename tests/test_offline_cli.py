@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from actseg.service import BernoulliBeta, GaussWishartPoly
 from actseg.service.offline import BayesianBinning, RenewalSmoother
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from actseg.service import GaussWishartPoly
 from actseg.service.calibration import calibrate
 from actseg.service.calibration.search import calibrate_movements

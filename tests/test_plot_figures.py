@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 
 pytest.importorskip("matplotlib")
 
@@ -44,7 +44,7 @@ def test_plot_segmentation_with_labels_and_keypresses(tmp_path):
 
 
 def test_map_fit_follows_the_segments(tmp_path):
-    from actseg.client.commands.plot import _map_fit
+    from actseg.client.cli.commands.plot import _map_fit
 
     seg = _recording_and_segmentation(tmp_path)
     X = np.load(tmp_path / "rec.npz")["X"]

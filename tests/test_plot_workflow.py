@@ -11,7 +11,7 @@ import matplotlib
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 
 matplotlib.use("Agg", force=True)
 
@@ -55,7 +55,7 @@ def test_segment_auto_output_draws(tmp_path, how):
 
 
 def test_the_figure_is_on_the_inputs_time_base(profile_segmentation):
-    from actseg.client.commands.plot import _map_fit, analysis_decimation
+    from actseg.client.cli.commands.plot import _map_fit, analysis_decimation
     from actseg.client.plotting import plot_segmentation
     from actseg.client.readers import load_recording
     from actseg.service.online.decimation import block_means

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 
 AMC86 = Path(__file__).parent / "data" / "cmu" / "86_01_excerpt.amc"
 

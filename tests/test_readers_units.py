@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actseg.client.cli import build_parser, main
+from actseg.client.cli.main import build_parser, main
 from actseg.client.readers import Recording, RecordingError, load_recording, write_npz
 
 DATA = Path(__file__).parent / "data" / "cmu"

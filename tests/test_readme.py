@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from actseg.client.cli import build_parser
+from actseg.client.cli.main import build_parser
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"

@@ -24,7 +24,7 @@ from actseg.protocol import Boundary, Close, Frames, Open, StreamClosed, Update,
 from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.stream.session import StreamSession, resolve_settings
 
 
 def _frame(event):

@@ -1,7 +1,7 @@
 """`actseg replay --to` shows its progress on stderr only when stderr is a terminal, and not with --quiet."""
 import io
 
-from actseg.client.commands.replay import _Progress
+from actseg.client.cli.commands.replay import _Progress
 
 
 class _Terminal(io.StringIO):

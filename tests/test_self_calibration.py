@@ -2,9 +2,9 @@
 import numpy as np
 
 from actseg.protocol import Boundary, Frames, Open, StreamProfile, Update
-from actseg.service.daemon import self_calibration as selfcal
+from actseg.service.stream import self_calibration as selfcal
 from actseg.service.daemon.config import Limits, ModelDefaults
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.stream.session import StreamSession, resolve_settings
 
 DT = 1 / 30          # an analysis-rate stream (decimation 1): 16 s is 480 frames
 

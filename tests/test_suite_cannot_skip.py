@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 BREAKERS = {
     "broken_parser": '''
 def pytest_configure(config):
-    import actseg.client.cli as cli
+    import actseg.client.cli.main as cli
     def build_parser():
         raise RuntimeError("a command module is broken")
     cli.build_parser = build_parser

@@ -54,7 +54,7 @@ def _drain(sub, publisher, stream: str, timeout: float, budget: int = 2000):
 
 def run_bridge(args, pylsl) -> int:
     from actseg.client.errors import DaemonError, DaemonTimeout
-    from actseg.client.model_options import model_settings
+    from actseg.client.cli.model_options import model_settings
     from actseg.client.rig import RigPublisher
     from actseg.client.subscriber import Subscriber
 

@@ -100,7 +100,7 @@ class StreamResults:
 
 
 def window_frames(window_s: float, dt_analysis: float, lag: int) -> int:
-    """The event detector's span width W in analysis frames (service/online/events.py, EventSettings)."""
+    """The event detector's span width W in analysis frames (service/online/boundary_detector.py, EventSettings)."""
     return min(max(1, int(round(window_s / dt_analysis))), int(lag) + 1)
 
 

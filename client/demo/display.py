@@ -68,7 +68,7 @@ class RichDisplay(PlainDisplay):
         from rich.live import Live
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-        from actseg.client.live_view import LiveView
+        from actseg.client.cli.live_view import LiveView
 
         self.console, self.title = console, title
         self.view = LiveView()
@@ -89,7 +89,7 @@ class RichDisplay(PlainDisplay):
         half a second at 120 Hz)."""
         import numpy as np
 
-        from actseg.client.live_view import sparkline
+        from actseg.client.cli.live_view import sparkline
 
         r = self.results
         if r is None or r.frames_published == 0:
@@ -106,7 +106,7 @@ class RichDisplay(PlainDisplay):
         from rich.panel import Panel
         from rich.table import Table
 
-        from actseg.client.live_view import profile_text
+        from actseg.client.cli.live_view import profile_text
 
         grid = Table.grid(padding=(0, 2))
         grid.add_column(style="bold", no_wrap=True)

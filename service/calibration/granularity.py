@@ -24,7 +24,7 @@ ACTIVITY_MAX_SEGMENT_S = 20.0     # about twice the longest labelled exercise of
 ACTIVITY_COEF_VAR = 1e4           # order 0: the prior on the mean is N(0, coef_var * noise cov): flat here
 
 # The movement preset: what a self-calibrating stream starts on before it has data to calibrate on. It is the
-# live fit's choice (order 3, as service/daemon/self_calibration.py fits), so a stream's switch changes scales,
+# live fit's choice (order 3, as service/stream/self_calibration.py fits), so a stream's switch changes scales,
 # not the model. Noise scales are per-frame quantities, so the preset belongs to 30 Hz like a calibrated profile
 # (segment/replay decimate to it). Derivation: docs/decisions/granularity-levels.md.
 MOVEMENT_PRESET = {"order": 3, "noise_sd": 0.0032, "coef_var": 1.5e5, "fps": 30.0, "mean_segment_s": 1.0,

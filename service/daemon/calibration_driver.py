@@ -11,8 +11,8 @@ import time
 
 from actseg.protocol import Closed
 from actseg.service.daemon.calibration_workers import CalibrationWorkers
-from actseg.service.daemon.self_calibration import Outcome
-from actseg.service.daemon.session import PreparedSwitch, StreamSession
+from actseg.service.stream.self_calibration import Outcome
+from actseg.service.stream.session import PreparedSwitch, StreamSession
 
 log = logging.getLogger("actseg.daemon")
 

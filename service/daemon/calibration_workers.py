@@ -17,7 +17,7 @@ import os
 import threading
 import time
 
-from actseg.service.daemon import self_calibration as selfcal
+from actseg.service.stream import self_calibration as selfcal
 
 PARENT_CHECK_S = 1.0
 
@@ -49,7 +49,7 @@ def _fit(args) -> selfcal.Outcome:
 
 
 def _replay(engine_settings: dict, rows) -> dict:
-    from actseg.service.daemon.session import replay_filter
+    from actseg.service.stream.session import replay_filter
 
     return replay_filter(engine_settings, rows).get_state()
 

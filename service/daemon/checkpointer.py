@@ -12,7 +12,7 @@ from typing import Callable
 
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.recorder import SessionRecorder
-from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.session import StreamSession
 
 log = logging.getLogger("actseg.daemon")
 

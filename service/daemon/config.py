@@ -25,7 +25,7 @@ class ModelDefaults:
     """Settings a rig's `open` leaves nil (the same names and meanings as `actseg segment`'s options).
 
     With the model settings (order .. hazard) all unset, a stream that names none of them starts on its
-    granularity's preset at its analysis rate and calibrates itself (service/daemon/self_calibration.py); set any
+    granularity's preset at its analysis rate and calibrates itself (service/stream/self_calibration.py); set any
     of them here and such streams use fixed settings instead: the given ones, the paper's priors for the rest
     (order 3, noise_sd 0.05 rad, coef_var 160, a mean segment of 1 s)."""
     order: int | None = None
@@ -75,7 +75,7 @@ class Log:
 
 @dataclass(frozen=True)
 class Events:
-    policy: str = "detector"         # "detector" (actseg.service.online.events) or "threshold" (q_t(D) alone)
+    policy: str = "detector"         # "detector" (actseg.service.online.boundary_detector) or "threshold" (q_t(D) alone)
     threshold: float = 0.5           # detector: open/confirm at this window mass; threshold: q_t(D) at least this
     keep_recent: int = 256           # boundary events kept per stream for snapshots
 

@@ -13,7 +13,7 @@ import zmq
 from actseg.protocol import (CONTROL, Closed, CloseStreamRequest, ErrorCode, ListStreamsRequest, ProtocolError,
                              SnapshotRequest, StatusReply, StatusRequest, StreamsReply)
 from actseg.protocol.codec import decode
-from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.session import StreamSession
 
 log = logging.getLogger("actseg.daemon")
 

@@ -29,7 +29,7 @@ from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import SessionRecorder
 from actseg.service.daemon.replies import Replier
-from actseg.service.daemon.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
+from actseg.service.stream.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
                                            same_settings)
 from actseg.service.online.lane import LaneBatch, LaneRegistry
 

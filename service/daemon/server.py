@@ -30,7 +30,7 @@ from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import DaemonConfig
 from actseg.service.daemon.control import CONTROL_MAX_BYTES, ControlServer
 from actseg.service.daemon.engine_pool import EnginePool, resolve_workers
-from actseg.service.daemon.events import make_policy
+from actseg.service.stream.event_policy import make_policy
 from actseg.service.daemon.housekeeping import Housekeeping
 from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
@@ -39,7 +39,7 @@ from actseg.service.daemon.pipeline import Pipeline
 from actseg.service.daemon.recorder import finish_leftovers
 from actseg.service.daemon.replies import Replier
 from actseg.service.daemon.sdnotify import SystemdNotifier
-from actseg.service.daemon.session import build_segmenter
+from actseg.service.stream.session import build_segmenter
 from actseg.service.online.lane import LaneBatch
 
 log = logging.getLogger("actseg.daemon")

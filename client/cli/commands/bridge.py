@@ -55,7 +55,7 @@ def run_lsl(args) -> int:
 
 
 def _add_lsl(sub) -> None:
-    from actseg.client.model_options import add_model_options
+    from actseg.client.cli.model_options import add_model_options
 
     p = sub.add_parser("lsl", help="Lab Streaming Layer: forward an outlet to the daemon, publish results to LSL",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -152,7 +152,7 @@ def run(args) -> int:
     from actseg.service.calibration import ProfileError
 
     try:
-        from actseg.client.reading_options import reading_kwargs
+        from actseg.client.cli.reading_options import reading_kwargs
         rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf,
                              **reading_kwargs(args, "actseg calibrate"))
     except (ValueError, OSError) as e:
@@ -161,8 +161,8 @@ def run(args) -> int:
     if rec.X.shape[0] < 2 or rec.X.shape[1] < 1:
         print(f"actseg calibrate: {args.input}: too few frames or no channels", file=sys.stderr)
         return 1
-    from actseg.client.commands.segment import _progress, _Stages, analysis_clock
-    from actseg.client.observed import check_observed, coverage
+    from actseg.client.cli.commands.segment import _progress, _Stages, analysis_clock
+    from actseg.client.cli.observed import check_observed, coverage
     from actseg.service.online.decimation import block_means, decimation_for
 
     dt, clock_note = analysis_clock(rec.dt)
@@ -188,7 +188,7 @@ def run(args) -> int:
                   f"reached at order(s) {band['orders_at_cap']} ({band['chosen_by']}); raise --max-segment-s",
                   file=sys.stderr)
         if res.profile.granularity == "movements":     # a noise scale at the search's limit: data far from radians
-            from actseg.client.observed import calibration_edge_hint
+            from actseg.client.cli.observed import calibration_edge_hint
             from actseg.service.calibration.search import LOG_SD_BOUNDS
             hint = calibration_edge_hint(res.profile.noise_sd_for(len(rec.channels)), rec.channels,
                                          tuple(math.exp(b) for b in LOG_SD_BOUNDS))
@@ -237,11 +237,11 @@ def add_parser(subparsers) -> None:
                    help="channel selection: names, globs or presets (shoulders, elbows, arms, hips, knees, legs)")
     g.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120)")
     g.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
-    from actseg.client.observed import MIN_OBSERVED, min_observed_type
+    from actseg.client.cli.observed import MIN_OBSERVED, min_observed_type
     g.add_argument("--min-observed", type=min_observed_type, default=MIN_OBSERVED, metavar="F",
                    help=f"refuse a recording in which fewer than this fraction of the analysed frames have every "
                         f"channel observed (default {MIN_OBSERVED:g}; no observed frame is always refused)")
-    from actseg.client.reading_options import add_reading_options
+    from actseg.client.cli.reading_options import add_reading_options
     add_reading_options(g)
     calibration_options(p)
     p.add_argument("--max-segment-s", type=float, default=None, metavar="X",

@@ -45,7 +45,7 @@ def run(args) -> int:
     if live:
         from rich.console import Console
         from rich.live import Live
-        from actseg.client.live_view import LiveView
+        from actseg.client.cli.live_view import LiveView
         view = LiveView()
         live_ctx = Live(view.render(f"actseg watch {args.from_}"), console=Console(), refresh_per_second=8)
         live_ctx.start()

@@ -47,8 +47,8 @@ def _fail(message: str) -> int:
 
 
 def run(args) -> int:
-    from actseg.client.model_options import model_settings
-    from actseg.client.replay_input import default_stream_name, load_replay_input
+    from actseg.client.cli.model_options import model_settings
+    from actseg.client.cli.replay_input import default_stream_name, load_replay_input
 
     if (args.to is None) == (not args.local):
         return _fail("give either --to ENDPOINT or --local")
@@ -57,7 +57,7 @@ def run(args) -> int:
     if args.batch < 1:
         return _fail("--batch must be >= 1")
     try:
-        from actseg.client.reading_options import reading_kwargs
+        from actseg.client.cli.reading_options import reading_kwargs
         inp = load_replay_input(args.input, channels=args.channels, fps=args.fps,
                                 **reading_kwargs(args, "actseg replay"))
     except (OSError, ValueError, KeyError) as exc:
@@ -116,7 +116,7 @@ def _apply_profile(args, inp, settings):
 def _run_local(args, inp, stream, settings) -> int:
     from actseg.client.jsonl import JsonlWriter
     from actseg.client.local_replay import replay_local
-    from actseg.service.daemon.session import SessionError
+    from actseg.service.stream.session import SessionError
 
     writer = JsonlWriter(args.jsonl)
     t0 = time.perf_counter()
@@ -192,7 +192,7 @@ def _run_remote(args, inp, stream, settings) -> int:
 
 def _replay_remote(args, inp, stream, settings) -> int:
     from actseg.client.errors import DaemonError, DaemonTimeout
-    from actseg.client.replay_input import batches
+    from actseg.client.cli.replay_input import batches
     from actseg.client.curve import context_from_args
     from actseg.client.rig import RigPublisher
     from actseg.protocol import ErrorCode
@@ -289,7 +289,7 @@ def _interrupted(args, rig, stream, opened, signum, frames) -> int:
 
 
 def add_parser(subparsers) -> None:
-    from actseg.client.model_options import add_model_options, replay_speed
+    from actseg.client.cli.model_options import add_model_options, replay_speed
 
     p = subparsers.add_parser("replay", help="replay a recorded session through the daemon or locally",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -311,7 +311,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--channels", metavar="SPEC", default=None,
                    help="channel selection: names, globs or presets (see actseg channels)")
     p.add_argument("--fps", type=float, default=None, help="frame-rate override")
-    from actseg.client.reading_options import add_reading_options
+    from actseg.client.cli.reading_options import add_reading_options
     add_reading_options(p)
     p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the daemon (default 30)")
     from actseg.client.curve import add_curve_arguments

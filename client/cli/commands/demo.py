@@ -41,8 +41,8 @@ def run(args) -> int:
     from actseg.client.demo.display import PlainDisplay, RichDisplay
     from actseg.client.demo.runner import DemoError, _Terminated, run_demo
     from actseg.client.errors import DaemonError, DaemonTimeout
-    from actseg.client.model_options import model_settings
-    from actseg.client.replay_input import load_replay_input
+    from actseg.client.cli.model_options import model_settings
+    from actseg.client.cli.replay_input import load_replay_input
     from actseg.service.evaluation.matching import match_boundaries
 
     t0 = time.perf_counter()
@@ -92,7 +92,7 @@ def run(args) -> int:
     from actseg.client.demo.collector import window_frames, windowed_probability
     from actseg.client.demo.figure import plot_demo
     from actseg.client.plotting import PlottingUnavailable
-    from actseg.service.online.events import DEFAULT_WINDOW_S
+    from actseg.service.online.boundary_detector import DEFAULT_WINDOW_S
 
     dta = inp.dt * res.step
     lag = res.lag or 0
@@ -116,7 +116,7 @@ def run(args) -> int:
 
 
 def add_parser(subparsers) -> None:
-    from actseg.client.model_options import add_model_options, replay_speed
+    from actseg.client.cli.model_options import add_model_options, replay_speed
 
     p = subparsers.add_parser("demo", help="start a daemon, replay a labelled CMU recording through it, draw a PNG",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -27,17 +27,17 @@ def _counts(text: str) -> tuple[int, ...]:
 
 
 def run(args) -> int:
-    from actseg.client.commands.segment import _progress, _Stages
+    from actseg.client.cli.commands.segment import _progress, _Stages
     from actseg.client.readers import load_recording
     from actseg.service.calibration import make_model
     from actseg.protocol import Open
     from actseg.service.daemon.config import Limits, ModelDefaults
-    from actseg.service.daemon.session import SessionError, engine_bytes, resolve_settings
+    from actseg.service.stream.session import SessionError, engine_bytes, resolve_settings
     from actseg.service.online.decimation import block_means
     from actseg.service.online.pruning import compare_with_exact, smallest_within
 
     try:
-        from actseg.client.reading_options import reading_kwargs
+        from actseg.client.cli.reading_options import reading_kwargs
         rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf,
                              **reading_kwargs(args, "actseg hypotheses"))
     except (ValueError, OSError, ImportError) as e:
@@ -81,7 +81,7 @@ def run(args) -> int:
 
 
 def add_parser(subparsers) -> None:
-    from actseg.client.model_options import add_model_options
+    from actseg.client.cli.model_options import add_model_options
 
     p = subparsers.add_parser(
         "hypotheses", help="how many run-length hypotheses a recording needs (bounded filter vs exact)",
@@ -90,7 +90,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--channels", metavar="SPEC", default=None, help="channel selection (see `actseg channels`)")
     p.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120, CMU)")
     p.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
-    from actseg.client.reading_options import add_reading_options
+    from actseg.client.cli.reading_options import add_reading_options
     add_reading_options(p)
     p.add_argument("--candidates", type=_counts, default=(32, 64, 96, 128, 160, 192, 224, 256, 384, 512),
                    metavar="N,N,...", help="hypothesis counts to try (default 32,64,...,512)")

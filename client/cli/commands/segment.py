@@ -27,7 +27,7 @@ both at most 2^24 table entries (T * Lmax). After the fit the band is doubled wh
 segment of exactly Lmax frames or the posterior expects more than 1e-3 of them; what still reaches the cap (the
 budget, or a --max-segment-s given) is a warning on stderr and "cap_reached" in the JSON.
 
-Observed data (actseg.client.observed): a frame with any NaN channel is skipped by the model. Fewer than half
+Observed data (actseg.client.cli.observed): a frame with any NaN channel is skipped by the model. Fewer than half
 of the analysed frames (the input's, or the analysis rate's block means) with every channel observed is an
 error naming the file and the fraction (--min-observed F accepts less; no observed frame is always an error);
 partially missing frames are reported in the summary and in the JSON ("observed"). Data whose spread is far from
@@ -289,7 +289,7 @@ def _resolve_profile(args, source: str, rec, dt_model: float, unit_scale: float,
     if source == "profile":
         return find_profile(args.profile), None
     if source == "calibrated":
-        from actseg.client.commands.calibrate import run_calibration
+        from actseg.client.cli.commands.calibrate import run_calibration
 
         args.granularity = args.granularity or "movements"
         res = run_calibration(args, rec.X, dt_model, rec.channels, str(args.input), stage, unit_scale=unit_scale)
@@ -327,8 +327,8 @@ def _priors_text(source: str, args, profile, calibration) -> str:
 
 def _observed(args, source: str, X, dt: float, rec):
     """The coverage of the input and of the frames the model will see (the analysis rate's block means when the
-    input is decimated), checked against --min-observed before any calibration (see actseg.client.observed)."""
-    from actseg.client.observed import check_observed, coverage
+    input is decimated), checked against --min-observed before any calibration (see actseg.client.cli.observed)."""
+    from actseg.client.cli.observed import check_observed, coverage
     from actseg.service.online.decimation import block_means, decimation_for
 
     k = 1
@@ -344,9 +344,9 @@ def _observed(args, source: str, X, dt: float, rec):
 
 
 def _scale_hint(source: str, X, model, calibration, channels, by_hand: bool = False) -> str | None:
-    """The scale hint of actseg.client.observed: the noise scale of priors not fitted to this recording
+    """The scale hint of actseg.client.cli.observed: the noise scale of priors not fitted to this recording
     against the data's spread; a calibrated noise scale against the limits of the calibration's search."""
-    from actseg.client import observed
+    from actseg.client.cli import observed
 
     noise = model.to_dict().get("noise_sd")
     if noise is None:              # bernoulli-beta: 0/1 data, no scale
@@ -364,12 +364,12 @@ def _scale_hint(source: str, X, model, calibration, channels, by_hand: bool = Fa
 
 
 def run(args) -> int:
-    from actseg.client.observed import missing_text
+    from actseg.client.cli.observed import missing_text
     from actseg.client.readers import load_recording
     from actseg.service.calibration import ProfileError
 
     try:
-        from actseg.client.reading_options import reading_kwargs
+        from actseg.client.cli.reading_options import reading_kwargs
         rec = load_recording(args.input, channels=args.channels, fps=args.fps, asf=args.asf,
                              **reading_kwargs(args, "actseg segment"))
     except (ValueError, OSError) as e:
@@ -454,7 +454,7 @@ def run(args) -> int:
               f"order(s) {band['orders_at_cap']} ({band['chosen_by']}); raise --max-segment-s", file=sys.stderr)
     if not args.quiet:
         if calibration is not None:
-            from actseg.client.commands.calibrate import print_calibration
+            from actseg.client.cli.commands.calibrate import print_calibration
             print_calibration(calibration)
         print(_summary(out, rec.source, rec.channels, elapsed))
         if args.json:
@@ -521,12 +521,12 @@ def add_parser(subparsers) -> None:
                    help="channel selection: names, globs or presets (shoulders, elbows, arms, hips, knees, legs)")
     g.add_argument("--fps", type=float, default=None, help="frame rate override (AMC default: 120)")
     g.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
-    from actseg.client.observed import MIN_OBSERVED, min_observed_type
+    from actseg.client.cli.observed import MIN_OBSERVED, min_observed_type
     g.add_argument("--min-observed", type=min_observed_type, default=MIN_OBSERVED, metavar="F",
                    help=f"refuse a recording in which fewer than this fraction of the analysed frames have every "
                         f"channel observed (a frame with any NaN channel is skipped; default {MIN_OBSERVED:g}; a "
                         f"recording with no observed frame is always refused)")
-    from actseg.client.reading_options import add_reading_options
+    from actseg.client.cli.reading_options import add_reading_options
     add_reading_options(g)
     g = p.add_argument_group("extras")
     g.add_argument("--samples", type=int, default=0, metavar="N",
@@ -535,6 +535,6 @@ def add_parser(subparsers) -> None:
     g.add_argument("--trajectory", action="store_true",
                    help="also write the posterior predictive trajectory (T x L, the fitted piecewise model)")
     g.add_argument("--quiet", action="store_true", help="no progress display and no summary")
-    from actseg.client.commands.calibrate import calibration_options
+    from actseg.client.cli.commands.calibrate import calibration_options
     calibration_options(p, include_granularity=False)
     p.set_defaults(func=run)

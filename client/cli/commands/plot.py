@@ -66,7 +66,7 @@ def run_segmentation(args) -> int:
     try:
         seg = json.loads(Path(args.json).read_text())
         channels = args.channels if args.channels is not None else seg.get("channels")
-        from actseg.client.reading_options import reading_kwargs
+        from actseg.client.cli.reading_options import reading_kwargs
         rec = load_recording(args.input, channels=channels, fps=args.fps, **reading_kwargs(args, "actseg plot"))
         X, dt = rec.X, rec.dt
         k = analysis_decimation(seg, X.shape[0], dt, args.input, args.json)
@@ -163,7 +163,7 @@ def add_parser(subparsers) -> None:
     s.add_argument("--start", type=float, default=None, help="first second shown")
     s.add_argument("--end", type=float, default=None, help="last second shown")
     s.add_argument("--show-radians", action="store_true", help="draw angles in radians (default degrees)")
-    from actseg.client.reading_options import add_reading_options
+    from actseg.client.cli.reading_options import add_reading_options
     add_reading_options(s.add_argument_group("reading INPUT (as given to segment)"))
     s.add_argument("--title", default=None)
     s.add_argument("--width", type=float, default=7.0, help="figure width in inches (default 7)")

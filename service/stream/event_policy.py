@@ -3,7 +3,7 @@
 The daemon and `actseg replay --local` both use `make_policy`, so whatever this module decides is what both emit.
 Two policies, chosen by the daemon's `[events] policy`:
 
-"detector" (the default): actseg.service.online.events.BoundaryEventDetector — an event opens as soon as the
+"detector" (the default): actseg.service.online.boundary_detector.BoundaryEventDetector — an event opens as soon as the
 boundary mass of a 0.5 s window within the last D frames reaches the threshold, is located at its most probable
 frame, is revised under the same id ("<stream>:e<n>") and is settled at lag D (final; confirmed or retracted).
 It agrees far better with the offline exact segmentation than thresholding single frames, whose probability is
@@ -93,7 +93,7 @@ class DetectorPolicy:
     """BoundaryEventDetector behind the daemon's policy interface (feed / flush / JSON-able state)."""
 
     def __init__(self, lag: int, dt: float, threshold: float = 0.5):
-        from actseg.service.online.events import BoundaryEventDetector, EventSettings
+        from actseg.service.online.boundary_detector import BoundaryEventDetector, EventSettings
 
         self.settings = EventSettings.for_stream(lag, dt, on_threshold=threshold, confirm_threshold=threshold)
         self.detector = BoundaryEventDetector(self.settings)
@@ -112,7 +112,7 @@ class DetectorPolicy:
         """A new model takes over at ``frame``: the open events settle with the marginals they have (as at the
         end of a stream) and a detector that never announces frames before ``frame`` continues, numbering its
         events on from the old one's."""
-        from actseg.service.online.events import BoundaryEventDetector
+        from actseg.service.online.boundary_detector import BoundaryEventDetector
 
         events = self.flush(frame - 1, last_q)
         self.detector = BoundaryEventDetector.starting_at(self.settings, frame, self.detector.next_id)
@@ -124,7 +124,7 @@ class DetectorPolicy:
                 for k, v in state.items()}
 
     def set_state(self, state: dict) -> None:
-        from actseg.service.online.events import BoundaryEventDetector
+        from actseg.service.online.boundary_detector import BoundaryEventDetector
 
         arrays = {k: (np.asarray(v["array"], dtype=v["dtype"]) if isinstance(v, dict) else v)
                   for k, v in state.items()}

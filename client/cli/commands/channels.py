@@ -24,7 +24,7 @@ def _groups(channels: list[str]):
 
 def run(args) -> int:
     from actseg.client.readers import load_recording     # imported here: `actseg --help` stays fast
-    from actseg.client.reading_options import reading_kwargs
+    from actseg.client.cli.reading_options import reading_kwargs
 
     try:
         rec = load_recording(args.file, channels=args.channels, fps=args.fps, asf=args.asf,
@@ -61,6 +61,6 @@ def add_parser(subparsers) -> None:
     p.add_argument("--asf", default=None, help="ASF skeleton for an AMC file (default: found beside it)")
     p.add_argument("--axis-angle", action="store_true",
                    help="show 3-DOF joints as rotation vectors (joint.ax/.ay/.az)")
-    from actseg.client.reading_options import add_reading_options
+    from actseg.client.cli.reading_options import add_reading_options
     add_reading_options(p)
     p.set_defaults(func=run)

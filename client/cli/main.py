@@ -1,4 +1,4 @@
-"""The `actseg` command line: one subcommand per module in `actseg.client.commands`.
+"""The `actseg` command line: one subcommand per module in `actseg.client.cli.commands`.
 
 Each command module defines ``add_parser(subparsers)`` (registering its arguments and a ``func``) so that a new
 command is one new file; this dispatcher never needs editing.
@@ -10,7 +10,7 @@ import importlib
 import pkgutil
 import sys
 
-from actseg.client import commands
+from actseg.client.cli import commands
 
 DESCRIPTION = """\
 actseg: live action segmentation of joint-angle streams.

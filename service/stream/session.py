@@ -27,9 +27,9 @@ import numpy as np
 
 from actseg.protocol import (Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened,
                              StreamProfile, Update)
-from actseg.service.daemon import self_calibration as selfcal
+from actseg.service.stream import self_calibration as selfcal
 from actseg.service.daemon.config import Limits, ModelDefaults
-from actseg.service.daemon.events import event_id, make_policy
+from actseg.service.stream.event_policy import event_id, make_policy
 from actseg.service.online.decimation import BlockMeans, decimation_for
 
 MAX_FILLED_RANGES = 64   # gap ranges remembered to tell late frames from duplicates
