@@ -28,3 +28,9 @@ MAX_STREAMS_IN_LIST = 4096
 MIN_DT, MAX_DT = 1e-6, 3600.0      # seconds between frames
 MAX_DAEMON_TEXT = 256              # free-text fields in status replies (version strings)
 MAX_ARRAY_DIMS = 2                 # arrays on the wire are 1-D or 2-D
+# Work and output bounds (SPEC.md, "Work and output bounds"): a stream takes a `frames` message in slices of at
+# most this much engine work (units of about 1 ns of a core: service/stream/work_bounds.py) and publishes no
+# `update` larger than MAX_UPDATE_BYTES. Constants of the protocol, not of a daemon: `replay --local` cuts the
+# same slices.
+MAX_SLICE_WORK = 10_000_000
+MAX_UPDATE_BYTES = 256 * 1024

@@ -50,6 +50,8 @@ class Limits:
     max_lag: int = wire.MAX_LAG
     max_hypotheses: int = 4096
     publish_hwm: int = 10_000        # PUB send high-water mark per subscriber: a slow subscriber loses messages
+    publish_buffer_bytes: int = 64 * 2**20   # ... and the bytes queued for one subscriber: the high-water mark is
+                                     # lowered to this / the largest message an open stream can publish
     stream_idle_timeout: float = 60.0  # seconds without frames or heartbeats before a stream is closed (0: never)
     max_gap_frames: int = 1200       # a counter jump up to this many frames is filled with missing frames
     ingest_hwm: int = 10_000         # ROUTER receive high-water mark (beyond it TCP pushes back on the rig)
@@ -178,6 +180,7 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (0 <= lim.max_lag <= wire.MAX_LAG, f"limits.max_lag in 0..{wire.MAX_LAG}"),
         (1 <= lim.max_hypotheses <= wire.MAX_HYPOTHESES, f"limits.max_hypotheses in 1..{wire.MAX_HYPOTHESES}"),
         (lim.publish_hwm >= 0 and lim.ingest_hwm >= 0, "limits.publish_hwm and ingest_hwm >= 0"),
+        (lim.publish_buffer_bytes >= 2**20, "limits.publish_buffer_bytes >= 1 MiB"),
         (lim.stream_idle_timeout >= 0, "limits.stream_idle_timeout >= 0"),
         (0 <= lim.ack_interval <= 10, "limits.ack_interval in 0..10 s"),
         (lim.max_stream_bytes >= 2**20, "limits.max_stream_bytes >= 1 MiB"),

@@ -9,6 +9,13 @@ other tasks that publish (heartbeats, idle timeouts, switches) queue their messa
 The receive loop polls, then drains with NOBLOCK until EAGAIN or a budget, so that one flood cannot starve the
 other tasks: one await per wake-up, not per message. Malformed input is answered with an error, counted,
 logged (rate-limited) and never reaches an engine; a stream's refused or failing input touches no other stream.
+
+Bounded work per loop turn (service/stream/work_bounds.py): a drain stops taking messages once its engine work
+reaches TURN_WORK, and a message of more than one slice runs its first slice now and *carries* the rest: each
+later turn runs one slice of every carried stream, and that stream's later messages wait behind it in its carry,
+so its order is kept while the other streams, control and the watchdog go on. The PUB socket's high-water mark
+is lowered so that the largest message an open stream can publish, times the mark, stays within
+[limits] publish_buffer_bytes per subscriber.
 """
 from __future__ import annotations
 
@@ -29,6 +36,7 @@ from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import SessionRecorder
 from actseg.service.daemon.replies import Replier
+from actseg.service.stream import work_bounds
 from actseg.service.stream.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
                                            same_settings)
 from actseg.service.online.lane import LaneBatch, LaneRegistry
@@ -38,6 +46,9 @@ log = logging.getLogger("actseg.daemon")
 DRAIN_BUDGET = 512            # messages per wake-up before yielding to the other tasks
 DRAIN_SECONDS = 0.020         # ... or this much time
 BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
+TURN_WORK = work_bounds.MAX_SLICE_WORK   # engine work units per drain before yielding (one slice at least)
+CARRY_BYTES = 64 * 2**20      # frames held in carries, all streams together; beyond: OVERLOADED
+MIN_LARGEST = 4096            # the largest publication assumed with no stream open (heartbeats)
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
 
@@ -79,10 +90,30 @@ class Pipeline:
         self._wake = None                        # asyncio.Event: input, or messages queued to send
         self._outbox: deque = deque()            # (topic, payload, type, t_received or None)
         self._rig_messages: deque = deque()      # (envelope, message): to rigs, from outside a drain
+        self._carry: dict[str, deque] = {}       # stream -> (envelope, message, t_received): taken in later turns
+        self._carry_bytes = 0                    # frames' bytes in the carries
+        self._largest: dict[str, int] = {}       # stream -> bytes of the largest message it can publish
+        self.publish_hwm: int | None = None      # the PUB high-water mark in force
 
     # ------------------------------------------------------------------------------------------ queues
     def start(self, loop, wake: asyncio.Event, ingest_raw, pub_raw) -> None:
         self.loop, self._wake, self.ingest_raw, self.pub_raw = loop, wake, ingest_raw, pub_raw
+        self._update_hwm()
+
+    def _update_hwm(self) -> None:
+        """SNDHWM counts messages: derive it from the byte budget and the largest message an open stream can
+        publish, so that a subscriber that never reads holds at most publish_buffer_bytes (libzmq applies a new
+        mark to the connected subscribers too)."""
+        lim = self.cfg.limits
+        largest = max(self._largest.values(), default=MIN_LARGEST)
+        hwm = max(1, lim.publish_buffer_bytes // max(largest, MIN_LARGEST))
+        if lim.publish_hwm:
+            hwm = min(hwm, lim.publish_hwm)
+        if hwm != self.publish_hwm and self.pub_raw is not None:
+            self.pub_raw.setsockopt(zmq.SNDHWM, hwm)
+            log.info("publish high-water mark", extra={"hwm": hwm, "largest_message_bytes": largest})
+        if self.pub_raw is not None:
+            self.publish_hwm = hwm
 
     def wake_up(self) -> None:
         if self._wake is not None:
@@ -141,6 +172,8 @@ class Pipeline:
     def add(self, session: StreamSession) -> None:
         self.sessions[session.stream] = session
         self.activity[session.stream] = time.monotonic()
+        self._largest[session.stream] = work_bounds.largest_publication(session.settings, session.slice_rows)
+        self._update_hwm()
         self.metrics.streams_opened.inc()
         self.metrics.streams_active.set(len(self.sessions))
 
@@ -163,45 +196,50 @@ class Pipeline:
                     self.send_rig_messages(raw)
                 if self._outbox:
                     self.flush_outbox()
-                if not zmq.zmq_poll(pollin, 0):
+                if not self._carry and not zmq.zmq_poll(pollin, 0):
                     await wake.wait()
                     wake.clear()
                     continue
                 self.drain(raw)
                 self.flush_outbox()
-                if zmq.zmq_poll(pollin, 0):
-                    await asyncio.sleep(0)  # more input: give the other tasks a turn between drains
+                if self._carry or zmq.zmq_poll(pollin, 0):
+                    await asyncio.sleep(0)  # more to do: give the other tasks a turn between drains
         finally:
             loop.remove_reader(fd)
 
     def drain(self, raw: zmq.Socket, deadline: float | None = None) -> int:
         """Receive and handle every queued ingest message (up to the budget); returns how many.
 
-        Messages are taken in batches of up to BATCH_MAX: a batch's frames run on the engine threads together
-        (engine_pool.py), then its updates are published before the next batch is read."""
+        Carried messages come first (one slice of each carried stream), then new messages in batches of up to
+        BATCH_MAX: a batch's frames run on the engine threads together (engine_pool.py), then its updates are
+        published before the next batch is read. The drain ends once its engine work reaches TURN_WORK."""
         acks: dict = {}
         handled = 0
         stop_at = time.perf_counter() + DRAIN_SECONDS
         empty = False
-        while handled < DRAIN_BUDGET and not empty:
-            batch = []
-            while len(batch) < BATCH_MAX and handled + len(batch) < DRAIN_BUDGET:
+        work = [0]                     # engine work units taken this turn (_intake adds to it)
+        if self._carry:
+            handled += self._run_carry(raw, acks, work)
+        while handled < DRAIN_BUDGET and not empty and work[0] < TURN_WORK:
+            pending: list = []
+            n = 0
+            while n < BATCH_MAX and handled < DRAIN_BUDGET and work[0] < TURN_WORK:
                 try:
-                    batch.append((raw.recv_multipart(zmq.NOBLOCK), time.perf_counter()))
+                    frames = raw.recv_multipart(zmq.NOBLOCK)
                 except zmq.Again:      # the queue is empty: this batch is the drain's last
                     empty = True
                     break
-            if not batch:
-                break
-            handled += len(batch)
-            self.metrics.ingest_batch.observe(len(batch))
-            pending: list = []
-            for frames, t_received in batch:
+                t_received = time.perf_counter()
+                n += 1
+                handled += 1
                 if len(frames) != 2:
                     self._run_pending(raw, pending, acks)
                     self._multipart(raw, frames)
                     continue
-                self._intake(raw, frames[:1], frames[1], t_received, acks, pending)
+                self._intake(raw, frames[:1], frames[1], t_received, acks, pending, work)
+            if not n:
+                break
+            self.metrics.ingest_batch.observe(n)
             self._run_pending(raw, pending, acks)
             self.flush_outbox()
             if time.perf_counter() > stop_at or (deadline is not None and time.monotonic() > deadline):
@@ -231,9 +269,11 @@ class Pipeline:
         self.replier.error(raw, frames[:1], ErrorCode.MALFORMED,
                            f"a message is one ZeroMQ frame, got {len(frames) - 1}")
 
-    def _intake(self, raw, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list) -> None:
+    def _intake(self, raw, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list,
+                work: list) -> None:
         """Decode one message. Frames for an open stream join `pending`; anything else is handled at once, after
-        the pending frames (so that every peer sees its replies in the order of its messages)."""
+        the pending frames (so that every peer sees its replies in the order of its messages). A message naming
+        a stream with a carry joins that carry."""
         self.metrics.bytes_in.inc(len(payload))
         try:
             msg = decode(payload, INGEST)
@@ -248,6 +288,13 @@ class Pipeline:
             self.replier.error(raw, envelope, exc.code, exc.message, ref_type, stream, counter)
             return
         self.metrics.messages_in_by_type(msg.TYPE).inc()
+        stream = getattr(msg, "stream", None)
+        if stream is not None and stream in self._carry:     # behind the stream's carried slices, in order
+            self._join_carry(raw, envelope, msg, t_received, acks, pending)
+            return
+        self._dispatch(raw, envelope, msg, t_received, acks, pending, work)
+
+    def _dispatch(self, raw, envelope, msg, t_received: float, acks: dict, pending: list, work: list) -> None:
         if isinstance(msg, Frames):
             session = self.sessions.get(msg.stream)
             if session is not None:
@@ -256,6 +303,12 @@ class Pipeline:
                 except SessionError as exc:
                     out = exc
                 pending.append([envelope, msg, t_received, session, out])
+                if type(out) is FramesOutcome:
+                    if out.work is not None:
+                        work[0] += out.work.X.shape[0] * session.frame_work
+                    if out.rest is not None:      # the next slice goes first in the stream's carry
+                        self._carry_bytes += out.rest.x.nbytes
+                        self._carry.setdefault(msg.stream, deque()).appendleft((envelope, out.rest, t_received))
                 return
             self._run_pending(raw, pending, acks)
             self._frames_for_unknown_stream(raw, envelope, msg)
@@ -268,10 +321,49 @@ class Pipeline:
         elif isinstance(msg, Heartbeat):
             self._on_heartbeat(raw, envelope, msg)
 
+    def _join_carry(self, raw, envelope, msg, t_received: float, acks: dict, pending: list) -> None:
+        """Queue a message behind its stream's carry; frames beyond CARRY_BYTES (all carries) are refused."""
+        if isinstance(msg, Frames):
+            size = msg.x.nbytes
+            if self._carry_bytes + size > CARRY_BYTES:
+                self._run_pending(raw, pending, acks)
+                self.metrics.frames_dropped.labels("overloaded").inc(msg.x.shape[0])
+                self.ratelog.warning(("frames", msg.stream, ErrorCode.OVERLOADED), "refused frames: carries full",
+                                     stream=msg.stream, counter=msg.counter, code=ErrorCode.OVERLOADED.name)
+                self.replier.error(raw, envelope, ErrorCode.OVERLOADED,
+                                   f"stream {msg.stream} is behind by more frames than the daemon holds; re-send "
+                                   f"from counter {msg.counter} later", "frames", msg.stream, msg.counter)
+                return
+            self._carry_bytes += size
+        self._carry[msg.stream].append((envelope, msg, t_received))
+
+    def _run_carry(self, raw, acks: dict, work: list) -> int:
+        """The next carried message (or slice) of every carried stream, the streams in turn, until TURN_WORK;
+        returns how many."""
+        pending: list = []
+        count = 0
+        for stream in list(self._carry):
+            queue = self._carry.pop(stream)
+            envelope, msg, t_received = queue.popleft()
+            if queue:
+                self._carry[stream] = queue          # at the end: the next turn starts with another stream
+            if isinstance(msg, Frames):
+                self._carry_bytes -= msg.x.nbytes
+            count += 1
+            self._dispatch(raw, envelope, msg, t_received, acks, pending, work)
+            if work[0] >= TURN_WORK:
+                break
+        self._run_pending(raw, pending, acks)
+        self.flush_outbox()
+        return count
+
     def _on_open(self, raw, envelope, msg: Open) -> None:
         reply = self.replier.reply
         try:
             settings = resolve_settings(msg, self.cfg.model, self.cfg.limits)
+            too_costly = work_bounds.settings_fit(settings)
+            if too_costly is not None:
+                raise SessionError(ErrorCode.LIMIT_EXCEEDED, too_costly)
             existing = self.sessions.get(msg.stream)
             if existing is not None:
                 if not same_settings(existing.settings, settings):
@@ -447,6 +539,8 @@ class Pipeline:
         self.activity.pop(stream, None)
         if session is None:
             return
+        self._largest.pop(stream, None)
+        self._update_hwm()
         self.lanes.release(session.seg)
         try:
             msgs = session.close(reason)

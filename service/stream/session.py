@@ -28,6 +28,7 @@ import numpy as np
 from actseg.protocol import (Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened,
                              StreamProfile, Update)
 from actseg.service.stream import self_calibration as selfcal
+from actseg.service.stream import work_bounds
 from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.stream.event_policy import event_id, make_policy
 from actseg.service.online.decimation import BlockMeans, decimation_for
@@ -243,7 +244,7 @@ class Admitted:
 class FramesOutcome:
     """What one frames message did (a plain class with slots: one is made per message)."""
     __slots__ = ("published", "accepted", "missing", "nan_frames", "partial_frames", "duplicates", "late",
-                 "warning", "work")
+                 "warning", "work", "rest")
 
     def __init__(self):
         self.published: list = []   # Update then Boundary messages, in seq order
@@ -255,6 +256,19 @@ class FramesOutcome:
         self.late = 0
         self.warning: SessionError | None = None
         self.work: Admitted | None = None   # the engine's part, from admit to finish
+        self.rest: Frames | None = None     # the message's frames beyond this slice (work_bounds.py): admitted next
+
+    def merge(self, later: "FramesOutcome") -> None:
+        """Add the outcome of the message's next slice to this one's."""
+        self.published.extend(later.published)
+        self.accepted += later.accepted
+        self.missing += later.missing
+        self.nan_frames += later.nan_frames
+        self.partial_frames += later.partial_frames
+        self.duplicates += later.duplicates
+        self.late += later.late
+        self.warning = self.warning or later.warning
+        self.rest = later.rest
 
 
 class PreparedSwitch:
@@ -313,6 +327,9 @@ class StreamSession:
         self.step = int(settings.get("decimation") or 1)    # input frames per analysis frame
         self.dt_analysis = self.dt * self.step
         self.all_lags = settings["all_lags"]
+        self.slice_rows = work_bounds.slice_rows(settings)   # analysis frames one slice of a message completes
+        self.frame_work = work_bounds.frame_work(settings["dims"], work_bounds.engine_order(settings),
+                                                 settings["max_hypotheses"], settings["lag"])
         # the model in use: the open's settings until a calibration replaces them
         self.model_settings = {k: settings[k] for k in MODEL_KEYS + ("velocity_prec",)}
         self.seg = segmenter if segmenter is not None else build_segmenter(self._engine_settings())
@@ -408,6 +425,12 @@ class StreamSession:
     def process(self, msg: Frames) -> FramesOutcome:
         """admit, the engine, finish, then any calibration and switch that became due, all inline (`actseg
         replay --local`, the tests): the messages the daemon would publish, in its order."""
+        out = self._process_slice(msg)
+        while out.rest is not None:     # one slice at a time, as the daemon runs them (work_bounds.py)
+            out.merge(self._process_slice(out.rest))
+        return out
+
+    def _process_slice(self, msg: Frames) -> FramesOutcome:
         out = self.admit(msg)
         work = out.work
         if work is not None:
@@ -482,6 +505,17 @@ class StreamSession:
             raise SessionError(ErrorCode.TIMESTAMPS_BACKWARDS,
                                f"timestamps decrease (previous {self.last_ts!r}, batch starts {first_ts!r})",
                                counter)
+        budget = self.slice_rows * self.step - self.blocks.pending
+        if gap + x.shape[0] > budget:
+            # more than one slice (work_bounds.py): this one takes the first frames (or, after a long gap, only
+            # fills in part of the gap) and ``out.rest`` holds the others, already checked
+            k = max(0, budget - gap)
+            if k:
+                out.rest = Frames(self.stream, counter + k, ts[k:], x[k:])
+                x, ts = x[:k], ts[:k]
+            else:
+                out.rest = Frames(self.stream, counter, ts, x)
+                gap, counter, x, ts = budget, self.next_counter + budget, x[:0], ts[:0]
         X = x if x.dtype == np.float64 else x.astype(np.float64)
         ts_all = ts
         if gap:
@@ -512,12 +546,16 @@ class StreamSession:
         self.frames_since_checkpoint += x.shape[0] + gap
         self.awaiting_resume = False
         if gap:
-            self.filled.append((self.next_counter, counter))
+            if self.filled and self.filled[-1][1] == self.next_counter:   # the same gap, filled in by slices
+                self.filled[-1] = (self.filled[-1][0], counter)
+            else:
+                self.filled.append((self.next_counter, counter))
         self.next_counter = counter + x.shape[0]
-        self.last_ts = first_ts if ts.shape[0] == 1 else float(ts[-1])
+        if x.shape[0]:
+            self.last_ts = first_ts if ts.shape[0] == 1 else float(ts[-1])
         self.frames_received += x.shape[0]
         out.accepted, out.missing = x.shape[0], gap
-        if self.recorder is not None:
+        if self.recorder is not None and x.shape[0]:
             self.recorder.append(counter, ts, x)
         return out
 
@@ -568,8 +606,13 @@ class StreamSession:
 
     def _publish_block(self, t0: int, Q: np.ndarray, ts: np.ndarray) -> list:
         p = Q if self.all_lags else Q[:, self.lag].copy()
-        msgs = [Update(self.stream, self._next_seq(), t0 * self.step, self.lag, p,
-                       np.asarray(ts, dtype=np.float64), self.step)]
+        ts = np.asarray(ts, dtype=np.float64)
+        rows = self.slice_rows
+        if Q.shape[0] <= rows:
+            msgs = [Update(self.stream, self._next_seq(), t0 * self.step, self.lag, p, ts, self.step)]
+        else:   # (held frames run at a close) no update beyond MAX_UPDATE_BYTES: one per slice_rows rows
+            msgs = [Update(self.stream, self._next_seq(), (t0 + a) * self.step, self.lag, p[a:a + rows],
+                           ts[a:a + rows], self.step) for a in range(0, Q.shape[0], rows)]
         msgs.extend(self._boundaries(self.policy.feed(t0, Q)))
         self.last_q = Q[-1].copy()
         self.finished = t0 + Q.shape[0]

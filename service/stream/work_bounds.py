@@ -1,0 +1,71 @@
+"""Bounded work and output per step of a stream (protocol/SPEC.md, "Work and output bounds").
+
+A `frames` message may hold up to 4096 frames, and what one frame costs depends on the stream's settings (dims,
+order, max_hypotheses, lag): at lag 1024 or dims 128 one message is seconds of engine time, and with all_lags
+its `update` would be tens of MB. So a stream takes a message in *slices*: each slice completes at most
+`slice_rows` analysis frames (the frames filled in for a counter gap count too), so that its engine work stays
+within SLICE_WORK and its `update` within MAX_UPDATE_BYTES. Both numbers are protocol constants and the cut
+depends only on the stream's settings and state, so `replay --local` cuts exactly where the daemon does and the
+two publish the same messages. The daemon runs one slice of a stream per loop turn and lets the other tasks
+(control, watchdog, heartbeats) and the other streams run between slices.
+
+Work is counted in units of about a nanosecond of one core of the reference machine (an x86-64 laptop core):
+per analysis frame, for each of the max_hypotheses + 1 run-length hypotheses, a fixed part plus its
+Gauss-Wishart statistics' values plus the lag (the hypothesis' share of the lag table), and the lag table's
+shift. A model that errs high is harmless (slices get smaller); tests/test_workbounds_session.py holds the
+engine's measured time per unit below a bound.
+"""
+from __future__ import annotations
+
+from actseg.protocol.limits import MAX_SLICE_WORK, MAX_UPDATE_BYTES
+
+UPDATE_OVERHEAD = 512        # bytes of an update besides its rows (map keys, stream id, array headers)
+SNDHWM_OVERHEAD = 256        # bytes libzmq keeps per queued message besides the payload (msg_t, topic, malloc)
+
+
+def frame_work(dims: int, order: int, max_hypotheses: int, lag: int) -> int:
+    """Work units of one analysis frame of the engine with these settings."""
+    L, S, D = int(dims), int(order) + 1, int(lag)
+    values = L * (L + 1) // 2 + S * L + S * (S + 1) // 2
+    return (int(max_hypotheses) + 1) * (100 + values + (14 * D) // 10) + D * D // 20
+
+
+def engine_order(settings) -> int:
+    """The largest order the stream's engine may run with (a self-calibrating stream may switch to the
+    calibration's largest order)."""
+    from actseg.service.stream.session import CALIBRATION_ORDER
+    order = int(settings["order"])
+    return max(order, CALIBRATION_ORDER) if settings.get("calibrate") else order
+
+
+def row_bytes(lag: int, all_lags: bool) -> int:
+    """Bytes of one `update` row: q(D) or q(0..D), and its timestamp."""
+    return 8 * ((int(lag) + 1) if all_lags else 1) + 8
+
+
+def slice_rows(settings) -> int:
+    """Analysis frames one slice may complete: within SLICE_WORK and MAX_UPDATE_BYTES, at least 1."""
+    work = frame_work(settings["dims"], engine_order(settings), settings["max_hypotheses"], settings["lag"])
+    by_work = MAX_SLICE_WORK // work
+    by_bytes = (MAX_UPDATE_BYTES - UPDATE_OVERHEAD) // row_bytes(settings["lag"], settings["all_lags"])
+    return max(1, min(by_work, by_bytes))
+
+
+def settings_fit(settings) -> str | None:
+    """Why one analysis frame of these settings exceeds a slice's work (None: it fits). Such a stream could not
+    bound the work of one step, so `open` is refused (LIMIT_EXCEEDED)."""
+    order = engine_order(settings)
+    work = frame_work(settings["dims"], order, settings["max_hypotheses"], settings["lag"])
+    if work <= MAX_SLICE_WORK:
+        return None
+    return (f"one analysis frame of dims={settings['dims']}, order {order}, max_hypotheses="
+            f"{settings['max_hypotheses']}, lag {settings['lag']} costs {work} work units, more than one step "
+            f"may ({MAX_SLICE_WORK}; protocol/SPEC.md, Work and output bounds): fewer max_hypotheses or dims")
+
+
+def largest_publication(settings, rows: int) -> int:
+    """Bytes the largest message a stream publishes can take (its update of `rows` rows, or stream_opened with
+    its channel names), with libzmq's per-message overhead: what a subscriber's queue holds per message."""
+    update = UPDATE_OVERHEAD + rows * row_bytes(settings["lag"], settings["all_lags"])
+    opened = 1024 + 70 * len(settings["channels"]) + 9 * int(settings["dims"])
+    return max(update, opened) + SNDHWM_OVERHEAD
