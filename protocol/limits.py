@@ -32,5 +32,6 @@ MAX_ARRAY_DIMS = 2                 # arrays on the wire are 1-D or 2-D
 # most this much engine work (units of about 1 ns of a core: service/stream/work_bounds.py) and publishes no
 # `update` larger than MAX_UPDATE_BYTES. Constants of the protocol, not of a daemon: `replay --local` cuts the
 # same slices.
-MAX_SLICE_WORK = 10_000_000
+MAX_SLICE_WORK = 2_000_000
+MAX_FRAME_WORK = 8 * MAX_SLICE_WORK   # one analysis frame (a slice holds at least one): beyond, `open` is refused
 MAX_UPDATE_BYTES = 256 * 1024

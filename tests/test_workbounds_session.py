@@ -103,12 +103,13 @@ def test_a_refused_message_changes_nothing_even_beyond_its_first_slice():
 
 def test_settings_whose_one_frame_exceeds_a_slice_are_named():
     assert work_bounds.settings_fit({"dims": 512, "order": 3, "max_hypotheses": 127, "lag": 30}) is not None
-    assert work_bounds.settings_fit({"dims": 30, "order": 3, "max_hypotheses": 192, "lag": 45}) is None
+    for dims in (30, 128, 256):
+        assert work_bounds.settings_fit({"dims": dims, "order": 3, "max_hypotheses": 192, "lag": 45}) is None
 
 
 def test_the_work_model_does_not_under_count_the_engine():
     """Measured engine time per work unit stays below 4 ns (a unit is meant as about 1 ns of a core): a slice
-    is some tens of milliseconds at most even on a loaded machine. Best of three runs."""
+    stays within about 8 ms even on a loaded machine. Best of three runs."""
     for dims, lag, R in [(1, 1024, 192), (30, 45, 192), (64, 30, 64), (1, 30, 192)]:
         settings = resolve_settings(Open("s", dims, DT, lag=lag, max_hypotheses=R, decimation=1, **FIXED),
                                     ModelDefaults(), Limits())

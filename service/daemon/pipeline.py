@@ -10,10 +10,11 @@ The receive loop polls, then drains with NOBLOCK until EAGAIN or a budget, so th
 other tasks: one await per wake-up, not per message. Malformed input is answered with an error, counted,
 logged (rate-limited) and never reaches an engine; a stream's refused or failing input touches no other stream.
 
-Bounded work per loop turn (service/stream/work_bounds.py): a drain stops taking messages once its engine work
-reaches TURN_WORK, and a message of more than one slice runs its first slice now and *carries* the rest: each
-later turn runs one slice of every carried stream, and that stream's later messages wait behind it in its carry,
-so its order is kept while the other streams, control and the watchdog go on. The PUB socket's high-water mark
+Bounded work per loop turn (service/stream/work_bounds.py): a drain stops taking messages once their engine
+work reaches TURN_WORK, and a message of more than one slice runs its first slice now and *carries* the rest:
+each later turn first runs the next slice of the carried streams in turn (up to TURN_WORK of them), then new
+messages; a carried stream's later messages wait behind it in its carry, so its order is kept while the other
+streams, control and the watchdog go on. The PUB socket's high-water mark
 is lowered so that the largest message an open stream can publish, times the mark, stays within
 [limits] publish_buffer_bytes per subscriber.
 """
@@ -46,7 +47,8 @@ log = logging.getLogger("actseg.daemon")
 DRAIN_BUDGET = 512            # messages per wake-up before yielding to the other tasks
 DRAIN_SECONDS = 0.020         # ... or this much time
 BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
-TURN_WORK = work_bounds.MAX_SLICE_WORK   # engine work units per drain before yielding (one slice at least)
+TURN_WORK = work_bounds.MAX_SLICE_WORK   # engine work units of new messages per drain before yielding, and
+                                         # of carried slices (at least one of each)
 CARRY_BYTES = 64 * 2**20      # frames held in carries, all streams together; beyond: OVERLOADED
 MIN_LARGEST = 4096            # the largest publication assumed with no stream open (heartbeats)
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
@@ -217,9 +219,9 @@ class Pipeline:
         handled = 0
         stop_at = time.perf_counter() + DRAIN_SECONDS
         empty = False
-        work = [0]                     # engine work units taken this turn (_intake adds to it)
-        if self._carry:
-            handled += self._run_carry(raw, acks, work)
+        if self._carry:                # the carried slices have their own budget: new messages always get a turn
+            handled += self._run_carry(raw, acks, [0])
+        work = [0]                     # engine work units of new messages this turn (_intake adds to it)
         while handled < DRAIN_BUDGET and not empty and work[0] < TURN_WORK:
             pending: list = []
             n = 0

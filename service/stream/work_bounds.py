@@ -4,7 +4,8 @@ A `frames` message may hold up to 4096 frames, and what one frame costs depends 
 order, max_hypotheses, lag): at lag 1024 or dims 128 one message is seconds of engine time, and with all_lags
 its `update` would be tens of MB. So a stream takes a message in *slices*: each slice completes at most
 `slice_rows` analysis frames (the frames filled in for a counter gap count too), so that its engine work stays
-within SLICE_WORK and its `update` within MAX_UPDATE_BYTES. Both numbers are protocol constants and the cut
+within MAX_SLICE_WORK (or one analysis frame, which must stay within MAX_FRAME_WORK) and its `update` within
+MAX_UPDATE_BYTES. Both numbers are protocol constants and the cut
 depends only on the stream's settings and state, so `replay --local` cuts exactly where the daemon does and the
 two publish the same messages. The daemon runs one slice of a stream per loop turn and lets the other tasks
 (control, watchdog, heartbeats) and the other streams run between slices.
@@ -17,7 +18,7 @@ engine's measured time per unit below a bound.
 """
 from __future__ import annotations
 
-from actseg.protocol.limits import MAX_SLICE_WORK, MAX_UPDATE_BYTES
+from actseg.protocol.limits import MAX_FRAME_WORK, MAX_SLICE_WORK, MAX_UPDATE_BYTES
 
 UPDATE_OVERHEAD = 512        # bytes of an update besides its rows (map keys, stream id, array headers)
 SNDHWM_OVERHEAD = 256        # bytes libzmq keeps per queued message besides the payload (msg_t, topic, malloc)
@@ -52,15 +53,16 @@ def slice_rows(settings) -> int:
 
 
 def settings_fit(settings) -> str | None:
-    """Why one analysis frame of these settings exceeds a slice's work (None: it fits). Such a stream could not
-    bound the work of one step, so `open` is refused (LIMIT_EXCEEDED)."""
+    """Why one analysis frame of these settings costs more than MAX_FRAME_WORK (None: it does not). A slice
+    holds at least one analysis frame, so such a stream could not bound the work of one step: `open` is refused
+    (LIMIT_EXCEEDED)."""
     order = engine_order(settings)
     work = frame_work(settings["dims"], order, settings["max_hypotheses"], settings["lag"])
-    if work <= MAX_SLICE_WORK:
+    if work <= MAX_FRAME_WORK:
         return None
     return (f"one analysis frame of dims={settings['dims']}, order {order}, max_hypotheses="
             f"{settings['max_hypotheses']}, lag {settings['lag']} costs {work} work units, more than one step "
-            f"may ({MAX_SLICE_WORK}; protocol/SPEC.md, Work and output bounds): fewer max_hypotheses or dims")
+            f"may ({MAX_FRAME_WORK}; protocol/SPEC.md, Work and output bounds): fewer max_hypotheses or dims")
 
 
 def largest_publication(settings, rows: int) -> int:
