@@ -128,6 +128,7 @@ def test_a_huge_all_lags_message_stalls_neither_control_nor_an_honest_stream(dae
     pinger.join(70)
     updates = [m for m in got["honest"] if isinstance(m, Update)]
     assert sum(m.p.shape[0] for m in updates) == T
+    assert len(arrivals) > T // 2, f"the honest stream got {len(arrivals)} updates while it sent {T} frames"
     gaps = np.diff(arrivals)
     assert gaps.max() < 1.0, f"an honest stream waited {gaps.max():.2f} s between updates"
     assert max(round_trips) < 1.0, f"a control round trip took {max(round_trips):.2f} s"
@@ -209,10 +210,10 @@ def test_a_subscriber_that_never_reads_costs_bounded_memory():
                 rig.recv()
             peak = max(peak, rss_kib(d.pid))
             time.sleep(0.2)
-        published = d.metric("actseg_published_messages_total", 'type="update"')
-        assert published > 100                         # updates kept coming for the stuck subscriber
         growth = (peak - base) * 1024
         assert growth < budget + 48 * 2**20, f"RSS grew by {growth / 2**20:.0f} MiB"
+        published = d.metric("actseg_published_messages_total", 'type="update"')
+        assert published > 100                         # updates kept coming for the stuck subscriber
         rig.close()
         stuck.close()
         ctx.term()
