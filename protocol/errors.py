@@ -36,6 +36,8 @@ class ErrorCode(IntEnum):
     DUPLICATE_FRAMES = 209     # frames already processed (dropped; normal after a re-send: a warning)
     LATE_FRAMES = 210          # frames arriving after their slot was treated as missing (dropped)
     RESUME_REQUIRED = 211      # the daemon restarted from a checkpoint: re-open and re-send from `counter`
+    CANNOT_RESUME = 212        # the stream's checkpoint was refused or lost: frames it acknowledged are gone;
+                               # only an `open` with first_counter >= `counter` starts it afresh
     # -- control --
     BAD_REQUEST = 300          # a control request the daemon cannot serve
     # -- the daemon itself --

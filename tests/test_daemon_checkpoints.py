@@ -38,7 +38,7 @@ def test_store_roundtrip_is_atomic_and_survives_corruption(tmp_path):
     s.process(Frames("s", 0, np.arange(50) * DT, X))
     store.write("s", s.get_state())
     store.write("s", s.get_state())                       # replaced as a whole
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["daemon.lock", "s.ckpt.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoints.journal", "daemon.lock", "s.ckpt.npz"]
     (tmp_path / "bad.ckpt.npz").write_bytes(b"not a zip file")
     ((stream, state),) = store.load_all()
     assert stream == "s" and any(p.name.startswith("bad.ckpt.npz.corrupt-") for p in tmp_path.iterdir())

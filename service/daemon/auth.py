@@ -8,7 +8,8 @@ With both set, ingest, publish and control are Curve servers: every connection i
 and pyzmq's authenticator (a ZAP handler running in the daemon's event loop) admits only clients whose public
 key is in the directory. Anything else fails the handshake: no message of an unknown client reaches the daemon.
 The directory is read at start-up and again on SIGHUP (`reload()`), so a key can be added or revoked without a
-restart (connections already admitted stay until they close).
+restart (connections already admitted stay until they close). A `*.key` file that is not a certificate is
+skipped and logged, at start-up and on reload: it never keeps a revoked key admitted.
 
 Without a [curve] table the sockets stay plain (the default: loopback only).
 
@@ -59,18 +60,30 @@ def load_server_keys(secret_key_file: str | Path) -> ServerKeys:
 
 
 def allowed_keys(directory: str | Path) -> list[bytes]:
-    """The Z85 public keys of every `*.key` certificate in the directory (what the authenticator will load)."""
+    """The Z85 public keys of every readable `*.key` certificate in the directory (files that are not one are
+    skipped: see read_allow_list)."""
+    return read_allow_list(directory)[0]
+
+
+def read_allow_list(directory: str | Path) -> tuple[list[bytes], list[str]]:
+    """(keys, problems): the Z85 public keys of the directory's `*.key` certificates, and one line per file
+    that is not a readable certificate. A bad file is skipped, never fatal: it must not keep the previous
+    allow-list (with a revoked key) in force. Only a missing directory raises CurveConfigError."""
     path = Path(directory)
     if not path.is_dir():
         raise CurveConfigError(f"{path}: the allowed-clients directory does not exist")
-    keys = []
+    keys, problems = [], []
     for cert in sorted(path.glob("*.key")):
         try:
             public, _ = zmq.auth.load_certificate(cert)
         except (OSError, ValueError) as exc:
-            raise CurveConfigError(f"{cert}: not a Curve certificate ({exc})") from None
+            problems.append(f"{cert}: not a Curve certificate ({exc})")
+            continue
+        if public is None or len(public) != 40:
+            problems.append(f"{cert}: not a Curve certificate (no 40-character public key)")
+            continue
         keys.append(public)
-    return keys
+    return keys, problems
 
 
 class CurveServer:
@@ -79,9 +92,20 @@ class CurveServer:
     def __init__(self, context: zmq.Context, secret_key_file: str | Path, allowed_clients_dir: str | Path):
         self.keys = load_server_keys(secret_key_file)
         self.directory = Path(allowed_clients_dir)
-        self.allowed = allowed_keys(self.directory)      # checked now: a bad directory fails start-up
+        self.allowed: frozenset = frozenset()
+        self._read()                                     # checked now: a missing directory fails start-up
         self.context = context
         self.auth = None
+
+    def _read(self) -> None:
+        keys, problems = read_allow_list(self.directory)
+        for problem in problems:
+            log.error("allow-list file skipped", extra={"error": problem})
+        self.allowed = frozenset(keys)
+
+    def callback(self, domain: str, client_key: bytes) -> bool:
+        """The ZAP handler's question for every Curve handshake: is this Z85 key allowed now?"""
+        return client_key in self.allowed
 
     def start(self) -> None:
         """Start the ZAP handler (in the running event loop) before any socket binds."""
@@ -89,21 +113,25 @@ class CurveServer:
         # its denials are logged as JSON lines like the rest of the daemon's output
         self.auth = AsyncioAuthenticator(self.context, log=logging.getLogger("actseg.daemon.zap"))
         self.auth.start()
-        self.auth.configure_curve(domain=ZAP_DOMAIN.decode(), location=str(self.directory))
+        # the handler asks callback() (the set read last), so a reload takes effect in one assignment
+        self.auth.configure_curve_callback(domain=ZAP_DOMAIN.decode(), credentials_provider=self)
         log.info("curve authentication on", extra={"allowed_clients": len(self.allowed),
                                                    "directory": str(self.directory),
                                                    "server_public_key": self.keys.public.decode()})
 
     def reload(self) -> int:
-        """Re-read the allow-list directory (SIGHUP); returns how many keys are allowed now."""
+        """Re-read the allow-list directory (SIGHUP); returns how many keys are allowed now. Files that are not
+        certificates are skipped (each logged), so a revocation applies whatever else the directory holds; a
+        directory that is gone keeps the previous list (logged)."""
+        before = self.allowed
         try:
-            self.allowed = allowed_keys(self.directory)
+            self._read()
         except CurveConfigError as exc:
             log.error("allow-list not reloaded", extra={"error": str(exc)})
             return len(self.allowed)
-        if self.auth is not None:
-            self.auth.configure_curve(domain=ZAP_DOMAIN.decode(), location=str(self.directory))
-        log.info("curve allow-list reloaded", extra={"allowed_clients": len(self.allowed)})
+        log.info("curve allow-list reloaded", extra={"allowed_clients": len(self.allowed),
+                                                     "added": len(self.allowed - before),
+                                                     "revoked": len(before - self.allowed)})
         return len(self.allowed)
 
     def apply_server(self, sock: zmq.Socket) -> None:

@@ -4,7 +4,8 @@ One file per stream, <state_dir>/<stream>.ckpt.npz, replaced as a whole: the sta
 the same directory, which is fsynced, renamed over the old checkpoint, and the directory fsynced, so a crash at
 any moment leaves either the old or the new checkpoint, never a torn one. The arrays are numbers and strings
 only (np.load with allow_pickle=False reads them back). A checkpoint that cannot be read at start-up is moved
-aside to <stream>.ckpt.npz.corrupt-<time> and logged, and the daemon starts without that stream.
+aside to <stream>.ckpt.npz.corrupt-<time> and logged, and the daemon starts without that stream. Each checkpoint is
+bound to its stream and to a generation (CheckpointStore): a foreign or rolled-back file is refused.
 
 The directory belongs to one daemon: the store holds an exclusive fcntl.flock on <state_dir>/daemon.lock (which
 holds the daemon's pid) for its whole life. A second daemon on the same directory fails to start with
@@ -18,10 +19,12 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import json
 import logging
 import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -77,56 +80,209 @@ def check_directory_free(directory: str | Path) -> None:
     os.close(lock_directory(directory, write_pid=False))
 
 
+JOURNAL_NAME = "checkpoints.journal"
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """A checkpoint that was not restored: why, and the stream's last durably acknowledged counter + 1 by the
+    journal (None if the journal has no entry), from which a fresh `open` may start (CANNOT_RESUME)."""
+    stream: str
+    reason: str
+    next_counter: int | None
+    path: str | None
+
+
 class CheckpointStore:
+    """The state directory: one checkpoint per stream plus a journal of what this directory last wrote.
+
+    Identity. Every checkpoint holds its stream id and a generation: 1 for a stream's first checkpoint in this
+    directory, +1 for each after. The journal (<state_dir>/checkpoints.journal, JSON, replaced atomically after
+    each checkpoint) records per stream the last generation written, its next counter and whether the stream
+    was closed. At start-up a checkpoint is restored only if its stream id is its file's name and its
+    generation is not older than the journal's (not equal either, for a closed stream): a file of another
+    stream, an older copy of the stream's own (a rollback: its durable acks cover frames it does not hold) or
+    the checkpoint of a closed stream is refused, moved aside to <name>.refused-<time>, and reported as a
+    Refusal; so is a stream the journal has as live whose checkpoint is gone. A checkpoint newer than the journal
+    (a crash between the two renames) is restored. Without a journal entry (a directory of an earlier version)
+    the identity check alone applies.
+
+    Faults. A write that fails (ENOSPC, EFBIG, EROFS, EIO, EMFILE) removes its temporary file, so a full volume
+    is not starved further by half-written state, and raises; the stream's previous checkpoint stays. Temporary
+    files a crash left are removed when the store opens."""
+
     def __init__(self, directory: str | Path):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self._lock_fd = lock_directory(self.directory)     # first: nothing is read before the directory is ours
         self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="checkpoint")
+        self.removed_temp_files = self._remove_temp_files()
+        self.journal = self._read_journal()                 # stream -> {"generation", "next_counter", "closed"}
+        self.refused: list[Refusal] = []                    # load_all's refusals
 
     def path(self, stream: str) -> Path:
         return self.directory / f"{stream}{SUFFIX}"
 
-    def write(self, stream: str, state: dict) -> None:
-        """Synchronously and atomically replace the stream's checkpoint."""
-        target = self.path(stream)
-        tmp = self.directory / f".{stream}{SUFFIX}.tmp"
-        with open(tmp, "wb") as f:
-            np.savez(f, **state)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
+    def _remove_temp_files(self) -> int:
+        n = 0
+        for tmp in self.directory.glob(".*.tmp"):
+            try:
+                tmp.unlink()
+                n += 1
+            except OSError as exc:
+                log.error("could not remove a temporary file", extra={"path": str(tmp), "error": str(exc)})
+        if n:
+            log.warning("removed temporary files an interrupted write left", extra={"files": n,
+                                                                                     "state_dir": str(self.directory)})
+        return n
+
+    def _read_journal(self) -> dict:
+        path = self.directory / JOURNAL_NAME
+        try:
+            data = json.loads(path.read_text())
+            return {str(k): {"generation": int(v["generation"]), "next_counter": int(v["next_counter"]),
+                             "closed": bool(v["closed"])} for k, v in data["streams"].items()}
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
+            try:
+                os.replace(path, aside)
+            except OSError:
+                pass
+            log.error("unreadable checkpoint journal moved aside (checkpoints are checked by their stream id only)",
+                      extra={"path": str(aside), "error": f"{type(exc).__name__}: {exc}"})
+            return {}
+
+    def _write_file(self, target: Path, write) -> None:
+        """Atomically replace `target` with what write(f) writes (temp file, fsync, rename); on failure the temp
+        file is removed and the error raised."""
+        tmp = self.directory / f".{target.name}.tmp"
+        try:
+            with open(tmp, "wb") as f:
+                write(f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+            raise
+
+    def _write_journal(self) -> None:
+        data = json.dumps({"version": 1, "streams": self.journal}, separators=(",", ":")).encode()
+        self._write_file(self.directory / JOURNAL_NAME, lambda f: f.write(data))
+
+    def write(self, stream: str, state: dict) -> int:
+        """Synchronously and atomically replace the stream's checkpoint; returns its generation."""
+        entry = self.journal.get(stream)
+        generation = (entry["generation"] if entry else 0) + 1
+        state = {**state, "checkpoint.stream": stream, "checkpoint.generation": np.int64(generation)}
+        self._write_file(self.path(stream), lambda f: np.savez(f, **state))
+        self.journal[stream] = {"generation": generation, "next_counter": int(state["next_counter"]),
+                                "closed": False}
+        self._write_journal()     # after the checkpoint: a crash between the two leaves a newer checkpoint
         self._fsync_dir()
+        return generation
 
     def write_async(self, stream: str, state: dict) -> Future:
         return self._writer.submit(self.write, stream, state)
 
-    def remove(self, stream: str) -> None:
-        """The stream closed: its checkpoint must not resurrect it (queued behind pending writes)."""
+    def remove(self, stream: str) -> Future:
+        """The stream closed: its checkpoint must not resurrect it (queued behind pending writes). The journal
+        marks it closed first, so a copy of the file put back later is refused too."""
         def _remove():
+            entry = self.journal.get(stream)
+            if entry is not None and not entry["closed"]:
+                self.journal[stream] = {**entry, "closed": True}
+                try:
+                    self._write_journal()
+                except OSError as exc:   # the file goes regardless; the next journal write records the close
+                    log.error("checkpoint journal not written", extra={"stream": stream, "error": str(exc)})
             try:
                 self.path(stream).unlink()
             except FileNotFoundError:
                 pass
             self._fsync_dir()
-        self._writer.submit(_remove)
+        return self._writer.submit(_remove)
+
+    def _refuse(self, path: Path | None, stream: str, reason: str) -> Refusal:
+        entry = self.journal.get(stream)
+        aside = None
+        if path is not None:
+            aside = path.with_name(f"{path.name}.refused-{int(time.time())}")
+            try:
+                os.replace(path, aside)
+            except OSError as exc:
+                log.error("could not move a refused checkpoint aside", extra={"path": str(path), "error": str(exc)})
+                aside = path
+        refusal = Refusal(stream, reason, None if entry is None else entry["next_counter"],
+                          None if aside is None else str(aside))
+        log.error("checkpoint refused: the stream is not restored and cannot be resumed",
+                  extra={"stream": stream, "reason": reason, "path": refusal.path,
+                         "acknowledged_next_counter": refusal.next_counter})
+        return refusal
 
     def load_all(self) -> list[tuple[str, dict]]:
-        out = []
+        """The checkpoints to restore; those refused (see the class) are in ``self.refused`` afterwards."""
+        out, refused, seen = [], [], set()
         for path in sorted(self.directory.glob(f"*{SUFFIX}")):
             stream = path.name[:-len(SUFFIX)]
             if not STREAM_ID_RE.fullmatch(stream):
                 continue
+            seen.add(stream)
             try:
                 with np.load(path, allow_pickle=False) as z:
                     state = {k: z[k] for k in z.files}
-                out.append((stream, state))
             except Exception as exc:   # torn by a disk error, or not ours: keep it for inspection, start without
                 aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
                 os.replace(path, aside)
                 log.error("unreadable checkpoint moved aside", extra={"stream": stream, "path": str(aside),
                                                                       "error": f"{type(exc).__name__}: {exc}"})
+                if stream in self.journal and not self.journal[stream]["closed"]:
+                    refused.append(self._refuse(None, stream, "its checkpoint is unreadable"))
+                continue
+            reason = self._identity_problem(stream, state)
+            if reason is not None:
+                refused.append(self._refuse(path, stream, reason))
+                continue
+            state.pop("checkpoint.stream", None)
+            state.pop("checkpoint.generation", None)
+            out.append((stream, state))
+        for stream, entry in sorted(self.journal.items()):
+            if not entry["closed"] and stream not in seen:
+                refused.append(self._refuse(None, stream, f"its checkpoint (generation {entry['generation']}) is "
+                                                          f"missing"))
+        self.refused = refused
         return out
+
+    def _identity_problem(self, stream: str, state: dict) -> str | None:
+        named = str(state.get("checkpoint.stream", state.get("stream", "")))
+        inner = str(state.get("stream", ""))
+        if named != stream or inner != stream:
+            return f"the file holds stream {inner or named!r}, not {stream!r} (a checkpoint of another stream)"
+        generation = int(state.get("checkpoint.generation", 0))
+        entry = self.journal.get(stream)
+        if entry is None:
+            return None
+        if generation < entry["generation"]:
+            return (f"generation {generation} is older than the last one written here ({entry['generation']}, "
+                    f"acknowledged up to counter {entry['next_counter'] - 1}): a rolled-back file")
+        if entry["closed"] and generation == entry["generation"]:
+            return "the stream was closed (its checkpoint was deleted); this is a copy put back"
+        return None
+
+    def forget(self, stream: str) -> Future:
+        """A stream that could not be resumed starts afresh: the journal closes its old entry."""
+        def _forget():
+            entry = self.journal.get(stream)
+            if entry is not None and not entry["closed"]:
+                self.journal[stream] = {**entry, "closed": True}
+                self._write_journal()
+                self._fsync_dir()
+        return self._writer.submit(_forget)
 
     def flush(self, timeout: float | None = None) -> None:
         """Wait for every queued write to finish."""

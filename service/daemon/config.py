@@ -64,6 +64,14 @@ class Checkpoint:
 
 
 @dataclass(frozen=True)
+class Recording:
+    """--record-dir's quota and rotation (recorder.py); 0 turns a bound off."""
+    max_total_bytes: int = 10 * 2**30    # the oldest finished recordings are deleted beyond this
+    max_files: int = 1000                # ... or beyond this many finished recordings
+    max_file_bytes: int = 2**30          # a longer recording continues in a new file
+
+
+@dataclass(frozen=True)
 class Shutdown:
     drain_timeout: float = 10.0
 
@@ -116,6 +124,7 @@ class DaemonConfig:
     state_dir: str | None = None
     record_dir: str | None = None
     checkpoint: Checkpoint = field(default_factory=Checkpoint)
+    recording: Recording = field(default_factory=Recording)
     model: ModelDefaults = field(default_factory=ModelDefaults)
     limits: Limits = field(default_factory=Limits)
     shutdown: Shutdown = field(default_factory=Shutdown)
@@ -127,7 +136,7 @@ class DaemonConfig:
     curve: Curve = field(default_factory=Curve)
 
 
-_TABLES = {"checkpoint": Checkpoint, "model": ModelDefaults, "limits": Limits, "shutdown": Shutdown, "log": Log,
+_TABLES = {"checkpoint": Checkpoint, "recording": Recording, "model": ModelDefaults, "limits": Limits, "shutdown": Shutdown, "log": Log,
            "events": Events, "engine": Engine, "heartbeat": Heartbeat, "calibration": Calibration,
            "curve": Curve}
 _CLI_KEYS = ("ingest", "publish", "control", "state_dir", "metrics_port", "record_dir", "metrics_bind",
@@ -194,6 +203,8 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (0 <= m.max_hypotheses <= lim.max_hypotheses, "model.max_hypotheses in 0..limits.max_hypotheses"),
         (cfg.checkpoint.every_frames >= 0 and cfg.checkpoint.every_seconds >= 0, "checkpoint.* >= 0"),
         (cfg.shutdown.drain_timeout >= 0, "shutdown.drain_timeout >= 0"),
+        (min(cfg.recording.max_total_bytes, cfg.recording.max_files, cfg.recording.max_file_bytes) >= 0,
+         "recording.* >= 0"),
         (cfg.log.level in ("debug", "info", "warning", "error"), "log.level is debug, info, warning or error"),
         (0 < cfg.events.threshold <= 1, "events.threshold in (0, 1]"),
         (cfg.events.policy in ("detector", "threshold"), 'events.policy is "detector" or "threshold"'),

@@ -47,3 +47,63 @@ def setup_logging(level: str = "info", stream=None) -> logging.Logger:
 
     sys.excepthook = excepthook
     return logging.getLogger("actseg.daemon")
+
+
+class RateLimitedLog:
+    """At most `burst` log lines per event kind per `window` seconds; the rest are counted and reported in one
+    "similar messages suppressed" line when the window ends (``report_expired``, called by housekeeping, or the
+    kind's next line).
+
+    The key is the event kind (what happened: "frames for a stream that is not open", "stream opened", a disk
+    error of the checkpoints), never a name a peer chooses: a flood of ever-new stream names is one kind, so
+    the log grows by at most burst lines per window and kind however many names it uses. Keys are tuples of
+    fixed words and error codes; their number is bounded by the code, and `max_keys` bounds it regardless."""
+
+    def __init__(self, burst: int = 10, window: float = 10.0, max_keys: int = 256, logger=None):
+        self.burst, self.window, self.max_keys = burst, window, max_keys
+        self.log = logger or logging.getLogger("actseg.daemon")
+        self._state: dict = {}           # key -> [window start, lines logged, suppressed]
+        self.suppressed_total = 0
+
+    def _report(self, key, suppressed: int) -> None:
+        if suppressed:
+            self.log.warning("similar messages suppressed", extra={"key": "/".join(map(str, key))[:200],
+                                                                   "suppressed": suppressed,
+                                                                   "window_s": self.window})
+
+    def emit(self, level: int, key, msg: str, **extra) -> bool:
+        """Log `msg` unless its kind has had `burst` lines in this window; True if it was logged."""
+        key = key if isinstance(key, tuple) else (key,)
+        now = time.monotonic()
+        state = self._state.get(key)
+        if state is None:
+            if len(self._state) >= self.max_keys:
+                self.report_expired(now, force=True)
+            state = self._state[key] = [now, 0, 0]
+        elif now - state[0] > self.window:
+            self._report(key, state[2])
+            state[:] = [now, 0, 0]
+        if state[1] < self.burst:
+            state[1] += 1
+            self.log.log(level, msg, extra=extra)
+            return True
+        state[2] += 1
+        self.suppressed_total += 1
+        return False
+
+    def warning(self, key, msg: str, **extra) -> bool:
+        return self.emit(logging.WARNING, key, msg, **extra)
+
+    def info(self, key, msg: str, **extra) -> bool:
+        return self.emit(logging.INFO, key, msg, **extra)
+
+    def error(self, key, msg: str, **extra) -> bool:
+        return self.emit(logging.ERROR, key, msg, **extra)
+
+    def report_expired(self, now: float | None = None, force: bool = False) -> None:
+        """Report and forget the kinds whose window has ended (all of them with `force`)."""
+        now = time.monotonic() if now is None else now
+        for key, (start, _count, suppressed) in list(self._state.items()):
+            if force or now - start > self.window:
+                self._report(key, suppressed)
+                del self._state[key]

@@ -119,6 +119,14 @@ class Metrics:
                                  "see service/daemon/monitor.py)", ["socket", "cause"], registry=r)
         self.checkpoints = Tally("actseg_checkpoints", "Stream checkpoints written", registry=r)
         self.checkpoint_failures = Tally("actseg_checkpoint_failures", "Stream checkpoints that failed", registry=r)
+        self.checkpoints_refused = Tally("actseg_checkpoints_refused", "Checkpoints not restored at start-up: "
+                                         "another stream's, rolled back, or missing (the stream cannot resume)",
+                                         registry=r)
+        self.disk_errors = Tally("actseg_disk_errors", "Checkpoint and recording writes the disk refused, by what "
+                                 "and errno (ENOSPC, EFBIG, EROFS, EMFILE, EIO, ...): the daemon goes on",
+                                 ["what", "errno"], registry=r)
+        self.recordings_deleted = Tally("actseg_recordings_deleted", "Finished recordings deleted by the "
+                                        "[recording] quota", registry=r)
         self.checkpoint_seconds = TallyHistogram("actseg_checkpoint_seconds", "From state copy to durable file",
                                                  buckets=(1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0),
                                                  registry=r)

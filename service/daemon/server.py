@@ -19,6 +19,7 @@ behind an allow-list of client keys (auth.py).
 from __future__ import annotations
 
 import asyncio
+import errno
 import gc
 import logging
 import os
@@ -37,10 +38,11 @@ from actseg.service.daemon.addresses import StartupError, bind_error, check_addr
 from actseg.service.daemon.auth import curve_server_from_config
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import DaemonConfig
+from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.engine_pool import EnginePool, resolve_workers, spread
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.monitor import SocketMonitors
-from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
+from actseg.service.daemon.recorder import RecordDir
 from actseg.service.daemon.sdnotify import SystemdNotifier
 from actseg.service.daemon.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
                                            same_settings)
@@ -69,39 +71,6 @@ def _run_lane(batch: LaneBatch) -> None:
     started = time.perf_counter()
     batch.run()
     batch.seconds = time.perf_counter() - started
-
-
-class RateLimitedLog:
-    """At most `burst` log lines per key per `window` seconds; the rest are counted and reported once.
-
-    Keys hold peer-chosen names (stream ids), so the table is bounded: beyond `max_keys` the oldest windows
-    are reported and forgotten (a flood of fresh names cannot grow the daemon's memory)."""
-
-    def __init__(self, burst: int = 10, window: float = 10.0, max_keys: int = 1024):
-        self.burst, self.window, self.max_keys = burst, window, max_keys
-        self._state: dict = {}
-
-    def _evict(self) -> None:
-        for old in list(self._state)[:max(1, len(self._state) // 4)]:   # dicts keep insertion order
-            _start, _count, suppressed = self._state.pop(old)
-            if suppressed:
-                log.warning("similar messages suppressed", extra={"key": str(old)[:200], "suppressed": suppressed})
-
-    def warning(self, key, msg: str, **extra) -> None:
-        now = time.monotonic()
-        if key not in self._state and len(self._state) >= self.max_keys:
-            self._evict()
-        start, count, suppressed = self._state.get(key, (now, 0, 0))
-        if now - start > self.window:
-            if suppressed:
-                log.warning("similar messages suppressed", extra={"key": str(key), "suppressed": suppressed})
-            start, count, suppressed = now, 0, 0
-        if count < self.burst:
-            log.warning(msg, extra=extra)
-            count += 1
-        else:
-            suppressed += 1
-        self._state[key] = (start, count, suppressed)
 
 
 class Daemon:
@@ -133,6 +102,12 @@ class Daemon:
         self.calibrations = CalibrationWorkers(config.calibration.workers)   # self-calibrating streams' fits
         self._rig_messages: deque = deque()    # (envelope, message): sent to rigs by the pipeline task
         self._control_closes: set = set()      # tasks answering control closes that wait for a worker
+        self.unresumable: dict = {}            # stream -> checkpoints.Refusal: its acked frames are gone
+        self.final_checkpoints_failed = 0
+        rec = config.recording
+        self.record_dir = RecordDir(config.record_dir, rec.max_total_bytes, rec.max_files, rec.max_file_bytes,
+                                    on_error=self._recording_error, on_delete=self._recording_deleted) \
+            if config.record_dir else None
 
     # ------------------------------------------------------------------------------------------ lifecycle
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
@@ -203,8 +178,8 @@ class Daemon:
             loop.add_signal_handler(signal.SIGHUP, self._reload_allow_list)
         except (NotImplementedError, RuntimeError, AttributeError):
             pass
-        if self.cfg.record_dir:
-            finish_leftovers(self.cfg.record_dir)
+        if self.record_dir is not None:
+            self.record_dir.start()
         self._warm_up()
         self.pool.close()
         self.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
@@ -242,6 +217,8 @@ class Daemon:
         for t in failed:
             log.critical("task failed", extra={"task": t.get_name()}, exc_info=t.exception())
         await self._shutdown(tasks)
+        if self.final_checkpoints_failed:
+            return 1          # streams that were to survive the restart did not: the supervisor must know
         return 1 if failed else 0
 
     def _abort_start(self) -> None:
@@ -291,14 +268,26 @@ class Daemon:
         self.calibrations.close()
         if self.store is not None:
             # Streams survive the restart: a final checkpoint each, nothing published (they resume, not close).
+            writes = []
             for session in self.sessions.values():
                 if session.recorder is not None:
                     session.recorder.flush()
-                self.store.write_async(session.stream, session.get_state())
+                writes.append((session.stream, self.store.write_async(session.stream, session.get_state())))
             try:
                 self.store.flush(timeout=max(0.1, deadline + 5.0 - time.monotonic()))
             except Exception as exc:
                 log.error("final checkpoints incomplete", extra={"error": f"{type(exc).__name__}: {exc}"})
+            failed = {}
+            for stream, future in writes:
+                exc = future.exception() if future.done() else TimeoutError("not written in time")
+                if exc is not None:
+                    failed[stream] = f"{type(exc).__name__}: {exc}"
+                    self._disk_error("checkpoint", exc)
+            if failed:
+                self.final_checkpoints_failed = len(failed)
+                log.error("final checkpoints failed: these streams will not resume (exit status 1)",
+                          extra={"streams": sorted(failed)[:50], "failed": len(failed),
+                                 "error": next(iter(failed.values()))})
             self.store.close()
         else:
             # Without checkpoints the streams end here; subscribers learn it (reason "shutdown").
@@ -320,12 +309,16 @@ class Daemon:
         """Every checkpointed stream comes back as it was at its checkpoint, awaiting its rig's re-send."""
         if self.store is None:
             return
-        for stream, state in self.store.load_all():
+        restored = self.store.load_all()
+        for refusal in self.store.refused:
+            self.unresumable[refusal.stream] = refusal
+            self.metrics.checkpoints_refused.inc()
+        for stream, state in restored:
             try:
                 recorder = None
-                if self.cfg.record_dir:
+                if self.record_dir is not None:
                     import json
-                    recorder = SessionRecorder(self.cfg.record_dir, stream, json.loads(str(state["settings"])))
+                    recorder = self.record_dir.recorder(stream, json.loads(str(state["settings"])))
                 session = StreamSession.from_state(state, self.cfg.limits, self.cfg.events.threshold,
                                                    self.cfg.events.keep_recent, recorder,
                                                    policy=self.cfg.events.policy)
@@ -339,8 +332,8 @@ class Daemon:
             self.sessions[stream] = session
             self.activity[stream] = time.monotonic()
             self.metrics.streams_opened.inc()
-            log.info("stream restored from its checkpoint", extra={"stream": stream, "frames": session.frames,
-                                                                    "next_counter": session.next_counter})
+            self._ratelog.info(("stream", "restored"), "stream restored from its checkpoint", stream=stream,
+                               frames=session.frames, next_counter=session.next_counter)
         self.metrics.streams_active.set(len(self.sessions))
 
     def _maybe_checkpoint(self, session: StreamSession, now: float) -> None:
@@ -367,9 +360,9 @@ class Daemon:
     def _checkpoint_done(self, session: StreamSession, counter: int, future, started: float) -> None:
         session.checkpoint_pending = False
         exc = future.exception()
-        if exc is not None:
+        if exc is not None:       # the stream goes on; its frames stay unacknowledged (durable) until one succeeds
             self.metrics.checkpoint_failures.inc()
-            log.error("checkpoint failed", extra={"stream": session.stream, "error": f"{type(exc).__name__}: {exc}"})
+            self._disk_error("checkpoint", exc, session.stream)
             return
         self.metrics.checkpoints.inc()
         self.metrics.checkpoint_seconds.observe(time.perf_counter() - started)
@@ -662,7 +655,11 @@ class Daemon:
             if len(self.sessions) >= self.cfg.limits.max_streams:
                 raise SessionError(ErrorCode.TOO_MANY_STREAMS,
                                    f"this daemon serves at most {self.cfg.limits.max_streams} streams")
-            recorder = SessionRecorder(self.cfg.record_dir, msg.stream, settings) if self.cfg.record_dir else None
+            lost = self.unresumable.get(msg.stream)
+            if lost is not None and (lost.next_counter is None or settings["first_counter"] < lost.next_counter):
+                raise SessionError(ErrorCode.CANNOT_RESUME, self._cannot_resume_text(lost),
+                                   lost.next_counter)
+            recorder = self.record_dir.recorder(msg.stream, settings) if self.record_dir is not None else None
             try:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
                                         self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
@@ -673,10 +670,12 @@ class Daemon:
         except SessionError as exc:
             self._ratelog.warning(("open", exc.code), "refused an open", stream=msg.stream, code=exc.code.name,
                                   error=exc.message)
-            self._error(raw, envelope, exc.code, exc.message, "open", msg.stream)
+            self._error(raw, envelope, exc.code, exc.message, "open", msg.stream, exc.counter)
             return
         self.sessions[msg.stream] = session
         self.activity[msg.stream] = time.monotonic()
+        if self.unresumable.pop(msg.stream, None) is not None and self.store is not None:
+            self.store.forget(msg.stream)          # started afresh past its loss
         self.metrics.streams_opened.inc()
         self.metrics.streams_active.set(len(self.sessions))
         if session.schedule is not None:
@@ -685,12 +684,31 @@ class Daemon:
         self._publish(opened, None)
         self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
         self._reply(raw, envelope, opened[-1])
-        log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
-                                         "recording": recorder.base if recorder else None})
+        self._ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings["dims"],
+                           lag=settings["lag"], recording=recorder.base if recorder else None)
+
+    def _cannot_resume_text(self, lost) -> str:
+        where = (f"open it afresh with first_counter >= {lost.next_counter}" if lost.next_counter is not None
+                 else "open it afresh under another name or after `actseg streams` shows it gone")
+        return (f"stream {lost.stream} cannot be resumed: its checkpoint was refused ({lost.reason}); frames it "
+                f"acknowledged as durable are lost: {where}")
+
+    def _unresumable(self, raw, envelope, ref_type: str, stream: str) -> bool:
+        """Answer CANNOT_RESUME for a stream whose checkpoint was refused (True), instead of UNKNOWN_STREAM."""
+        lost = self.unresumable.get(stream)
+        if lost is None:
+            return False
+        self._ratelog.warning(("cannot_resume", ref_type), "refused a message of a stream that cannot be resumed",
+                              stream=stream, code=ErrorCode.CANNOT_RESUME.name, reason=lost.reason)
+        self._error(raw, envelope, ErrorCode.CANNOT_RESUME, self._cannot_resume_text(lost), ref_type, stream,
+                    lost.next_counter)
+        return True
 
     def _frames_for_unknown_stream(self, raw, envelope, msg: Frames) -> None:
         self.metrics.frames_dropped.labels("unknown_stream").inc(msg.x.shape[0])
-        self._ratelog.warning(("frames", msg.stream), "frames for a stream that is not open",
+        if self._unresumable(raw, envelope, "frames", msg.stream):
+            return
+        self._ratelog.warning(("frames", "unknown_stream"), "frames for a stream that is not open",
                               stream=msg.stream, counter=msg.counter, code=ErrorCode.UNKNOWN_STREAM.name)
         self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "frames",
                     msg.stream, msg.counter)
@@ -749,11 +767,12 @@ class Daemon:
         if isinstance(out, SessionError):
             exc = out
             self.metrics.frames_dropped.labels(exc.code.name.lower()).inc(n)
-            self._ratelog.warning(("frames", msg.stream, exc.code), "refused frames", stream=msg.stream,
+            self._ratelog.warning(("frames", exc.code), "refused frames", stream=msg.stream,
                                   code=exc.code.name, error=exc.message, counter=msg.counter)
             self._error(raw, envelope, exc.code, exc.message, "frames", msg.stream, exc.counter)
             if exc.fatal:
-                log.error("stream failed and is closed", extra={"stream": msg.stream, "error": exc.message})
+                self._ratelog.error(("stream", "failed"), "stream failed and is closed", stream=msg.stream,
+                                    error=exc.message)
                 self._end_stream(msg.stream, "error")
             return
         m = self.metrics
@@ -773,7 +792,7 @@ class Daemon:
             m.frames_dropped.labels("late").inc(out.late)
         if out.warning is not None:
             w = out.warning
-            self._ratelog.warning(("frames", msg.stream, w.code), "dropped frames already seen", stream=msg.stream,
+            self._ratelog.warning(("frames", w.code), "dropped frames already seen", stream=msg.stream,
                                   code=w.code.name, error=w.message, counter=w.counter)
             self._error(raw, envelope, w.code, w.message, "frames", msg.stream, w.counter)
         self._publish(out.published, t_received)
@@ -781,8 +800,10 @@ class Daemon:
 
     def _on_close(self, raw, envelope, msg: Close) -> None:
         session = self.sessions.get(msg.stream)
+        if session is None and self._unresumable(raw, envelope, "close", msg.stream):
+            return
         if session is None:
-            self._ratelog.warning(("close", msg.stream), "close of a stream that is not open", stream=msg.stream,
+            self._ratelog.warning(("close", "unknown_stream"), "close of a stream that is not open", stream=msg.stream,
                                   code=ErrorCode.UNKNOWN_STREAM.name)
             self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "close",
                         msg.stream)
@@ -798,8 +819,10 @@ class Daemon:
         if msg.stream is None:
             return
         session = self.sessions.get(msg.stream)
+        if session is None and self._unresumable(raw, envelope, "heartbeat", msg.stream):
+            return
         if session is None:
-            self._ratelog.warning(("heartbeat", msg.stream), "heartbeat for a stream that is not open",
+            self._ratelog.warning(("heartbeat", "unknown_stream"), "heartbeat for a stream that is not open",
                                   stream=msg.stream, code=ErrorCode.UNKNOWN_STREAM.name)
             self._error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "heartbeat",
                         msg.stream)
@@ -827,7 +850,23 @@ class Daemon:
             self.store.remove(stream)
         self.metrics.streams_closed.labels(reason).inc()
         self.metrics.streams_active.set(len(self.sessions))
-        log.info("stream closed", extra={"stream": stream, "reason": reason, "frames": session.frames})
+        self._ratelog.info(("stream", "closed"), "stream closed", stream=stream, reason=reason, frames=session.frames)
+
+    # ------------------------------------------------------------------------------------------ disk faults
+    def _disk_error(self, what: str, exc: BaseException, stream: str | None = None) -> None:
+        """A checkpoint or recording that the disk refused: counted by kind and errno, logged rate-limited; the
+        daemon and the other streams go on."""
+        name = errno.errorcode.get(getattr(exc, "errno", None) or 0, type(exc).__name__)
+        self.metrics.disk_errors.labels(what, name).inc()
+        self._ratelog.error(("disk", what, name), f"{what} failed: {name}", stream=stream, errno=name,
+                            error=f"{type(exc).__name__}: {exc}")
+
+    def _recording_error(self, what: str, exc: BaseException, stream: str | None = None) -> None:
+        self._disk_error("recording", exc, stream)
+
+    def _recording_deleted(self, path) -> None:
+        self.metrics.recordings_deleted.inc()
+        self._ratelog.info(("recording", "deleted"), "recording deleted by the quota ([recording])", path=str(path))
 
     # ------------------------------------------------------------------------------------------ control
     async def _control_loop(self) -> None:
@@ -866,7 +905,7 @@ class Daemon:
         elif isinstance(msg, SnapshotRequest):
             reply = session.snapshot()
         elif isinstance(msg, CloseStreamRequest):
-            log.info("close requested over the control socket", extra={"stream": msg.stream})
+            self._ratelog.info(("control", "close"), "close requested over the control socket", stream=msg.stream)
             if session.close_waits_for_worker():     # as a rig's close: once its fit or replay is in
                 if session.pending_close is None:
                     session.pending_close = ("closed_by_control", None)
@@ -905,6 +944,7 @@ class Daemon:
             await asyncio.sleep(period)
             now = time.monotonic()
             self.metrics.loop_lag.set(max(0.0, now - before - period))
+            self._ratelog.report_expired(now)
             if self.notifier.watchdog_interval and now >= next_dog:
                 self.notifier.watchdog()
                 next_dog = now + self.notifier.watchdog_interval
@@ -928,7 +968,8 @@ class Daemon:
                             if session.pending_close is None:
                                 session.pending_close = ("idle", None)
                             continue
-                        log.info("closing an idle stream", extra={"stream": stream, "idle_seconds": now - last})
+                        self._ratelog.info(("stream", "idle"), "closing an idle stream", stream=stream,
+                                           idle_seconds=now - last)
                         self._end_stream(stream, "idle")
 
 

@@ -25,6 +25,7 @@ from collections import deque
 
 import numpy as np
 
+from actseg.protocol.limits import MAX_COUNTER
 from actseg.protocol import (Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened,
                              StreamProfile, Update)
 from actseg.service.daemon import self_calibration as selfcal
@@ -62,6 +63,9 @@ def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict
     from actseg.service.calibration.profile import ProfileError, find_profile
 
     s = msg.settings()
+    if s["first_counter"] >= MAX_COUNTER:
+        raise SessionError(ErrorCode.OUT_OF_RANGE, f"first_counter {s['first_counter']} leaves no counter for a "
+                           f"frame: a stream's next counter must stay at most {MAX_COUNTER} (2^63-1)")
     s["velocity_prec"] = 1.0
     dt = s["dt"]
     prof = None
@@ -455,6 +459,10 @@ class StreamSession:
                                counter)
         out = FramesOutcome()
         end = counter + n
+        if end > MAX_COUNTER:     # the stream's next counter (acks, list_streams, snapshots) must stay in range
+            raise SessionError(ErrorCode.OUT_OF_RANGE,
+                               f"frames {counter}..{end - 1} would move the stream's next counter to {end}, beyond "
+                               f"{MAX_COUNTER} (2^63-1); a stream's last frame counter is at most 2^63-2", counter)
         if counter < self.next_counter:                      # some or all already seen
             old_end = min(end, self.next_counter)
             out.duplicates, out.late = self._classify_old(counter, old_end)
