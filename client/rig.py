@@ -109,6 +109,7 @@ class RigPublisher(_RigBase):
         answer = self._wait(lambda: self.core.take_answer("open", stream), "answer to a resuming open", None)
         if isinstance(answer, DaemonError):
             raise answer
+        self.core.check_resume(stream, answer)
         st.opened = answer
         self.resend_unacked(stream, answer.next_counter)
 
@@ -274,6 +275,7 @@ class AsyncRigPublisher(_RigBase):
         answer = await self._wait(lambda: self.core.take_answer("open", stream), "answer to a resuming open", None)
         if isinstance(answer, DaemonError):
             raise answer
+        self.core.check_resume(stream, answer)
         st.opened = answer
         await self.resend_unacked(stream, answer.next_counter)
 

@@ -203,6 +203,17 @@ class RigCore:
             st.acked = max(st.acked, opened.next_counter - 1)
             st.processed = max(st.processed, opened.next_counter - 1)
 
+    def check_resume(self, stream: str, opened: Opened) -> None:
+        """A resuming open must not land behind what the daemon acknowledged durably: those frames are no longer
+        held here, and re-sending from further on would make them a silent gap. (A daemon that refuses a
+        rolled-back checkpoint says CANNOT_RESUME itself; this catches a state directory restored as a whole.)"""
+        st = self.streams[stream]
+        if opened.durable and opened.next_counter <= st.acked:
+            raise DaemonError(ErrorCode.CANNOT_RESUME,
+                              f"stream {stream} resumed at counter {opened.next_counter}, behind frames acknowledged "
+                              f"durably up to {st.acked}: those frames are lost (the daemon's state was rolled back)",
+                              "open", stream, st.acked + 1)
+
     def needs_room(self, stream: str) -> bool:
         return self.streams[stream].unacked_frames > self.max_unacked
 

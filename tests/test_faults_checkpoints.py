@@ -152,3 +152,32 @@ def test_the_checkpoint_of_a_closed_stream_put_back_does_not_resurrect_it(tmp_pa
         assert "closed" in _refused(second, "gone")[0]["reason"]
     finally:
         assert second.stop() == 0
+
+
+def test_a_state_dir_rolled_back_as_a_whole_is_caught_by_the_rig(tmp_path):
+    """The journal rolls back with the files, so the daemon restores the old checkpoint; the rig, which was
+    acknowledged further, refuses to resume behind its durable acks instead of re-sending past a gap."""
+    state, ports = tmp_path / "state", _ports()
+    first = _daemon(state, ports)
+    rig = RigPublisher(ports["ingest"], timeout=30)
+    try:
+        _open(rig, "whole", 2)
+        _send_durable(rig, "whole", 0, 300, 2)
+        first.stop()
+        shutil.copytree(state, tmp_path / "backup", ignore=shutil.ignore_patterns("daemon.lock"))
+        first = _daemon(state, ports)
+        _send_durable(rig, "whole", 300, 300, 2)
+        assert first.stop() == 0
+        shutil.rmtree(state)
+        shutil.copytree(tmp_path / "backup", state)
+        second = _daemon(state, ports)
+        try:
+            assert second.ready["restored_streams"] == ["whole"]
+            with pytest.raises(DaemonError) as info:
+                _send_durable(rig, "whole", 600, 50, 2, timeout=10)
+            assert info.value.code == ErrorCode.CANNOT_RESUME and info.value.counter == 600
+        finally:
+            assert second.stop() == 0
+    finally:
+        rig.close()
+        first.stop()
