@@ -6,6 +6,7 @@ nothing but JSON ever reaches stderr from the daemon.
 """
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import sys
@@ -107,3 +108,12 @@ class RateLimitedLog:
             if force or now - start > self.window:
                 self._report(key, suppressed)
                 del self._state[key]
+
+
+def disk_error(metrics, ratelog, what: str, exc: BaseException, stream: str | None = None) -> None:
+    """A checkpoint or recording the disk refused: counted by kind and errno, logged rate-limited per kind and
+    errno; the daemon and the other streams go on."""
+    name = errno.errorcode.get(getattr(exc, "errno", None) or 0, type(exc).__name__)
+    metrics.disk_errors.labels(what, name).inc()
+    ratelog.error(("disk", what, name), f"{what} failed: {name}", stream=stream, errno=name,
+                  error=f"{type(exc).__name__}: {exc}")
