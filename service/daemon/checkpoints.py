@@ -22,6 +22,7 @@ import fcntl
 import json
 import logging
 import os
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -81,6 +82,8 @@ def check_directory_free(directory: str | Path) -> None:
 
 
 JOURNAL_NAME = "checkpoints.journal"
+MAX_CLOSED_IN_JOURNAL = 256    # closed streams remembered (a copy of their checkpoint put back is refused); the
+                               # journal is rewritten with every checkpoint, so it stays small
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,7 @@ class CheckpointStore:
         self.removed_temp_files = self._remove_temp_files()
         self.journal = self._read_journal()                 # stream -> {"generation", "next_counter", "closed"}
         self.refused: list[Refusal] = []                    # load_all's refusals
+        self._lock = threading.Lock()        # the journal: write() may also be called off the writer thread
 
     def path(self, stream: str) -> Path:
         return self.directory / f"{stream}{SUFFIX}"
@@ -172,11 +176,18 @@ class CheckpointStore:
             raise
 
     def _write_journal(self) -> None:
+        closed = [k for k, v in self.journal.items() if v["closed"]]
+        for stream in closed[:max(0, len(closed) - MAX_CLOSED_IN_JOURNAL)]:   # the oldest closes (dict order)
+            del self.journal[stream]
         data = json.dumps({"version": 1, "streams": self.journal}, separators=(",", ":")).encode()
         self._write_file(self.directory / JOURNAL_NAME, lambda f: f.write(data))
 
     def write(self, stream: str, state: dict) -> int:
         """Synchronously and atomically replace the stream's checkpoint; returns its generation."""
+        with self._lock:
+            return self._write(stream, state)
+
+    def _write(self, stream: str, state: dict) -> int:
         entry = self.journal.get(stream)
         generation = (entry["generation"] if entry else 0) + 1
         state = {**state, "checkpoint.stream": stream, "checkpoint.generation": np.int64(generation)}
@@ -194,9 +205,14 @@ class CheckpointStore:
         """The stream closed: its checkpoint must not resurrect it (queued behind pending writes). The journal
         marks it closed first, so a copy of the file put back later is refused too."""
         def _remove():
-            entry = self.journal.get(stream)
+            with self._lock:
+                _remove_locked()
+
+        def _remove_locked():
+            entry = self.journal.pop(stream, None)
+            if entry is not None:
+                self.journal[stream] = {**entry, "closed": True}     # (at the end: the journal's order of closes)
             if entry is not None and not entry["closed"]:
-                self.journal[stream] = {**entry, "closed": True}
                 try:
                     self._write_journal()
                 except OSError as exc:   # the file goes regardless; the next journal write records the close
@@ -277,6 +293,10 @@ class CheckpointStore:
     def forget(self, stream: str) -> Future:
         """A stream that could not be resumed starts afresh: the journal closes its old entry."""
         def _forget():
+            with self._lock:
+                _forget_locked()
+
+        def _forget_locked():
             entry = self.journal.get(stream)
             if entry is not None and not entry["closed"]:
                 self.journal[stream] = {**entry, "closed": True}
