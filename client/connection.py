@@ -16,6 +16,7 @@ public key: HANDSHAKE_FAILED_NO_DETAIL), or the handshake succeeds and still not
 from __future__ import annotations
 
 import zmq
+from zmq.utils.monitor import recv_monitor_message
 
 _E = zmq.Event
 _MECHANISM_MISMATCH = getattr(_E, "PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH", 0x11000002)
@@ -52,7 +53,6 @@ class ConnectionWatch:
         """Take the events queued so far."""
         if self.monitor is None:
             return
-        from zmq.utils.monitor import recv_monitor_message
         while self.monitor.poll(0):
             try:
                 event = recv_monitor_message(self.monitor, zmq.NOBLOCK)

@@ -14,6 +14,7 @@ import zmq.asyncio
 from actseg.protocol import (CONTROL_REPLY, CloseStreamRequest, ErrorMessage, ListStreamsRequest, SnapshotRequest,
                              StatusRequest, decode, encode)
 from actseg.client.errors import DaemonError, DaemonTimeout
+from actseg.client.connection import ConnectionWatch, uses_curve
 
 
 def _answer(payload: bytes):
@@ -42,14 +43,12 @@ class _ControlBase:
         self.sock.setsockopt(zmq.LINGER, 0)
         self._watch = None
         if not isinstance(self.sock, zmq.asyncio.Socket):     # sync: a timeout says why (connection.py)
-            from actseg.client.connection import ConnectionWatch
             self._watch = ConnectionWatch(self.sock)
         self.sock.connect(self.endpoint)
 
     def _no_answer(self, what: str, wait: float) -> str:
         if self._watch is None:
             return f"no answer to {what} from {self.endpoint} within {wait:g} s"
-        from actseg.client.connection import uses_curve
         return self._watch.explain(self.endpoint, wait, uses_curve(self.sock), wants="control").replace(
             "no answer from", f"no answer to {what} from", 1)
 

@@ -18,6 +18,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from urllib.request import urlopen
 
 
 def free_port() -> int:
@@ -105,7 +106,6 @@ class DaemonProcess:
         return self.proc.pid
 
     def metrics_text(self) -> str:
-        from urllib.request import urlopen
         with urlopen(f"http://127.0.0.1:{self.metrics_port}/metrics", timeout=5) as r:
             return r.read().decode()
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 
 import numpy as np
 
@@ -75,7 +76,6 @@ def dumps(obj: dict) -> str:
 
 class JsonlWriter:
     def __init__(self, path: str):
-        import sys
         self._own = path != "-"
         self.file = open(path, "w", buffering=1 << 16) if self._own else sys.stdout
 

@@ -24,6 +24,7 @@ import zmq.asyncio
 
 from actseg.protocol import DAEMON_TOPIC, PUBLISH, DaemonHeartbeat, ProtocolError, decode
 from actseg.client.control import AsyncControlClient, ControlClient
+from actseg.client.connection import ConnectionWatch, uses_curve
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,6 @@ class Subscriber(_Base):
         self.ctx = context or zmq.Context()
         self.sock = self.ctx.socket(zmq.SUB)
         self.topics = _configure(self.sock, streams, rcvhwm)
-        from actseg.client.connection import ConnectionWatch
         self._watch = ConnectionWatch(self.sock)     # until ready: why no heartbeat comes (refused key, ...)
         self.sock.connect(endpoint)
         self._pollin = [(self.sock, _POLLIN)]    # for zmq_poll: Socket.poll builds a Poller per call
@@ -198,7 +198,6 @@ class Subscriber(_Base):
         """Why no daemon heartbeat came in `waited` seconds, from the connection's handshake events: nothing
         listens, the daemon refused this Curve key (ZAP status 400), the security mechanisms differ, the server
         key is wrong, or the handshake worked and still nothing came (see actseg.client.connection)."""
-        from actseg.client.connection import uses_curve
         if self.ready:
             return f"{self.endpoint} is live"
         if self._watch is None:

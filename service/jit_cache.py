@@ -1,7 +1,7 @@
 """Where numba keeps compiled kernels, keyed by the kernels' own source.
 
 numba's on-disk cache checks only the source file of the function it compiles: a kernel that calls a function
-from another module (gw_filter_block -> online.recursion.lag_step) keeps its old machine code after that other
+from another module (gw_filter_block -> kernels.recursion.lag_step) keeps its old machine code after that other
 module changes. Keying the cache directory by a hash of every module that defines compiled code makes any
 edit or upgrade start from a clean cache. An explicit NUMBA_CACHE_DIR (deploy/ sets one) is kept as the root.
 

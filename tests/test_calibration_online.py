@@ -7,7 +7,7 @@ import pytest
 
 from actseg.service.calibration import Profile
 from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
-from actseg.service.online.auto import AutoCalibratingSegmenter
+from actseg.service.calibration.auto_segmenter import AutoCalibratingSegmenter
 
 EXCERPT = Path(__file__).parent / "data" / "evaluation" / "14_14_arms_30hz.npz"
 BUDGET = {"orders": (3,), "refine_orders": 1, "max_refine_evals": 30}

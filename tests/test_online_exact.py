@@ -114,7 +114,7 @@ def test_negative_binomial_hazard_has_the_stated_mean_and_minimum():
 def test_exp_without_underflow_calls_is_math_exp_exactly():
     """recursion._exp skips glibc's slow underflow path below -746; it must give math.exp's value everywhere."""
     import math
-    from actseg.service.online.recursion import _exp
+    from actseg.service.kernels.recursion import _exp
     xs = [0.0, -1.0, 1.5, 700.0, -700.0, -708.39, -708.4, -740.0, -745.0, -745.13, -745.1332, -745.14, -745.2,
           -745.99, -746.0, -746.01, -800.0, -1e5, -math.inf]
     xs += list(np.linspace(-760.0, -730.0, 3001))

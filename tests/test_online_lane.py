@@ -100,7 +100,7 @@ def test_a_kernel_that_raises_fails_only_the_stream_it_stopped_in():
     """Jobs before the failing one keep their results, jobs it never reached run with run_finite (the same
     numbers), and only the failing job's stream is refused, here and in its later jobs of the call."""
     from actseg.service.models.gauss_wishart_poly import gw_filter_lane
-    from actseg.service.online.lane_jobs import RUNNING
+    from actseg.service.kernels.lane_jobs import RUNNING
     rng = np.random.default_rng(3)
     m = GaussWishartPoly(2, order=1)
     names = ("a", "b", "c")

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from actseg.protocol.limits import MAX_CHANNEL_NAME, MAX_DIMS, STREAM_ID_RE
+from actseg.client.readers import select_channel_indices
 
 DEGREE_UNITS = {"deg", "degree", "degrees", "°"}
 NUMERIC_FORMATS = {"float32", "double64", "int8", "int16", "int32", "int64"}
@@ -111,7 +112,6 @@ def map_stream(info, *, channels=None, fps: float | None = None) -> StreamMappin
         units = [c["unit"] for c in described] if len(described) == count else [""] * count
     keep = np.arange(count)
     if channels is not None:
-        from actseg.client.readers import select_channel_indices
         keep = np.asarray(select_channel_indices(names, channels), dtype=np.intp)
     if keep.size > MAX_DIMS:
         raise LslMappingError(f"{keep.size} channels selected; an actseg stream has at most {MAX_DIMS}")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 
 import numpy as np
 
@@ -191,6 +192,5 @@ class LslResultsPublisher:
         seconds to take the last samples, as liblsl drops what it has not sent when an outlet goes."""
         outlets = [o for o in (self.q_outlet, self.events_outlet) if o is not None]
         if linger > 0 and any(o.have_consumers() for o in outlets):
-            import time
             time.sleep(linger)
         self.q_outlet = self.events_outlet = None

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from actseg.service.hazards import ConstantHazard
 from actseg.service.models import GaussWishartPoly
 from actseg.service.offline.chain_dp import renewal_forward
 from actseg.service.offline.renewal import length_prior_tables
@@ -104,6 +105,5 @@ class RenewalEvidence:
     def _tables(self, hazard: float):
         key = round(hazard, 12)
         if key not in self._prior_tables:
-            from actseg.service.hazards import ConstantHazard
             self._prior_tables[key] = length_prior_tables(ConstantHazard(hazard), self.max_segment_len)
         return self._prior_tables[key]

@@ -23,7 +23,7 @@ from actseg.service.offline.band import budget_band, prior_band
 from .evidence import RenewalEvidence
 from .granularity import ACTIVITY_COEF_VAR, ACTIVITY_ORDER, activities_profile, data_scale
 from .profile import GRANULARITIES, Profile
-from .search import DEFAULT_ORDERS, CalibrationResult, calibrate_movements, decimate
+from .search import DEFAULT_ORDERS, CalibrationResult, OrderFit, calibrate_movements, decimate
 
 DEFAULT_ANALYSIS_FPS = 30.0
 ACTIVITY_REPORT_FACTORS = (0.1, 0.2, 0.5, 1.0, 2.0)
@@ -72,7 +72,6 @@ def calibrate(X: np.ndarray, dt: float, *, granularity: str = "movements",
 
 
 def _calibrate_activities(X, dt, *, nu, channels, progress) -> CalibrationResult:
-    from .search import OrderFit
 
     prof = activities_profile(X, dt, nu=nu, channels=channels)
     progress("activity level: evidence of the noise factors (for information)")

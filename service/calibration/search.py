@@ -41,6 +41,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from actseg.service.offline.band import budget_band, cap_report, expected_at_cap, prior_band
+from actseg.service.offline.renewal import RenewalSmoother
 from actseg.service.online.decimation import block_means, decimation_for
 
 from .evidence import RenewalEvidence
@@ -154,7 +155,6 @@ def evidence_band_check(ev: RenewalEvidence, fits, best: OrderFit) -> dict:
     """Does the band decide the answer? The renewal fit at each order's optimum: a MAP segment of exactly Lmax
     frames, or a posterior expectation of such segments above band.CAP_TOLERANCE (band.cap_report), at any
     order's optimum (a capped order could otherwise lose to an uncapped one). Reported for the chosen one."""
-    from actseg.service.offline import RenewalSmoother
 
     reached, out = [], {}
     for fit in fits:

@@ -14,6 +14,8 @@ from __future__ import annotations
 import errno
 import socket
 
+import zmq
+
 # what sets each address: (command-line flag, config key)
 SETTINGS = {"ingest": ("--ingest", "ingest"), "publish": ("--publish", "publish"),
             "control": ("--control", "control"), "metrics": ("--metrics-port", "metrics_port")}
@@ -53,7 +55,6 @@ def bind_error(name: str, address: str, exc: BaseException) -> StartupError:
 
 
 def _probe_zmq(endpoint: str) -> None:
-    import zmq
 
     ctx = zmq.Context()
     try:
@@ -78,7 +79,6 @@ def _probe_tcp(host: str, port: int) -> None:
 
 def check_addresses(config) -> None:
     """Raise StartupError for the first configured address that cannot be bound now (see the module doc)."""
-    import zmq
 
     for name in ("ingest", "publish", "control"):
         endpoint = getattr(config, name)

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import zmq
 import zmq.auth
+from zmq.auth.asyncio import AsyncioAuthenticator
 
 log = logging.getLogger("actseg.daemon.auth")
 ZAP_DOMAIN = b"actseg"
@@ -85,7 +86,6 @@ class CurveServer:
 
     def start(self) -> None:
         """Start the ZAP handler (in the running event loop) before any socket binds."""
-        from zmq.auth.asyncio import AsyncioAuthenticator
         # its denials are logged as JSON lines like the rest of the daemon's output
         self.auth = AsyncioAuthenticator(self.context, log=logging.getLogger("actseg.daemon.zap"))
         self.auth.start()

@@ -18,6 +18,7 @@ import threading
 import time
 
 from actseg.service.stream import self_calibration as selfcal
+from actseg.service.stream.session import replay_filter
 
 PARENT_CHECK_S = 1.0
 
@@ -41,7 +42,6 @@ def _worker_init(parent: int) -> None:
             pass
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
-    import actseg.service.calibration  # noqa: F401  (imported once per worker, not per fit)
 
 
 def _fit(args) -> selfcal.Outcome:
@@ -49,8 +49,6 @@ def _fit(args) -> selfcal.Outcome:
 
 
 def _replay(engine_settings: dict, rows) -> dict:
-    from actseg.service.stream.session import replay_filter
-
     return replay_filter(engine_settings, rows).get_state()
 
 

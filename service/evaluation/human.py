@@ -33,6 +33,9 @@ import math
 
 import numpy as np
 
+from actseg.service.models import BernoulliBeta
+from actseg.service.offline import BayesianBinning
+
 from .annotations import KeyPresses, presses_to_events
 
 ANCHORS = ("onset", "centre")
@@ -69,8 +72,6 @@ class HumanSegmentation:
         ``max_boundaries`` defaults to 4 per second of recording (two bursts of presses per second);
         ``max_segment_s`` bounds segment length for speed (None: exact unbounded binning, O(M T^2)).
         """
-        from actseg.service import BernoulliBeta
-        from actseg.service.offline import BayesianBinning
 
         if isinstance(presses, np.ndarray) and presses.ndim == 2:
             events = np.asarray(presses, dtype=float)

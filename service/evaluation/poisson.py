@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .matching import TIME_TOLERANCE, as_sorted_times
+from .matching import TIME_TOLERANCE, as_sorted_times, count_hits_sorted
 
 DEFAULT_RATES = np.linspace(0.0, 4.0, 41)  # boundaries per second
 
@@ -163,7 +163,6 @@ def poisson_at_fp(fp_per_s: float, human, T: int, dt: float, window: float = 0.2
 def simulate_poisson_hits(rate: float, human_times, T: int, dt: float, window: float, n: int,
                           rng: np.random.Generator) -> np.ndarray:
     """Monte Carlo check of :func:`poisson_expected_hits`: hits of ``n`` simulated chance detectors."""
-    from .matching import count_hits_sorted
 
     human = as_sorted_times(human_times)
     q = min(rate * dt, 1.0)

@@ -54,7 +54,7 @@ class ObservationModel(ABC):
 
     # ---- optional: many streams' online filtering in one compiled call (service/online/lane.py) ---------------
     # A model with a compiled filter may set ``lane_kernel(handles, jobs, Xflat, Qflat, totals)``
-    # (online/lane_jobs.py says what these are) and implement ``lane_handle(stats, arrays) -> tuple``;
+    # (kernels/lane_jobs.py says what these are) and implement ``lane_handle(stats, arrays) -> tuple``;
     # without them the daemon runs its streams one call each, with the same numbers.
     lane_kernel = None
 

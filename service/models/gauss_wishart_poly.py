@@ -42,9 +42,9 @@ import numpy as np
 from numba import njit
 from scipy.special import gammaln, multigammaln
 
-from ..online import lane_jobs as job   # the lane job table's columns (job.SLOT, ...)
-from ..online.lane_jobs import lane_job_start
-from ..online.recursion import lag_step, prune, reweight
+from ..kernels import lane_jobs as job   # the lane job table's columns (job.SLOT, ...)
+from ..kernels.lane_jobs import lane_job_start
+from ..kernels.recursion import lag_step, prune, reweight
 from .base import ObservationModel, Stats
 from .packed import diag_offset, pack_lower, unpack_lower
 
@@ -527,7 +527,7 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, own_B, W0, logdetW0, B0, Y0, dt,
 
 @njit(cache=True, nogil=True)
 def gw_filter_lane(handles, jobs, Xflat, Qflat, totals):
-    """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: online/lane_jobs.py).
+    """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: kernels/lane_jobs.py).
 
     Job j runs stream handles[jobs[j, job.SLOT]] (a lane_handle tuple) over its frames in Xflat (rows of L values)
     and writes its q rows (D+1 values) into Qflat.

@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from actseg.service.hazards import Hazard, as_hazard
+from actseg.service.offline import chain_dp
 
 PRIOR_TAIL_TOLERANCE = 1e-3      # expected number of prior segments longer than the band, whole recording
 CAP_TOLERANCE = 1e-3             # posterior expected number of segments at the cap that counts as reaching it
@@ -84,7 +85,6 @@ def expected_at_cap(res) -> float:
     T, Lmax = res.T, res.max_segment_len
     if Lmax >= T:
         return 0.0
-    from actseg.service.offline import chain_dp
 
     S = res.table
     if hasattr(res, "forward"):          # renewal: F[c] + S[c, L-1] + (end here and restart, or survive to T)

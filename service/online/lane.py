@@ -9,7 +9,7 @@ Each stream's arrays are registered once in a numba typed List (``LaneRegistry``
 quarter of a millisecond, most of it numba typing the handle, once per stream; building a typed List per batch
 would cost ~30 us a stream). The per-batch inputs are flat
 arrays: the jobs' frames one after another, a table of offsets with each job's (n, t), and its running
-sums (lane_jobs.py), which ``prepare`` and ``OnlineSegmenter.lane_end`` read and write exactly as ``_absorb``
+sums (service/kernels/lane_jobs.py), which ``prepare`` and ``OnlineSegmenter.lane_end`` read and write exactly as ``_absorb``
 does, so a lane gives the numbers ``run()`` gives, to the bit (tests/test_online_lane.py).
 
 A model takes part by setting ``lane_kernel`` and ``lane_handle`` (models/base.py); streams whose model does
@@ -21,7 +21,7 @@ import numba
 import numpy as np
 from numba import typed
 
-from .lane_jobs import DONE, N, NOT_STARTED, Q0, Q1, RUNNING
+from ..kernels.lane_jobs import DONE, N, NOT_STARTED, Q0, Q1, RUNNING
 from .segmenter import OnlineSegmenter
 
 

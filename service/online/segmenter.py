@@ -17,7 +17,7 @@ import numpy as np
 
 from ..hazards import Hazard, as_hazard
 from ..models.base import ObservationModel
-from .recursion import lag_step, prune, reweight
+from ..kernels.recursion import lag_step, prune, reweight
 
 # The default bound on run-length hypotheses per stream: on the bundled recordings the smallest count whose
 # published output matches that of larger bounds to about one part in a million, small enough that the state of

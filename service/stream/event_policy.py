@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from actseg.service.online.boundary_detector import BoundaryEventDetector, EventSettings
+
 
 @dataclass(frozen=True, slots=True)
 class BoundaryEvent:
@@ -93,8 +95,6 @@ class DetectorPolicy:
     """BoundaryEventDetector behind the daemon's policy interface (feed / flush / JSON-able state)."""
 
     def __init__(self, lag: int, dt: float, threshold: float = 0.5):
-        from actseg.service.online.boundary_detector import BoundaryEventDetector, EventSettings
-
         self.settings = EventSettings.for_stream(lag, dt, on_threshold=threshold, confirm_threshold=threshold)
         self.detector = BoundaryEventDetector(self.settings)
 
@@ -112,8 +112,6 @@ class DetectorPolicy:
         """A new model takes over at ``frame``: the open events settle with the marginals they have (as at the
         end of a stream) and a detector that never announces frames before ``frame`` continues, numbering its
         events on from the old one's."""
-        from actseg.service.online.boundary_detector import BoundaryEventDetector
-
         events = self.flush(frame - 1, last_q)
         self.detector = BoundaryEventDetector.starting_at(self.settings, frame, self.detector.next_id)
         return events
@@ -124,8 +122,6 @@ class DetectorPolicy:
                 for k, v in state.items()}
 
     def set_state(self, state: dict) -> None:
-        from actseg.service.online.boundary_detector import BoundaryEventDetector
-
         arrays = {k: (np.asarray(v["array"], dtype=v["dtype"]) if isinstance(v, dict) else v)
                   for k, v in state.items()}
         arrays["open_ints"] = np.asarray(arrays["open_ints"], dtype=np.int64).reshape(-1, 8)

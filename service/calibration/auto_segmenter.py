@@ -31,7 +31,9 @@ import warnings
 
 import numpy as np
 
-from .segmenter import BoundaryUpdate, OnlineSegmenter
+from actseg.service.online.segmenter import BoundaryUpdate, OnlineSegmenter
+
+from .fit import calibrate
 
 # The online calibration budget (calibrate()'s options): one order, a 4 x 4 grid (it extends itself past an edge
 # holding the maximum), <= 40 refinement evaluations; the evidence band is chosen from the window and the hazard
@@ -137,7 +139,6 @@ class AutoCalibratingSegmenter:
         return X
 
     def _calibrate_and_replay(self, per_frame: bool):
-        from actseg.service.calibration import calibrate
 
         B = np.asarray(self._buffer)
         observed = ~np.isnan(B).any(axis=1)
