@@ -19,7 +19,7 @@ from actseg.protocol import limits
 from actseg.protocol.errors import ErrorCode, ProtocolError
 
 
-# The finite-ness checks use x.dot(x) (one BLAS call, 3x faster than isfinite().all()); hostile values overflow it
+# The finite-ness checks use x.dot(x) (one BLAS call, cheaper than isfinite().all()); hostile values overflow it
 # to inf, which is the intended signal, so numpy's warning about it is noise.
 warnings.filterwarnings("ignore", message="(overflow|invalid value) encountered in dot", category=RuntimeWarning,
                         module=r"actseg\.protocol\.")

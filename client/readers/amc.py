@@ -209,7 +209,7 @@ def _fast_parse(body: list[str], layout) -> tuple[np.ndarray, np.ndarray] | None
     if len(tokens) % width:
         return None
     T = len(tokens) // width
-    # an object array of the str tokens: converting it with astype(float) is ~3x faster than via a unicode array
+    # an object array of the str tokens: converting it with astype(float) is faster than through a unicode array
     table = np.array(tokens, dtype=object).reshape(T, width)
     name_cols, value_cols, col = [], [], 1
     for _, d in layout:

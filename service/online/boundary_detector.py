@@ -1,39 +1,10 @@
 """Boundary events: when the service announces a boundary, where, and how it revises and settles it.
 
 After every frame t the engine gives the bounded-lag marginals q_t(d) = P(frame t-d starts a segment | x_0..x_t),
-d = 0..D. Thresholding q_t(D) frame by frame (the daemon's first rule) has two faults on real data: the
-marginal of a clear boundary is often spread over two or three neighbouring frames, none of them reaching 0.5
-(missed however long the lag), and nothing is said before D frames have passed. ``BoundaryEventDetector``
-announces as soon as the evidence is there, locates, revises and settles instead.
-
-Notation. latest(f) is the newest marginal of frame f: q_t(t - f) while t - f <= D, afterwards the value it had
-at lag D. An event owns a span S of at most W consecutive frames (spans of different events never overlap, so two
-events never count the same boundary mass); its frame is argmax_{f in S} latest(f) (ties: the earliest) and its
-probability p = min(1, sum_{f in S} latest(f)), the expected number of boundaries in S, which is P(a boundary in
-S) when S holds at most one (W is shorter than a segment).
-
-Opening (trigger="scan", the default). Among the frames f in [t - D, t] owned by no event, take the window
-  [f - (W-1)//2, f + W//2] with the largest mass of unowned frames (ties: the centre with the largest marginal,
-  then the earliest); if that mass reaches ``on_threshold``, its unowned frames around f become a candidate span.
-  Repeat while a candidate is found.
-  Owned frames are never announced again: that is the hysteresis of this trigger. A boundary is announced at the
-  first lag at which the data make it probable, anywhere up to D.
-Opening (trigger="recent"). m_t = P(r_t < W) = P(a boundary in the last W frames);
-  when armed and m_t >= ``on_threshold`` the unowned frames of [t - W + 1, t] become a candidate span, and the
-  detector disarms until m_t < ``off_threshold``. Kept for comparison: a boundary found later than W frames after
-  it is lost (on real data the evidence takes 0.2-0.5 s to build up), and where boundaries come faster than one
-  per W, m_t never falls below off_threshold and the detector stops re-arming.
-Moving. If the span an open event opened with lies within W frames of a candidate span and the event's p has
-  fallen below ``on_threshold`` (the mass has moved next door), the event moves to the candidate span (a revision
-  of the same id: frame and p change); otherwise the candidate opens a new event. Measuring "near" from the
-  opening span keeps an event from wandering: its frame stays within about 2W of where it was first announced.
-Revisions. An open event is re-published under its id with revision + 1 when its frame has moved by
-  ``revise_shift`` frames or more, or p by ``revise_delta`` or more, since it was last published, when p crosses
-  ``confirm_threshold``, and when it moves to another span.
-Final. When the last frame of the span reaches lag D, every value is a lag-D marginal: the event is published once
-  more with final=True, confirmed = p >= ``confirm_threshold`` (a final event that is not confirmed retracts it).
-  With D = 0 the first publication is final. ``flush()`` (end of stream) finalises the open events as they are.
-Frame 0 starts a segment by convention and is never announced.
+d = 0..D. The marginal of a clear boundary is often spread over two or three neighbouring frames, none of them
+reaching 0.5, and nothing is known before D frames have passed; ``BoundaryEventDetector`` announces as soon as
+the evidence is there, locates, revises and settles instead. The rules (opening, moving, revisions, final
+events) are specified in docs/algorithms.md, "Boundary events: the rules"; this module implements them exactly.
 
 Settings (per stream, ``EventSettings``; in frames, or ``EventSettings.from_seconds``) and defaults:
     lag D                 use q_t(0..D); events are final D frames after their span           1.5 s
@@ -57,8 +28,7 @@ otherwise recovers P(r_t = r), r < W, from the q vectors by the engine's lag rec
 (exact up to rounding). Cost per frame: O(D + W) for the scan (O(W) for "recent", O(W^2) when it recovers the
 run-length probabilities), plus O(W) per open event, all in one compiled call per ``feed`` or ``feed_block``
 (feeding a block amortises the call). Deterministic: the same input gives the same events;
-``get_state``/``from_state`` continue exactly, and the state's layout is kept so that checkpoints written by
-earlier versions restore.
+``get_state``/``from_state`` continue exactly; the state's layout is part of the checkpoint format.
 """
 from __future__ import annotations
 
@@ -353,7 +323,7 @@ def _pairwise_sum(x: np.ndarray, i0: int, n: int) -> float:
 
 @njit(cache=True)
 def _clamp01(x: float) -> float:
-    """min(1.0, max(0.0, x)) with Python's argument order (what the old code computed)."""
+    """min(1.0, max(0.0, x)) with Python's argument order (NaN handling included), compiled."""
     x = x if x > 0.0 else 0.0
     return x if x < 1.0 else 1.0
 
