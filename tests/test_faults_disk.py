@@ -61,7 +61,11 @@ def test_full_disk_fails_one_stream_s_checkpoints_and_recording_and_the_daemon_g
             rig.send_batch("late", _frames(50, 2), np.arange(50) * 0.01)
             rig.flush("late", timeout=30)
         assert d.proc.poll() is None
-        assert not [p.name for p in state.iterdir() if p.name.endswith(".tmp")]
+        # a failed write removes its temporary file (one may be seen while a write is under way, never for good)
+        deadline = time.monotonic() + 10
+        while [p.name for p in state.iterdir() if p.name.endswith(".tmp")]:
+            assert time.monotonic() < deadline, sorted(p.name for p in state.iterdir())
+            time.sleep(0.02)
         logs = d.logs()
         failures = [r for r in logs if r.get("msg") == "checkpoint failed: EFBIG"]
         assert 1 <= len(failures) <= 10 and failures[0]["stream"] == "big"
