@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from actseg.client.cli import main as cli
+from actseg.client.cli.main import main as cli
 from actseg.client.control import ControlClient
 from actseg.client.curve import curve_context
 from actseg.client.daemon_process import DaemonProcess
