@@ -8,11 +8,10 @@ import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import pytest
+from tests.helpers import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 
 BREAKERS = {
     "broken_parser": '''
@@ -48,7 +47,7 @@ def _outcome(tmp_path, test_id: str, plugin: str | None = None, timeout: float =
 
 
 def test_a_broken_cli_parser_fails_the_deploy_contract_test(tmp_path):
-    r = _outcome(tmp_path, "tests/test_deploy.py::"
+    r = _outcome(tmp_path, "tests/deploy/test_deploy.py::"
                            "test_daemon_with_the_example_config_notifies_ready_serves_metrics_and_stops_on_sigterm",
                  "broken_parser")
     assert (r["tests"], r["skipped"], r["failures"] + r["errors"]) == (1, 0, 1), r["output"]
@@ -56,12 +55,12 @@ def test_a_broken_cli_parser_fails_the_deploy_contract_test(tmp_path):
 
 
 def test_a_broken_engine_import_fails_the_deploy_engine_test(tmp_path):
-    r = _outcome(tmp_path, "tests/test_deploy.py::test_config_model_section_builds_the_engine", "broken_engine")
+    r = _outcome(tmp_path, "tests/deploy/test_deploy.py::test_config_model_section_builds_the_engine", "broken_engine")
     assert (r["tests"], r["skipped"], r["failures"] + r["errors"]) == (1, 0, 1), r["output"]
     assert "ImportError" in r["output"]
 
 
 @pytest.mark.timeout(900)
 def test_the_fuzz_count_test_on_its_own_runs_instead_of_skipping(tmp_path):
-    r = _outcome(tmp_path, "tests/test_reliability_fuzz.py::test_at_least_ten_thousand_messages_were_generated")
+    r = _outcome(tmp_path, "tests/service/daemon/test_reliability_fuzz.py::test_at_least_ten_thousand_messages_were_generated")
     assert (r["tests"], r["skipped"], r["failures"], r["errors"]) == (1, 0, 0, 0), r["output"]
