@@ -4,7 +4,6 @@ import asyncio
 import numpy as np
 import pytest
 
-from actseg.client.daemon_process import DaemonProcess
 from actseg.client.errors import DaemonError, DaemonTimeout
 from actseg.client.rig import AsyncRigPublisher, RigPublisher
 from actseg.client.rig_core import RigCore
@@ -65,10 +64,7 @@ def test_open_times_out_without_a_daemon():
         assert "s" not in rig.core.streams
 
 
-@pytest.fixture(scope="module")
-def daemon():
-    with DaemonProcess({"heartbeat": {"interval": 0.1}}, metrics=False) as d:
-        yield d
+DAEMON = {"metrics": False}     # the conftest's daemon fixture
 
 
 def test_resend_of_unacked_frames_is_deduplicated(daemon):

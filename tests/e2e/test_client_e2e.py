@@ -4,11 +4,8 @@ A replay through the daemon, as `actseg watch --jsonl` records it, equals `actse
 (every probability bit for bit); the daemon's --record-dir archive of a live session with lost frames replays
 locally to exactly what was published live.
 """
-import json
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,36 +13,25 @@ import pytest
 from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from tests.helpers import DATA
+from tests.helpers import CLI, finish, read_jsonl, start_watch
 
 AMC = DATA / "cmu" / "86_01_excerpt.amc"
-CLI = [sys.executable, "-m", "actseg.client.cli"]
 MODEL = ["--lag", "20", "--max-hypotheses", "64"]
 
 
 @pytest.fixture(scope="module")
-def daemon(tmp_path_factory):
-    rec = tmp_path_factory.mktemp("recordings")
-    # max_hold_s: a stream waits for its fit however long it takes, as a local replay does (the deterministic
-    # switch these tests compare against; the default's bounded hold is tested below)
-    with DaemonProcess({"heartbeat": {"interval": 0.1}, "calibration": {"max_hold_s": 600.0}},
-                       args=["--record-dir", str(rec)], metrics=False) as d:
-        d.record_dir = rec
-        yield d
+def record_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("recordings")
 
 
-def start_watch(daemon, stream, out: Path):
-    proc = subprocess.Popen([*CLI, "watch", "--from", daemon.publish, "--stream", stream, "--jsonl", str(out),
-                             "--until-closed", "--idle-timeout", "60"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    line = proc.stderr.readline()           # "subscribed" once a daemon heartbeat arrived
-    assert "subscribed" in line, line
-    return proc
+@pytest.fixture(scope="module")
+def daemon_options(record_dir):
+    """The conftest's daemon, archiving every stream in record_dir.
 
-
-def finish(proc, timeout=60):
-    _out, err = proc.communicate(timeout=timeout)
-    assert proc.returncode == 0, err
-    return err
+    max_hold_s: a stream waits for its fit however long it takes, as a local replay does (the deterministic
+    switch these tests compare against; the default's bounded hold is tested below)."""
+    return {"config": {"heartbeat": {"interval": 0.1}, "calibration": {"max_hold_s": 600.0}},
+            "args": ["--record-dir", str(record_dir)], "metrics": False}
 
 
 def run(args, timeout=120):
@@ -54,11 +40,7 @@ def run(args, timeout=120):
     return res
 
 
-def read_lines(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines()]
-
-
-def test_replay_through_daemon_equals_local(daemon, tmp_path):
+def test_replay_through_daemon_equals_local(daemon, record_dir, tmp_path):
     watched, local = tmp_path / "watch.jsonl", tmp_path / "local.jsonl"
     watch = start_watch(daemon, "amc", watched)
     run(["replay", str(AMC), "--channels", "arms", "--to", daemon.ingest, "--stream", "amc", "--speed", "max",
@@ -67,7 +49,7 @@ def test_replay_through_daemon_equals_local(daemon, tmp_path):
     run(["replay", str(AMC), "--channels", "arms", "--local", "--jsonl", str(local), "--stream", "amc",
          "--batch", "5", *MODEL])
     assert watched.read_bytes() == local.read_bytes()
-    lines = read_lines(local)
+    lines = read_jsonl(local)
     updates = [x for x in lines if x["type"] == "update"]
     # 120 Hz input, analysed at 30 Hz: one update row per block of 4 frames, named by its first input frame
     assert [x["frame"] for x in updates] == list(range(0, 360, 4)) and {x["lag"] for x in updates} == {20}
@@ -85,13 +67,13 @@ def test_replay_through_daemon_equals_local(daemon, tmp_path):
     assert [x["p"] for x in updates] == Q[:, 20].tolist()
 
     # The daemon archived the session; replaying the archive locally gives the same lines again.
-    (archive,) = [p for p in daemon.record_dir.glob("amc-*.npz")]
+    (archive,) = [p for p in record_dir.glob("amc-*.npz")]
     again = tmp_path / "again.jsonl"
     run(["replay", str(archive), "--local", "--jsonl", str(again), "--stream", "amc", "--batch", "5"])
     assert again.read_bytes() == local.read_bytes()
 
 
-def test_live_session_with_lost_frames_replays_exactly(daemon, tmp_path):
+def test_live_session_with_lost_frames_replays_exactly(daemon, record_dir, tmp_path):
     rng = np.random.default_rng(5)
     X = np.cumsum(rng.normal(scale=0.03, size=(200, 4)), axis=0)
     X[100:] += 1.0
@@ -106,7 +88,7 @@ def test_live_session_with_lost_frames_replays_exactly(daemon, tmp_path):
             rig.send("live", X[i], ts=1000.0 + i / 120)
         rig.close_stream("live")
     finish(watch)
-    (archive,) = [p for p in daemon.record_dir.glob("live-*.npz")]
+    (archive,) = [p for p in record_dir.glob("live-*.npz")]
     with np.load(archive) as z:
         assert z["counters"].tolist() == sent and z["X"].shape == (len(sent), 4)
         assert np.array_equal(z["X"], X[sent], equal_nan=True) and z["timestamps"][0] == 1000.0
@@ -114,7 +96,7 @@ def test_live_session_with_lost_frames_replays_exactly(daemon, tmp_path):
     run(["replay", str(archive), "--local", "--jsonl", str(replayed), "--stream", "live"])
     assert replayed.read_bytes() == watched.read_bytes()
     # 200 frames at 120 Hz analysed at 30 Hz: 50 update rows, the lost frames thinning their blocks
-    assert len([1 for x in read_lines(watched) if x["type"] == "update"]) == 50
+    assert len([1 for x in read_jsonl(watched) if x["type"] == "update"]) == 50
 
 
 def test_real_time_pacing(daemon, tmp_path):
@@ -155,7 +137,7 @@ def test_a_self_calibrating_stream_through_the_daemon_equals_local_and_its_close
     finish(watch)
     run(["replay", str(path), "--local", "--jsonl", str(local), "--stream", "selfcal", "--batch", "8"])
     assert watched.read_bytes() == local.read_bytes()
-    profiles = [x for x in read_lines(local) if x["type"] == "stream_profile"]
+    profiles = [x for x in read_jsonl(local) if x["type"] == "stream_profile"]
     assert [(p["revision"], p["status"], p["frame"]) for p in profiles] == [(0, "preset", 0),
                                                                            (1, "calibrated", 390 * 4)]
     assert slowest < 0.5, f"a control round trip took {slowest:.2f} s while the stream calibrated"
@@ -178,7 +160,7 @@ def test_a_late_calibration_does_not_stall_the_stream(tmp_path):
                 time.sleep(0.1)
             rig.close_stream("late")
         finish(watch)
-    rows = read_lines(out)
+    rows = read_jsonl(out)
     frames = [r["frame"] for r in rows if r["type"] == "update"]
     assert frames == list(range(0, T, 4))
     profiles = [r for r in rows if r["type"] == "stream_profile"]

@@ -14,16 +14,9 @@ from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
 from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings
+from tests.helpers import motion
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
-
-
-def motion(T, seed=0):
-    rng = np.random.default_rng(seed)
-    X = np.cumsum(rng.normal(scale=0.02, size=(T, DIMS)), axis=0)
-    for b in range(T // 4, T, T // 4):
-        X[b:] += rng.normal(size=DIMS)
-    return X
 
 
 def session():
@@ -34,7 +27,7 @@ def session():
 def test_store_roundtrip_is_atomic_and_survives_corruption(tmp_path):
     store = CheckpointStore(tmp_path)
     s = session()
-    X = motion(50)
+    X = motion(50, pieces=4)
     s.process(Frames("s", 0, np.arange(50) * DT, X))
     store.write("s", s.get_state())
     store.write("s", s.get_state())                       # replaced as a whole
@@ -43,7 +36,7 @@ def test_store_roundtrip_is_atomic_and_survives_corruption(tmp_path):
     ((stream, state),) = store.load_all()
     assert stream == "s" and any(p.name.startswith("bad.ckpt.npz.corrupt-") for p in tmp_path.iterdir())
     restored = StreamSession.from_state(state, Limits())
-    more = motion(80, seed=1)[50:]
+    more = motion(80, seed=1, pieces=4)[50:]
     a = s.process(Frames("s", 50, np.arange(50, 80) * DT, more)).published[0].p
     b = restored.process(Frames("s", 50, np.arange(50, 80) * DT, more)).published[0].p
     assert np.array_equal(a, b)
@@ -55,7 +48,7 @@ def test_store_roundtrip_is_atomic_and_survives_corruption(tmp_path):
 
 def test_restored_session_asks_for_a_resend_instead_of_filling_a_gap():
     s = session()
-    X = motion(40)
+    X = motion(40, pieces=4)
     s.process(Frames("s", 0, np.arange(20) * DT, X[:20]))
     r = StreamSession.from_state(s.get_state(), Limits())
     r.awaiting_resume = True
@@ -82,7 +75,7 @@ def test_kill_9_mid_stream_then_restart_gives_the_uninterrupted_numbers(tmp_path
             "--state-dir", str(tmp_path / "state")]
     cfg = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "checkpoint": {"every_frames": 40, "every_seconds": 0.0}, "heartbeat": {"interval": 0.1}}
     T = 300
-    X = motion(T, seed=4)
+    X = motion(T, seed=4, pieces=4)
     first = DaemonProcess(cfg, args=args, metrics=False).start()
     second = None
     msgs = []
@@ -138,7 +131,7 @@ def test_kill_9_mid_stream_then_restart_gives_the_uninterrupted_numbers(tmp_path
 
 def test_sigterm_checkpoints_and_the_stream_resumes_after_restart(tmp_path):
     args = ["--state-dir", str(tmp_path / "state")]
-    X = motion(60, seed=2)
+    X = motion(60, seed=2, pieces=4)
     with DaemonProcess({}, args=args, metrics=False) as d:
         with RigPublisher(d.ingest) as rig:
             rig.open("calm", DIMS, DT, lag=LAG, max_hypotheses=R)

@@ -14,7 +14,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from actseg.client.control import ControlClient
-from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import Subscriber
 from actseg.protocol import INGEST, REPLY, ErrorCode, ErrorMessage, StreamClosed, Update, decode
@@ -29,6 +28,7 @@ SEEDS = [(VECTORS / e["file"]).read_bytes() for e in json.loads((VECTORS / "inde
 DIMS, DT, LAG, R = 3, 1 / 120, 6, 16
 BATCH, ROUNDS = 50, 200            # 10,000 messages
 CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"max_streams": 16, "max_stream_bytes": 4 * 2**20, "stream_idle_timeout": 0.0}}
+DAEMON = {"config": CONFIG, "metrics": False}     # the conftest's daemon fixture
 
 
 def rss_kb(pid: int) -> int:
@@ -39,27 +39,27 @@ def rss_kb(pid: int) -> int:
 
 
 @pytest.fixture(scope="module")
-def world():
-    with DaemonProcess(CONFIG, metrics=False) as d:
-        ctx = zmq.Context()
-        evil = ctx.socket(zmq.DEALER)
-        evil.setsockopt(zmq.LINGER, 0)
-        evil.setsockopt(zmq.RCVHWM, 0)
-        evil.connect(d.ingest)
-        sub = Subscriber(d.publish, ["good"], report_gaps=True)
-        assert sub.wait_ready(10)
-        rig = RigPublisher(d.ingest)
-        rig.open("good", DIMS, DT, lag=LAG, max_hypotheses=R)
-        target = RigPublisher(d.ingest)
-        target.open("target", DIMS, DT, lag=LAG, max_hypotheses=R)    # the fuzzer's frames go here too
-        state = {"d": d, "evil": evil, "sub": sub, "rig": rig, "sent": 0, "replies": 0, "good": [],
-                 "rss0": rss_kb(d.pid), "kinds": {}}
-        yield state
-        rig.close()
-        target.close()
-        sub.close()
-        evil.close()
-        ctx.term()
+def world(daemon):
+    d = daemon
+    ctx = zmq.Context()
+    evil = ctx.socket(zmq.DEALER)
+    evil.setsockopt(zmq.LINGER, 0)
+    evil.setsockopt(zmq.RCVHWM, 0)
+    evil.connect(d.ingest)
+    sub = Subscriber(d.publish, ["good"], report_gaps=True)
+    assert sub.wait_ready(10)
+    rig = RigPublisher(d.ingest)
+    rig.open("good", DIMS, DT, lag=LAG, max_hypotheses=R)
+    target = RigPublisher(d.ingest)
+    target.open("target", DIMS, DT, lag=LAG, max_hypotheses=R)    # the fuzzer's frames go here too
+    state = {"d": d, "evil": evil, "sub": sub, "rig": rig, "sent": 0, "replies": 0, "good": [],
+             "rss0": rss_kb(d.pid), "kinds": {}}
+    yield state
+    rig.close()
+    target.close()
+    sub.close()
+    evil.close()
+    ctx.term()
 
 
 def mutated(seed: bytes, flips, cut: int, splice: bytes) -> bytes:

@@ -17,22 +17,11 @@ from actseg.client.subscriber import Subscriber
 from actseg.protocol import (REPLY, Boundary, ErrorCode, ErrorMessage, ProtocolError, StreamClosed, StreamOpened,
                              Update, decode)
 from actseg.service import GaussWishartPoly, OnlineSegmenter
+from tests.helpers import motion
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"max_streams": 6, "stream_idle_timeout": 2.0, "max_lag": 100}, "heartbeat": {"interval": 0.1}}
-
-
-@pytest.fixture(scope="module")
-def daemon():
-    with DaemonProcess(CONFIG) as d:
-        yield d
-
-
-def motion(T=180, seed=0):
-    rng = np.random.default_rng(seed)
-    X = np.cumsum(rng.normal(scale=0.02, size=(T, DIMS)), axis=0)
-    X[T // 2:] += rng.normal(size=DIMS)
-    return X
+DAEMON = {"config": CONFIG}     # the conftest's daemon fixture
 
 
 def reference(X):
@@ -64,7 +53,7 @@ def subscribe(daemon, streams):
 
 
 def test_stream_through_the_daemon_equals_the_engine(daemon):
-    X = motion()
+    X = motion(180)
     with subscribe(daemon, ["exact"]) as sub, RigPublisher(daemon.ingest) as rig:
         opened = rig.open("exact", DIMS, DT, lag=LAG, max_hypotheses=R)
         assert not opened.resumed and opened.next_counter == 0
@@ -95,7 +84,7 @@ def reply(sock, timeout=5.0):
 
 
 def test_bad_input_is_answered_counted_and_changes_no_other_stream(daemon):
-    X = motion(seed=1)
+    X = motion(180, seed=1)
     ctx = zmq.Context()
     bad = raw_dealer(ctx, daemon.ingest)
     base = {c: daemon.metric("actseg_decode_errors_total", f'code="{c}"') for c in ("MALFORMED", "UNKNOWN_TYPE")}
@@ -167,7 +156,7 @@ def test_open_errors_and_resume(daemon):
             rig.open("r1", DIMS, DT, profile="fast")
         assert info.value.code == ErrorCode.BAD_SETTINGS and "not found" in str(info.value)
         rig.open("r1", DIMS, DT, lag=LAG, max_hypotheses=R)
-        rig.send_batch("r1", motion(T=10), ts=np.arange(10) * DT)
+        rig.send_batch("r1", motion(10), ts=np.arange(10) * DT)
         rig.flush("r1")
         again = other.open("r1", DIMS, DT, lag=LAG, max_hypotheses=R)         # same settings: resume
         assert again.resumed and again.next_counter == 10
@@ -193,7 +182,7 @@ def test_max_streams(daemon):
 
 
 def test_control_and_late_joiner_catch_up(daemon):
-    X = motion(seed=2)
+    X = motion(180, seed=2)
     with RigPublisher(daemon.ingest) as rig, ControlClient(daemon.control) as ctl:
         rig.open("late", DIMS, DT, lag=LAG, max_hypotheses=R)
         rig.send_batch("late", X[:100], ts=np.arange(100) * DT)
@@ -245,7 +234,7 @@ def test_systemd_contract_ready_watchdog_stopping_and_clean_exit(tmp_path):
             assert got[0].startswith(b"READY=1") and got[1:] == [b"WATCHDOG=1"] * 2
             with RigPublisher(d.ingest) as rig:
                 rig.open("bye", DIMS, DT, max_hypotheses=4)
-                rig.send_batch("bye", motion(T=20), ts=np.arange(20) * DT)
+                rig.send_batch("bye", motion(20), ts=np.arange(20) * DT)
                 rig.flush("bye")
                 t0 = time.monotonic()
                 assert d.stop(timeout=15) == 0
@@ -275,7 +264,7 @@ def test_bind_failure_is_a_json_error_and_exit_1():
 
 
 def test_all_lags_on_request(daemon):
-    X = motion(T=60, seed=3)
+    X = motion(60, seed=3)
     with subscribe(daemon, ["lags"]) as sub, RigPublisher(daemon.ingest) as rig:
         rig.open("lags", DIMS, DT, lag=LAG, max_hypotheses=R, all_lags=True)
         rig.send_batch("lags", X[:25], np.arange(25) * DT)
@@ -299,7 +288,7 @@ def test_a_subscriber_that_stops_reading_stalls_nobody(daemon):
     stuck.setsockopt(zmq.SUBSCRIBE, b"")
     stuck.connect(daemon.publish)
     time.sleep(0.3)
-    X = motion(T=400, seed=6)
+    X = motion(400, seed=6)
     with subscribe(daemon, ["flood"]) as sub, RigPublisher(daemon.ingest) as rig:
         rig.open("flood", DIMS, DT, lag=LAG, max_hypotheses=4)
         for i in range(400):
@@ -326,5 +315,5 @@ def test_oversize_messages_are_cut_off_by_libzmq_and_visible_in_metrics():
         ctx.term()
         with RigPublisher(d.ingest) as rig:                  # the daemon serves the next peer as usual
             rig.open("after", DIMS, DT, max_hypotheses=4)
-            rig.send_batch("after", motion(T=10), ts=np.arange(10) * DT)
+            rig.send_batch("after", motion(10), ts=np.arange(10) * DT)
             assert rig.close_stream("after").frames == 10

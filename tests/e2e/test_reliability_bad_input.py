@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import zmq
 
-from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import Subscriber
 from actseg.protocol import (INGEST, REPLY, Ack, Close, ErrorCode, ErrorMessage, Frames, Heartbeat, Open, Opened,
                              ProtocolError, StreamClosed, StreamProfile, decode, encode)
 from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
+from tests.helpers import motion
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 T, INJECT_AT = 150, 75
@@ -27,23 +27,10 @@ MAX_BYTES = 64 * 1024          # tightened [limits] max_message_bytes: ZMQ_MAXMS
 CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"max_message_bytes": MAX_BYTES, "stream_idle_timeout": 0.0, "max_gap_frames": 100,
                      "max_streams": 64},
           "heartbeat": {"interval": 0.1}}
+DAEMON = {"config": CONFIG}     # the conftest's daemon fixture
 
 
-@pytest.fixture(scope="module")
-def daemon():
-    with DaemonProcess(CONFIG) as d:
-        yield d
-
-
-def motion(T=T, seed=0):
-    rng = np.random.default_rng(seed)
-    X = np.cumsum(rng.normal(scale=0.02, size=(T, DIMS)), axis=0)
-    X[T // 3:] += rng.normal(size=DIMS)
-    X[2 * T // 3:] += rng.normal(size=DIMS)
-    return X
-
-
-X_GOOD = motion(seed=11)
+X_GOOD = motion(T, seed=11, pieces=3)
 
 
 def fingerprint(msgs):

@@ -21,6 +21,7 @@ from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import Subscriber
 from actseg.protocol import StreamClosed, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
+from tests.helpers import motion
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 
@@ -34,22 +35,15 @@ def keys(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def daemon(keys):
+def daemon_options(keys):
+    """The conftest's daemon, with the server key and the allow-list."""
     args = ["--curve-secret-key", str(keys / "keys" / "server.key_secret"),
             "--curve-allowed-clients", str(keys / "clients")]
-    with DaemonProcess({"heartbeat": {"interval": 0.1}}, args=args) as d:
-        yield d
+    return {"args": args}
 
 
 def ctx_for(keys, name):
     return curve_context(keys / "keys" / f"{name}.key_secret", keys / "keys" / "server.key")
-
-
-def motion(T=120, seed=0):
-    rng = np.random.default_rng(seed)
-    X = np.cumsum(rng.normal(scale=0.02, size=(T, DIMS)), axis=0)
-    X[T // 2:] += rng.normal(size=DIMS)
-    return X
 
 
 def test_keys_command_writes_a_private_secret_and_refuses_to_allow_it(keys, capsys):
@@ -66,7 +60,7 @@ def test_keys_command_writes_a_private_secret_and_refuses_to_allow_it(keys, caps
 
 
 def test_allowed_client_streams_and_subscribes_exactly(daemon, keys):
-    X = motion()
+    X = motion(120)
     ctx = ctx_for(keys, "rig-ok")
     with Subscriber(daemon.publish, ["secure"], context=ctx) as sub, \
             RigPublisher(daemon.ingest, context=ctx) as rig:
@@ -95,7 +89,7 @@ def test_unknown_key_and_plain_client_are_refused_at_the_handshake(daemon, keys)
             rig.open("intruder", DIMS, DT, max_hypotheses=4)
         rig.core.register_open("intruder", DIMS, 0)
         with pytest.raises(DaemonTimeout):      # refused keys leave no connection: sends block, then time out
-            rig.send_batch("intruder", motion(T=20), np.arange(20) * DT)
+            rig.send_batch("intruder", motion(20), np.arange(20) * DT)
             rig.flush("intruder", timeout=1.0)
     with Subscriber(daemon.publish, None, context=ctx) as eavesdropper:
         assert not eavesdropper.wait_ready(1.0)                              # not even heartbeats
@@ -128,14 +122,14 @@ def test_sighup_reloads_the_allow_list(daemon, keys):
         time.sleep(0.05)
     with RigPublisher(daemon.ingest, context=ctx, timeout=10) as rig:       # a new connection: admitted now
         rig.open("late-key", DIMS, DT, max_hypotheses=4)
-        rig.send_batch("late-key", motion(T=10), np.arange(10) * DT)
+        rig.send_batch("late-key", motion(10), np.arange(10) * DT)
         assert rig.close_stream("late-key").frames == 10
     ctx.term()
 
 
 def test_replay_and_watch_commands_with_keys(daemon, keys, tmp_path):
     rec = tmp_path / "session.npz"
-    X = motion(T=90, seed=5)
+    X = motion(90, seed=5)
     np.savez(rec, X=X, dt=DT)
     k = keys / "keys"
     curve = ["--curve-key", str(k / "rig-ok.key_secret"), "--curve-server-key", str(k / "server.key")]

@@ -13,10 +13,8 @@ that sends faster than the engine can absorb.
 import time
 
 import numpy as np
-import pytest
 import zmq
 
-from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
 from actseg.client.boundary_events import standing
@@ -25,6 +23,7 @@ from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
 from actseg.service.daemon.session import StreamSession, resolve_settings
+from tests.helpers import motion
 
 
 def _frame(event):
@@ -35,20 +34,7 @@ DT = 1 / 120
 # does not read overflows it; ingest_hwm 50: a peer that ignores acks meets backpressure soon.
 CONFIG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "limits": {"publish_hwm": 1000, "ingest_hwm": 50, "stream_idle_timeout": 0.0, "max_lag": 600},
           "heartbeat": {"interval": 0.1}}
-
-
-@pytest.fixture(scope="module")
-def daemon():
-    with DaemonProcess(CONFIG) as d:
-        yield d
-
-
-def motion(T, dims, seed=0):
-    rng = np.random.default_rng(seed)
-    X = np.cumsum(rng.normal(scale=0.02, size=(T, dims)), axis=0)
-    for b in range(T // 5, T, T // 5):
-        X[b:] += rng.normal(size=dims)
-    return X
+DAEMON = {"config": CONFIG}     # the conftest's daemon fixture
 
 
 def reference(X, lag, R):
@@ -69,7 +55,7 @@ def test_stuck_subscriber_loses_only_its_own_messages_sees_the_gap_and_catches_u
     """3,000 updates of ~4 kB (all 501 lags): 12 MB, far beyond what the stuck subscriber's queues hold (the
     daemon's per-subscriber high-water mark of 1,000 messages plus the kernel's socket buffers)."""
     dims, lag, R, T1, T2 = 3, 500, 16, 3000, 100
-    X = motion(T1 + T2, dims, seed=1)
+    X = motion(T1 + T2, dims, seed=1, pieces=5)
     Q = reference(X, lag, R)
     ctx = zmq.Context()
     stuck = Subscriber(daemon.publish, ["busy"], control=daemon.control, context=ctx, rcvhwm=5, report_gaps=True)
@@ -135,7 +121,7 @@ def test_stuck_subscriber_loses_only_its_own_messages_sees_the_gap_and_catches_u
 def test_fast_rig_is_held_back_by_acks_and_the_lag_stays_bounded(daemon):
     """dims 30 with 1,024 hypotheses: the engine absorbs ~2,500 frames/s; the rig could send ten times that."""
     dims, lag, R, T, max_unacked = 30, 30, 1024, 2400, 120
-    X = motion(T, dims, seed=2)
+    X = motion(T, dims, seed=2, pieces=5)
     dropped_before = sum(daemon.metric("actseg_frames_dropped_total", f'reason="{r}"')
                          for r in ("publish_hwm", "invalid", "duplicate", "late"))
     lags, unacked_max, blocked = [], 0, 0.0
@@ -183,7 +169,7 @@ def test_a_peer_that_ignores_acks_meets_backpressure_at_its_own_socket(daemon):
     """No application-level flow control at all: ZeroMQ's queues (ingest RCVHWM 50, the sender's SNDHWM 50,
     TCP buffers) fill and the sender's non-blocking send fails with EAGAIN; nothing it sent is dropped."""
     dims, R = 30, 1024
-    X = motion(4000, dims, seed=3)
+    X = motion(4000, dims, seed=3, pieces=5)
     frames_before = daemon.metric("actseg_frames_in_total")
     ctx = zmq.Context()
     s = ctx.socket(zmq.DEALER)
@@ -222,7 +208,7 @@ def test_a_peer_that_ignores_acks_meets_backpressure_at_its_own_socket(daemon):
 
 def test_boundary_events_reach_a_late_subscriber_through_the_snapshot(daemon):
     dims, lag, R = 3, 6, 32
-    X = motion(300, dims, seed=4)
+    X = motion(300, dims, seed=4, pieces=5)
     with RigPublisher(daemon.ingest) as rig:
         rig.open("late2", dims, DT, lag=lag, max_hypotheses=R)
         rig.send_batch("late2", X[:200], np.arange(200) * DT)

@@ -19,17 +19,10 @@ from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
 from actseg.protocol import Boundary, StreamClosed, StreamProfile, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
+from tests.helpers import motion
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 CLI = [sys.executable, "-m", "actseg.client.cli"]
-
-
-def motion(T, dims=DIMS, seed=0):
-    rng = np.random.default_rng(seed)
-    X = np.cumsum(rng.normal(scale=0.02, size=(T, dims)), axis=0)
-    for b in range(T // 6, T, T // 6):
-        X[b:] += rng.normal(size=dims)
-    return X
 
 
 def endpoints_args(state_dir):
@@ -70,7 +63,7 @@ def local_run(path, stream):
 
 def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp_path):
     T = 2400
-    X = motion(T, seed=7)
+    X = motion(T, seed=7, pieces=6)
     rec = tmp_path / "session.npz"
     np.savez(rec, X=X, dt=DT)
     eps, args = endpoints_args(tmp_path / "state")
@@ -134,7 +127,7 @@ def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp
 
 def test_sigterm_drains_writes_a_final_checkpoint_and_exits_0_within_the_deadline(tmp_path):
     dims, R_big, T, drain = 30, 1024, 3000, 3.0
-    X = motion(T, dims=dims, seed=8)
+    X = motion(T, dims=dims, seed=8, pieces=6)
     eps, args = endpoints_args(tmp_path / "state")
     # checkpoints only at shutdown: everything the restarted daemon knows comes from the final checkpoint
     cfg = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0}, "checkpoint": {"every_frames": 0, "every_seconds": 0.0}, "shutdown": {"drain_timeout": drain},

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,18 +16,13 @@ import pytest
 
 from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
+from tests.helpers import CLI, finish, read_jsonl, start_watch
 
-CLI = [sys.executable, "-m", "actseg.client.cli"]
 MODEL = ["--order", "1", "--noise-sd", "0.1", "--coef-var", "10", "--hazard", "0.01", "--lag", "10",
          "--max-hypotheses", "16"]
 DT = 1 / 100
 T = 1000                                   # 10 s at speed 1
-
-
-@pytest.fixture(scope="module")
-def daemon():
-    with DaemonProcess({"heartbeat": {"interval": 0.1}}, metrics=False) as d:
-        yield d
+DAEMON = {"metrics": False}                # the conftest's daemon fixture
 
 
 @pytest.fixture(scope="module")
@@ -40,21 +34,6 @@ def recording(tmp_path_factory):
     return path
 
 
-def start_watch(daemon, stream, out: Path):
-    proc = subprocess.Popen([*CLI, "watch", "--from", daemon.publish, "--stream", stream, "--jsonl", str(out),
-                             "--until-closed", "--idle-timeout", "60"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    line = proc.stderr.readline()
-    assert "subscribed" in line, line
-    return proc
-
-
-def finish(proc, timeout=60):
-    _out, err = proc.communicate(timeout=timeout)
-    assert proc.returncode == 0, err
-    return err
-
-
 def cli(*args, timeout=120):
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout)
 
@@ -62,10 +41,6 @@ def cli(*args, timeout=120):
 def said(err: str) -> list[str]:
     """stderr without the reader's notes about the input file (channels taken as they are)."""
     return [line for line in err.strip().splitlines() if not line.startswith("actseg replay: note:")]
-
-
-def lines(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines()]
 
 
 def replay_proc(daemon, recording, stream, *extra):
@@ -104,7 +79,7 @@ def test_interrupt_closes_the_stream_and_exits_128_plus_signal(daemon, recording
     assert len(err_lines) == 1 and "Traceback" not in err, err
     assert f"stream {stream} closed" in err_lines[0] and sig.name in err_lines[0]
     finish(watch)
-    got = lines(out)
+    got = read_jsonl(out)
     assert got[-1]["type"] == "stream_closed" and got[-1]["reason"] == "close"
     assert 0 < got[-1]["frames"] < T
     assert stream not in open_streams(daemon)
@@ -137,7 +112,7 @@ def test_resume_continues_to_the_output_of_an_uninterrupted_replay(daemon, recor
     res = cli("replay", str(recording), "--local", "--jsonl", str(local), "--stream", stream, *MODEL)
     assert res.returncode == 0, res.stderr
     assert out.read_bytes() == local.read_bytes()
-    assert lines(out)[-1]["frames"] == T
+    assert read_jsonl(out)[-1]["frames"] == T
 
 
 def test_streams_list_show_close(daemon, tmp_path):
@@ -165,7 +140,7 @@ def test_streams_list_show_close(daemon, tmp_path):
         assert closed.returncode == 0, closed.stderr
         assert f"closed stream {stream}: 200 frames" in closed.stdout
         finish(watch)
-        got = lines(out)
+        got = read_jsonl(out)
         assert got[-1]["type"] == "stream_closed" and got[-1]["reason"] == "closed_by_control"
         assert got[-1]["frames"] == 200
         assert any(x["type"] == "boundary" for x in got)
@@ -235,7 +210,7 @@ def test_a_control_close_of_a_calibrating_stream_publishes_what_a_rigs_close_doe
         finish(watch)
     res = cli("replay", str(path), "--local", "--jsonl", str(local), "--stream", "selfcal", "--batch", "8")
     assert res.returncode == 0, res.stderr
-    got, want = lines(watched), lines(local)
+    got, want = read_jsonl(watched), read_jsonl(local)
     assert got[-1]["reason"] == "closed_by_control" and want[-1]["reason"] == "close"
     got[-1]["reason"] = "close"
     assert got == want

@@ -15,17 +15,18 @@ import time
 
 import pytest
 
-from actseg.client.daemon_process import DaemonProcess, free_port
+from actseg.client.daemon_process import free_port
 
 # The child's own CPU time: the old path compiled the engine kernels first (about 20 s of CPU with an empty
 # numba cache, which the child gets here) before it tried to bind. Wall time on a shared machine says little.
 MAX_CPU_S = 8.0
+DAEMON = {"config": {}}
 
 
 @pytest.fixture(scope="module")
-def first_daemon():
-    with DaemonProcess() as d:
-        yield d
+def first_daemon(daemon):
+    """The daemon whose addresses a second one collides on (the conftest's, with the default configuration)."""
+    return daemon
 
 
 def _serve(tmp_path, tty=False, **taken):

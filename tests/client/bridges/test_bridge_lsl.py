@@ -26,7 +26,6 @@ pylsl = pytest.importorskip("pylsl")
 
 from actseg.client.bridges.lsl_channels import LslMappingError, RunningUnwrap, map_stream  # noqa: E402
 from actseg.client.bridges.lsl_outbound import FrameClock  # noqa: E402
-from actseg.client.daemon_process import DaemonProcess  # noqa: E402
 from actseg.client.demo import DEMO_DATA  # noqa: E402
 from actseg.client.local_replay import replay_local  # noqa: E402
 from actseg.client.readers import load_recording  # noqa: E402
@@ -51,10 +50,7 @@ def arms():
     return rec.X[:480], rec.dt, list(rec.channels)
 
 
-@pytest.fixture(scope="module")
-def daemon():
-    with DaemonProcess({"heartbeat": {"interval": 0.1}}, metrics=False, env={"LSLAPICFG": str(LSL_CFG)}) as d:
-        yield d
+DAEMON = {"metrics": False, "env": {"LSLAPICFG": str(LSL_CFG)}}     # the conftest's daemon fixture
 
 
 class Bridge:
