@@ -9,6 +9,8 @@ def as_hazard(hazard: "float | Hazard") -> Hazard:
     return hazard if isinstance(hazard, Hazard) else ConstantHazard(float(hazard))
 
 
+# The registry: hazard_from_dict rebuilds these, and tests/service/hazards/test_hazard_contract.py holds each one to
+# the Hazard contract (a new hazard: its file, its class here, its example there).
 HAZARDS = {cls.name: cls for cls in (ConstantHazard, NegativeBinomialHazard)}
 
 

@@ -3,6 +3,8 @@ from .base import ObservationModel
 from .bernoulli_beta import BernoulliBeta
 from .gauss_wishart_poly import GaussWishartPoly
 
+# The registry: model_from_dict rebuilds these, and tests/service/models/test_model_contract.py holds each one to
+# the ObservationModel contract (a new model: its file, its class here, its example there).
 MODELS = {cls.name: cls for cls in (GaussWishartPoly, BernoulliBeta)}
 
 
