@@ -94,7 +94,7 @@ OFFLINE_VARIANTS = {"segment": [], "segment --granularity movements": ["--granul
                     "segment --granularity activities": ["--granularity", "activities"]}
 
 
-# ---- scoring helpers (tests/test_bench_live_labels.py) ---------------------------------------------------------
+# ---- scoring helpers (tests/bench/test_bench_live_labels.py) ---------------------------------------------------------
 
 def event_seconds(frame, dt: float):
     """Seconds on the stream's time axis of an event's or update's `frame`: today the daemon speaks in the

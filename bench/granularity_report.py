@@ -61,7 +61,8 @@ WIDE_WINDOWS = (0.5, 1.0)
 
 def zero_velocity_mechanism() -> list[dict]:
     """The option on a clean case: a 0.7 Hz sinusoid (one channel, 10 s at 30 Hz, noise 0.01), order 3: where do
-    boundaries fall relative to the speed? (tests/test_calibration_search.py asserts the same numbers.)"""
+    boundaries fall relative to the speed? (tests/service/calibration/test_calibration_search.py asserts the same
+    numbers.)"""
     from actseg.service.calibration import make_model
 
     dt = 1 / 30

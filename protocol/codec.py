@@ -155,7 +155,7 @@ def _frames_fast(obj: dict) -> Frames | None:
     """The common `frames` message, validated with inline checks (it is most of the daemon's input).
 
     Accepts a subset of what the generic path accepts; anything unusual returns None, and the generic path then
-    gives the precise error. tests/test_protocol_fuzz.py checks the two agree.
+    gives the precise error. tests/protocol/test_protocol_fuzz.py checks the two agree.
     """
     if len(obj) != 6:
         return None
@@ -250,7 +250,7 @@ _packb = _packer.pack
 # The hot-path encoders below write the canonical bytes as a join of pieces: the parts that depend only on the
 # stream id or on the array shapes are packed once and cached (a rig or a stream sends the same shapes over and
 # over), the counter is packed per message and the array bytes are copied once. Same bytes as packing the map
-# (tests/test_protocol_codec.py compares them), at a third of the cost for one frame.
+# (tests/protocol/test_protocol_codec.py compares them), at a third of the cost for one frame.
 _CACHE_MAX = 1024          # entries per piece cache; cleared when full (a peer cycling through shapes or ids)
 _frames_heads: dict[str, bytes] = {}
 _frames_arrays: dict[tuple, tuple[bytes, bytes]] = {}

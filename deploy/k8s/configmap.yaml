@@ -1,5 +1,5 @@
 # The daemon's configuration, mounted read-only at /etc/actseg/actseg.toml. It is deploy/docker/actseg.toml
-# (binds 0.0.0.0 inside the pod; deploy/config/actseg.toml explains every key); tests/test_deploy.py checks
+# (binds 0.0.0.0 inside the pod; deploy/config/actseg.toml explains every key); tests/deploy/test_deploy.py checks
 # that the keys stay the same. Changing it here takes effect on the next pod restart
 # (kubectl rollout restart statefulset/actseg).
 apiVersion: v1

@@ -3,7 +3,7 @@
 
 Writes one <name>.msgpack per message (canonical encoding) and index.json describing each: the decoded content
 (actseg.protocol.describe), the byte length and SHA-256. `invalid` entries are byte strings every conforming
-decoder must refuse, with the error code it must report. tests/test_protocol_vectors.py checks that the
+decoder must refuse, with the error code it must report. tests/protocol/test_protocol_vectors.py checks that the
 committed files equal this script's output and that decode -> encode reproduces every byte.
 """
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Why this evidence. Three exact evidences exist in the engine: the online filter's running log evidence
 (max_hypotheses=None), the renewal smoother's and Bayesian binning's. The first two are the same number (the
-online engine's prior *is* the renewal prior; tests/test_offline_* check it), but the smoother gets it from
+online engine's prior *is* the renewal prior; tests/service/offline/ checks it), but the smoother gets it from
 a banded table (segments of at most `max_segment_len` frames) in O(T * Lmax) segment updates plus a linear
 DP, where the exact online filter keeps every hypothesis, O(T^2). Binning's evidence integrates over the
 number of boundaries with a uniform prior and costs M_max times more; it is also not the prior the online

@@ -64,7 +64,7 @@ def _slot_rows(prior: np.ndarray, H: int) -> np.ndarray:
     """The prior repeated over H slots (last axis), in memory that starts on a 64-byte boundary. With H a
     multiple of 4 every row of slots then starts on a 32-byte boundary, so the kernel's 256-bit loads never
     straddle two cache lines (measured: docs/decisions/daemon-threads-and-hot-path.md). The numbers are the same
-    bits (tests/test_gw_kernel_speed_equivalence.py)."""
+    bits (tests/service/models/test_gw_kernel_speed_equivalence.py)."""
     shape = prior.shape[:-1] + (H,)
     size = int(np.prod(shape))
     buf = np.empty(size + 8)
@@ -223,8 +223,8 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
     gain table (see GaussWishartPoly.__init__).
 
     Each hypothesis goes through exactly the same floating-point operations in the same order as the plain
-    column-by-column loops (tests/test_gw_kernel_speed_equivalence.py holds the two to the same bits); only
-    the order in which the hypotheses' (independent) work is interleaved was chosen for speed.
+    column-by-column loops (tests/service/models/test_gw_kernel_speed_equivalence.py holds the two to the same
+    bits); only the order in which the hypotheses' (independent) work is interleaved was chosen for speed.
     """
     S = Y.shape[0]
     L = Y.shape[1]

@@ -208,8 +208,8 @@ def run_length_head(q: np.ndarray, history: np.ndarray, t: int, W: int) -> np.nd
 # in another function and returned (or a reshape) cost ~100 ns a frame. Tables (events, publications) are flat,
 # row k read through ``_row``.
 #
-# Bitwise parity with the plain-numpy implementation this replaced (tests/test_events_fastpath.py keeps it as the
-# reference): every sum is formed in the order numpy formed it. Span sums (p, an event's mass, the "recent"
+# Bitwise parity with the plain-numpy implementation this replaced (tests/service/online/test_events_fastpath.py
+# keeps it as the reference): every sum is formed in the order numpy formed it. Span sums (p, an event's mass, the "recent"
 # trigger's P(r_t < W)) were ``ndarray.sum()``: numpy's pairwise summation, reproduced by ``_pairwise_sum``; the
 # scan's running sums were ``np.cumsum``: left to right. Ties resolve as np.argmax and mass.max() did.
 

@@ -10,7 +10,7 @@ quarter of a millisecond, most of it numba typing the handle, once per stream; b
 would cost ~30 us a stream). The per-batch inputs are flat
 arrays: the jobs' frames one after another, a table of offsets with each job's (n, t), and its running
 sums (lane_jobs.py), which ``prepare`` and ``OnlineSegmenter.lane_end`` read and write exactly as ``_absorb``
-does, so a lane gives the numbers ``run()`` gives, to the bit (tests/test_online_lane.py).
+does, so a lane gives the numbers ``run()`` gives, to the bit (tests/service/online/test_online_lane.py).
 
 A model takes part by setting ``lane_kernel`` and ``lane_handle`` (models/base.py); streams whose model does
 not are run with ``run_finite()`` by ``LaneBatch`` too, in their order.
