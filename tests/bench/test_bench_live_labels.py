@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+
 from tests.helpers import REPO
 
 BENCH = REPO / "bench" / "bench_live_labels.py"

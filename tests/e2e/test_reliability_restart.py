@@ -7,7 +7,6 @@ exactly. And SIGTERM: intake stops, queued input is drained, a final checkpoint 
 """
 import json
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -19,10 +18,9 @@ from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
 from actseg.protocol import Boundary, StreamClosed, StreamProfile, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from tests.helpers import motion
+from tests.helpers import CLI, motion
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
-CLI = [sys.executable, "-m", "actseg.client.cli"]
 
 
 def endpoints_args(state_dir):

@@ -12,13 +12,13 @@ import json
 import math
 import os
 import subprocess
-import sys
 import threading
 import time
 
 import numpy as np
 import pytest
-from tests.helpers import DATA
+
+from tests.helpers import CLI, DATA
 
 LSL_CFG = DATA / "lsl" / "lsl_api.cfg"
 os.environ["LSLAPICFG"] = str(LSL_CFG)          # before pylsl is imported, here and in the subprocesses
@@ -35,7 +35,6 @@ from actseg.client.subscriber import Subscriber  # noqa: E402
 from actseg.client.boundary_events import standing
 from actseg.protocol import Boundary, StreamClosed, StreamOpened, Update  # noqa: E402
 
-CLI = [sys.executable, "-m", "actseg.client.cli"]
 LAG = 10
 MODEL = {"order": 3, "noise_sd": None, "coef_var": None, "nu": None, "hazard": None, "lag": LAG,
          "max_hypotheses": None, "decimation": 1}
