@@ -17,7 +17,7 @@ from tests.helpers import REPO
 BREAKERS = {
     "broken_parser": '''
 def pytest_configure(config):
-    import actseg.client.cli as cli
+    import actseg.client.cli.main as cli
     def build_parser():
         raise RuntimeError("a command module is broken")
     cli.build_parser = build_parser

@@ -5,7 +5,7 @@ import argparse
 import inspect
 import re
 
-from actseg.client.model_options import add_model_options
+from actseg.client.cli.model_options import add_model_options
 from actseg.service.daemon.config import ModelDefaults
 from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
 from tests.helpers import REPO

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from actseg.client.cli import build_parser
+from actseg.client.cli.main import build_parser
 from tests.helpers import REPO
 
 README = REPO / "README.md"

@@ -6,7 +6,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from actseg.service.calibration import Profile
 from actseg.service.offline import RenewalSmoother
 from tests.helpers import DATA

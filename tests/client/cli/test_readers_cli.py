@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 
-from actseg.client.cli import main
+from actseg.client.cli.main import main
 from tests.helpers import DATA
 
 AMC86 = DATA / "cmu" / "86_01_excerpt.amc"

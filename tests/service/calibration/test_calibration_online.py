@@ -6,7 +6,7 @@ import pytest
 
 from actseg.service.calibration import Profile
 from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
-from actseg.service.online.auto import AutoCalibratingSegmenter
+from actseg.service.calibration.auto_segmenter import AutoCalibratingSegmenter
 from tests.helpers import DATA
 
 EXCERPT = DATA / "evaluation" / "14_14_arms_30hz.npz"
