@@ -11,7 +11,7 @@ import time
 from typing import Callable
 
 from actseg.service.daemon.checkpoints import CheckpointStore
-from actseg.service.daemon.recorder import SessionRecorder
+from actseg.service.daemon.logs import RateLimitedLog, disk_error
 from actseg.service.stream.session import StreamSession
 
 log = logging.getLogger("actseg.daemon")
@@ -20,8 +20,11 @@ log = logging.getLogger("actseg.daemon")
 class Checkpointer:
     """Checkpoints of the daemon's streams in `store`; `on_durable(session)` runs on the loop after each."""
 
-    def __init__(self, store: CheckpointStore, config, metrics):
+    def __init__(self, store: CheckpointStore, config, metrics, ratelog: RateLimitedLog | None = None,
+                 record_dir=None):
         self.store, self.cfg, self.metrics = store, config, metrics
+        self.ratelog = ratelog or RateLimitedLog()
+        self.record_dir = record_dir          # recorder.RecordDir: restored streams record on
         self.on_durable: Callable[[StreamSession], None] = lambda session: None
         self.loop = None                  # the event loop the writer thread reports back to (set by start)
 
@@ -29,13 +32,16 @@ class Checkpointer:
         self.loop = loop
 
     def restore(self) -> list[StreamSession]:
-        """Every checkpointed stream, as it was at its checkpoint, awaiting its rig's re-send."""
+        """Every checkpointed stream, as it was at its checkpoint, awaiting its rig's re-send. The checkpoints
+        the store refused (another stream's, rolled back, missing) are in ``self.store.refused``."""
         restored = []
-        for stream, state in self.store.load_all():
+        loaded = self.store.load_all()
+        self.metrics.checkpoints_refused.inc(len(self.store.refused))
+        for stream, state in loaded:
             try:
                 recorder = None
-                if self.cfg.record_dir:
-                    recorder = SessionRecorder(self.cfg.record_dir, stream, json.loads(str(state["settings"])))
+                if self.record_dir is not None:
+                    recorder = self.record_dir.recorder(stream, json.loads(str(state["settings"])))
                 session = StreamSession.from_state(state, self.cfg.limits, self.cfg.events.threshold,
                                                    self.cfg.events.keep_recent, recorder,
                                                    policy=self.cfg.events.policy)
@@ -47,8 +53,8 @@ class Checkpointer:
             session.durable_counter = session.next_counter - 1
             session.last_checkpoint = time.monotonic()
             restored.append(session)
-            log.info("stream restored from its checkpoint", extra={"stream": stream, "frames": session.frames,
-                                                                    "next_counter": session.next_counter})
+            self.ratelog.info(("stream", "restored"), "stream restored from its checkpoint", stream=stream,
+                              frames=session.frames, next_counter=session.next_counter)
         return restored
 
     def maybe_checkpoint(self, session: StreamSession, now: float) -> None:
@@ -75,9 +81,9 @@ class Checkpointer:
     def _done(self, session: StreamSession, counter: int, future, started: float) -> None:
         session.checkpoint_pending = False
         exc = future.exception()
-        if exc is not None:
+        if exc is not None:       # the stream goes on; its frames stay without a durable ack until one succeeds
             self.metrics.checkpoint_failures.inc()
-            log.error("checkpoint failed", extra={"stream": session.stream, "error": f"{type(exc).__name__}: {exc}"})
+            disk_error(self.metrics, self.ratelog, "checkpoint", exc, session.stream)
             return
         self.metrics.checkpoints.inc()
         self.metrics.checkpoint_seconds.observe(time.perf_counter() - started)
@@ -90,17 +96,30 @@ class Checkpointer:
         """A closed stream's checkpoint goes: a restart must not bring it back."""
         self.store.remove(stream)
 
-    def final(self, sessions, timeout: float) -> None:
-        """At shutdown: a last checkpoint of every stream (they resume after the restart, they do not close)."""
+    def final(self, sessions, timeout: float) -> int:
+        """At shutdown: a last checkpoint of every stream (they resume after the restart, they do not close).
+        Returns how many failed (logged with their streams): those streams will not resume where they stood."""
+        writes = []
         for session in sessions:
             if session.recorder is not None:
                 session.recorder.flush()
-            self.store.write_async(session.stream, session.get_state())
+            writes.append((session.stream, self.store.write_async(session.stream, session.get_state())))
         try:
             self.store.flush(timeout=timeout)
         except Exception as exc:
             log.error("final checkpoints incomplete", extra={"error": f"{type(exc).__name__}: {exc}"})
+        failed = {}
+        for stream, future in writes:
+            exc = future.exception() if future.done() else TimeoutError("not written in time")
+            if exc is not None:
+                failed[stream] = f"{type(exc).__name__}: {exc}"
+                disk_error(self.metrics, self.ratelog, "checkpoint", exc, stream)
+        if failed:
+            log.error("final checkpoints failed: these streams will not resume (exit status 1)",
+                      extra={"streams": sorted(failed)[:50], "failed": len(failed),
+                             "error": next(iter(failed.values()))})
         self.store.close()
+        return len(failed)
 
     def close(self) -> None:
         self.store.close()

@@ -36,7 +36,8 @@ from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.monitor import SocketMonitors
 from actseg.service.daemon.pipeline import Pipeline
-from actseg.service.daemon.recorder import finish_leftovers
+from actseg.service.daemon.logs import disk_error
+from actseg.service.daemon.recorder import RecordDir
 from actseg.service.daemon.replies import Replier
 from actseg.service.daemon.sdnotify import SystemdNotifier
 from actseg.service.stream.session import build_segmenter
@@ -59,11 +60,17 @@ class Daemon:
         self.metrics = Metrics()
         self.notifier = SystemdNotifier(environ)
         self.ratelog = RateLimitedLog()
-        self.checkpointer = (Checkpointer(CheckpointStore(config.state_dir), config, self.metrics)
-                             if config.state_dir else None)
+        rec = config.recording
+        self.record_dir = RecordDir(
+            config.record_dir, rec.max_total_bytes, rec.max_files, rec.max_file_bytes,
+            on_error=lambda what, exc, stream=None: disk_error(self.metrics, self.ratelog, "recording", exc, stream),
+            on_delete=self._recording_deleted) if config.record_dir else None
+        self.checkpointer = (Checkpointer(CheckpointStore(config.state_dir), config, self.metrics, self.ratelog,
+                                          self.record_dir) if config.state_dir else None)
         self.calibrations = CalibrationWorkers(config.calibration.workers)   # self-calibrating streams' fits
         self.pipeline = Pipeline(config, self.metrics, self.ratelog, Replier(self.metrics), self.calibrations,
-                                 self.checkpointer)
+                                 self.checkpointer, self.record_dir)
+        self.final_checkpoints_failed = 0
         if self.checkpointer is not None:
             self.checkpointer.on_durable = self.pipeline.durable_ack
         self.control_server = ControlServer(self.pipeline, VERSION, self.started)
@@ -138,6 +145,12 @@ class Daemon:
             return
         for session in self.checkpointer.restore():
             self.pipeline.add(session)
+        for refusal in self.checkpointer.store.refused:     # answered CANNOT_RESUME (pipeline.py)
+            self.pipeline.unresumable[refusal.stream] = refusal
+
+    def _recording_deleted(self, path) -> None:
+        self.metrics.recordings_deleted.inc()
+        self.ratelog.info(("recording", "deleted"), "recording deleted by the quota ([recording])", path=str(path))
 
     # ------------------------------------------------------------------------------------------ serve
     async def serve(self) -> int:
@@ -154,8 +167,8 @@ class Daemon:
             loop.add_signal_handler(signal.SIGHUP, self._reload_allow_list)
         except (NotImplementedError, RuntimeError, AttributeError):
             pass
-        if self.cfg.record_dir:
-            finish_leftovers(self.cfg.record_dir)
+        if self.record_dir is not None:
+            self.record_dir.start()
         self._warm_up()
         self.pipeline.pool.close()
         self.pipeline.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
@@ -198,6 +211,8 @@ class Daemon:
         for t in failed:
             log.critical("task failed", extra={"task": t.get_name()}, exc_info=t.exception())
         await self._shutdown(tasks)
+        if self.final_checkpoints_failed:
+            return 1          # streams that were to survive the restart did not: the supervisor must know
         return 1 if failed else 0
 
     def _reload_allow_list(self) -> None:
@@ -247,7 +262,8 @@ class Daemon:
         self.calibrations.close()
         if self.checkpointer is not None:
             # Streams survive the restart: a final checkpoint each, nothing published (they resume, not close).
-            self.checkpointer.final(list(self.sessions.values()), max(0.1, deadline + 5.0 - time.monotonic()))
+            self.final_checkpoints_failed = self.checkpointer.final(
+                list(self.sessions.values()), max(0.1, deadline + 5.0 - time.monotonic()))
         else:
             # Without checkpoints the streams end here; subscribers learn it (reason "shutdown").
             for stream in list(self.sessions):

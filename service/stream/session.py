@@ -27,6 +27,7 @@ import numpy as np
 
 from actseg.protocol import (Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened,
                              StreamProfile, Update)
+from actseg.protocol.limits import MAX_COUNTER
 from actseg.service.stream import self_calibration as selfcal
 from actseg.service.stream import work_bounds
 from actseg.service.daemon.config import Limits, ModelDefaults
@@ -63,6 +64,9 @@ def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict
     from actseg.service.calibration.profile import ProfileError, find_profile
 
     s = msg.settings()
+    if s["first_counter"] >= MAX_COUNTER:
+        raise SessionError(ErrorCode.OUT_OF_RANGE, f"first_counter {s['first_counter']} leaves no counter for a "
+                           f"frame: a stream's next counter must stay at most {MAX_COUNTER} (2^63-1)")
     s["velocity_prec"] = 1.0
     dt = s["dt"]
     prof = None
@@ -478,6 +482,10 @@ class StreamSession:
                                counter)
         out = FramesOutcome()
         end = counter + n
+        if end > MAX_COUNTER:     # the stream's next counter (acks, list_streams, snapshots) must stay in range
+            raise SessionError(ErrorCode.OUT_OF_RANGE,
+                               f"frames {counter}..{end - 1} would move the stream's next counter to {end}, beyond "
+                               f"{MAX_COUNTER} (2^63-1); a stream's last frame counter is at most 2^63-2", counter)
         if counter < self.next_counter:                      # some or all already seen
             old_end = min(end, self.next_counter)
             out.duplicates, out.late = self._classify_old(counter, old_end)
