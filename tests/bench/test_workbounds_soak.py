@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-BENCH = Path(__file__).resolve().parent.parent / "bench" / "bench_hostile_soak.py"
+BENCH = Path(__file__).resolve().parents[2] / "bench" / "bench_hostile_soak.py"
 
 
 def test_short_hostile_soak(tmp_path):
