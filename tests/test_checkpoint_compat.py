@@ -1,0 +1,40 @@
+"""Checkpoints written by an earlier actseg (commit 89b0b75, tests/data/checkpoints/make_checkpoints.py) restore:
+each stream continues exactly as it did when those files were written (a daemon upgraded between a SIGTERM and
+its restart loses nothing)."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from actseg.service.daemon.checkpoints import CheckpointStore
+from actseg.service.daemon.config import Limits
+from actseg.service.daemon.session import StreamSession
+
+DATA = Path(__file__).parent / "data" / "checkpoints"
+# stream, frames in the checkpoint, frames in all (make_checkpoints.STREAMS), dims
+STREAMS = [("fixed", 150, 240, 3), ("selfcal", 420, 1020, 2)]
+
+
+def _make_checkpoints():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("make_checkpoints", DATA / "make_checkpoints.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("stream,n,total,dims", STREAMS)
+def test_a_checkpoint_of_the_earlier_format_continues_the_stream(tmp_path, stream, n, total, dims):
+    make = _make_checkpoints()
+    (tmp_path / f"{stream}.ckpt.npz").write_bytes((DATA / f"{stream}.ckpt.npz").read_bytes())
+    store = CheckpointStore(tmp_path)
+    ((name, state),) = store.load_all()
+    store.close()
+    restored = StreamSession.from_state(state, Limits())
+    assert name == stream and restored.dims == dims and restored.next_counter - restored.first_counter == n
+    X = make.motion(total, dims, seed=len(stream))
+    got = make.published(make.feed(restored, X, restored.first_counter, n, total) + restored.close())
+    with np.load(DATA / "expected.npz", allow_pickle=False) as want:
+        assert list(got["types"]) == list(want[f"{stream}.types"])
+        np.testing.assert_array_equal(got["p"], want[f"{stream}.p"])
+        np.testing.assert_array_equal(got["events"], want[f"{stream}.events"])
