@@ -18,54 +18,31 @@ from typing import Any, ClassVar
 import numpy as np
 
 from actseg.protocol import limits
+from actseg.protocol import settings as settings_decl
 from actseg.protocol.errors import ErrorCode, ProtocolError
-from actseg.protocol.fields import (CHANNEL, COUNTER, DIMS, LAG, NAME, SEQ, STREAM_ID, TEXT, Array, Bool, Field,
-                                    Float, FloatOrArray, Int, Optional, Record, RecordList, Str, StrList)
+from actseg.protocol.fields import (COUNTER, DIMS, LAG, NAME, SEQ, STREAM_ID, TEXT, Array, Bool, Field, Float, Int,
+                                    Optional, Record, RecordList, Str)
+from actseg.protocol.settings import StreamSettings, check_settings
 
-# --- stream settings shared by `open` and `stream_opened` -----------------------------------------------------
-# In `open`, a setting left nil takes the daemon's default ([model] in its config). Built in: a stream that names
-# no model setting and no profile starts on the granularity's preset (movements) at the analysis rate and
-# calibrates itself on its first seconds; lag 1.5 s of analysis frames, max_hypotheses 192.
-# `stream_opened` carries the values the stream starts with (nu stays nil when the model's default applies);
-# `stream_profile` says when a self-calibrating stream switches.
-# max_hypotheses = 0 means exact filtering (no pruning).
+# The settings of `open` and `stream_opened` (their schema, attributes and cross-field checks) come from their
+# one declaration, protocol/settings.py; `stream_profile` says when a self-calibrating stream switches.
 _FRAME_ROWS = Array(dtypes=("<f8", "<f4"), ndims=(2,), max_cols=limits.MAX_DIMS, nan=True, inf=False)
 _TIMESTAMPS = Array(dtypes=("<f8",), ndims=(1,))
-_NOISE_SD = FloatOrArray(scalar=Float(0.0, lo_open=True),
-                         array=Array(dtypes=("<f8",), ndims=(1,), max_rows=limits.MAX_DIMS))
-
-SETTINGS_FIELDS = (
-    Field("dims", DIMS),
-    Field("dt", Float(limits.MIN_DT, limits.MAX_DT)),
-    Field("channels", StrList(item=CHANNEL, max_items=limits.MAX_DIMS), False, []),
-    Field("order", Optional(inner=Int(0, limits.MAX_ORDER)), False, None),
-    Field("noise_sd", Optional(inner=_NOISE_SD), False, None),
-    Field("coef_var", Optional(inner=Float(0.0, lo_open=True)), False, None),
-    Field("nu", Optional(inner=Float(0.0, lo_open=True)), False, None),
-    Field("hazard", Optional(inner=Float(0.0, 1.0, lo_open=True, hi_open=True)), False, None),
-    Field("lag", Optional(inner=LAG), False, None),
-    Field("max_hypotheses", Optional(inner=Int(0, limits.MAX_HYPOTHESES)), False, None),
-    Field("all_lags", Bool(), False, False),
-    Field("first_counter", COUNTER, False, 0),
-    Field("profile", Optional(inner=NAME), False, None),
-    Field("granularity", Optional(inner=NAME), False, None),
-    # input frames per analysis frame (nil: the daemon's analysis rate, about 30 Hz; 1: as it arrives)
-    Field("decimation", Optional(inner=Int(1, limits.MAX_DECIMATION)), False, None),
-    # self-calibration (nil: when no model setting and no profile is named; false: never)
-    Field("calibrate", Optional(inner=Bool()), False, None),
-)
-SETTINGS_NAMES = tuple(f.name for f in SETTINGS_FIELDS)
+_NOISE_SD = settings_decl.NOISE_SD
+SETTINGS_FIELDS = settings_decl.WIRE_FIELDS
+SETTINGS_NAMES = settings_decl.WIRE_NAMES
 
 
-def _check_settings(m) -> None:
-    if m.channels and len(m.channels) != m.dims:
-        raise ProtocolError(ErrorCode.BAD_ARRAY, f"{len(m.channels)} channel names for dims={m.dims}")
-    if len(set(m.channels)) != len(m.channels):
-        raise ProtocolError(ErrorCode.OUT_OF_RANGE, "channel names must be unique")
-    if isinstance(m.noise_sd, np.ndarray) and m.noise_sd.shape != (m.dims,):
-        raise ProtocolError(ErrorCode.BAD_ARRAY, f"noise_sd has {m.noise_sd.shape[0]} values for dims={m.dims}")
-    if m.nu is not None and not m.nu > m.dims - 1:
-        raise ProtocolError(ErrorCode.OUT_OF_RANGE, f"nu={m.nu} must exceed dims-1={m.dims - 1}")
+def _with_settings(cls):
+    """The wire settings as flat attributes after the ones `cls` declares (its dataclass fields, in schema
+    order): decoding builds the message positionally, as any other, and ``Open("s", 3, 0.01, lag=30)`` works."""
+    annotations = dict(cls.__dict__.get("__annotations__", {}))
+    for name, annotation, default in settings_decl.message_attributes():
+        annotations[name] = annotation
+        if default is not dataclasses.MISSING:
+            setattr(cls, name, default)
+    cls.__annotations__ = annotations
+    return cls
 
 
 class Message:
@@ -82,32 +59,22 @@ class Message:
 
 # ------------------------------------------------------------------------------------------------- ingest
 @dataclass(slots=True, eq=False)
+@_with_settings
 class Open(Message):
+    """Open (or resume) a stream with these settings (flat attributes: protocol/settings.py)."""
     TYPE: ClassVar[str] = "open"
     FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID),) + SETTINGS_FIELDS
     stream: str
-    dims: int
-    dt: float
-    channels: list = field(default_factory=list)
-    order: int | None = None
-    noise_sd: Any = None
-    coef_var: float | None = None
-    nu: float | None = None
-    hazard: float | None = None
-    lag: int | None = None
-    max_hypotheses: int | None = None
-    all_lags: bool = False
-    first_counter: int = 0
-    profile: str | None = None
-    granularity: str | None = None
-    decimation: int | None = None
-    calibrate: bool | None = None
 
     def validate(self):
-        _check_settings(self)
+        check_settings(self)
 
-    def settings(self) -> dict[str, Any]:
-        return {n: getattr(self, n) for n in SETTINGS_NAMES}
+    def settings(self) -> StreamSettings:
+        return StreamSettings(**{n: getattr(self, n) for n in SETTINGS_NAMES})
+
+    @classmethod
+    def of(cls, stream: str, settings: StreamSettings) -> "Open":
+        return cls(stream, **settings.wire_values())
 
 
 @dataclass(slots=True, eq=False)
@@ -202,30 +169,23 @@ class Closed(Message):
 
 # ------------------------------------------------------------------------------------------------ publish
 @dataclass(slots=True, eq=False)
+@_with_settings
 class StreamOpened(Message):
+    """A stream opened: the settings it starts with (nu stays nil when the model's default applies)."""
     TYPE: ClassVar[str] = "stream_opened"
     FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ)) + SETTINGS_FIELDS
     stream: str
     seq: int
-    dims: int
-    dt: float
-    channels: list = field(default_factory=list)
-    order: int | None = None
-    noise_sd: Any = None
-    coef_var: float | None = None
-    nu: float | None = None
-    hazard: float | None = None
-    lag: int | None = None
-    max_hypotheses: int | None = None
-    all_lags: bool = False
-    first_counter: int = 0
-    profile: str | None = None
-    granularity: str | None = None
-    decimation: int | None = None
-    calibrate: bool | None = None
 
     def validate(self):
-        _check_settings(self)
+        check_settings(self)
+
+    def settings(self) -> StreamSettings:
+        return StreamSettings(**{n: getattr(self, n) for n in SETTINGS_NAMES})
+
+    @classmethod
+    def of(cls, stream: str, seq: int, settings: StreamSettings) -> "StreamOpened":
+        return cls(stream, seq, **settings.wire_values())
 
 
 _UPDATE_P = Array(dtypes=("<f8",), ndims=(1, 2), max_cols=limits.MAX_LAG + 1, nan=True)
