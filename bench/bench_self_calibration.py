@@ -80,19 +80,17 @@ def stream_data(T: int, seed: int) -> np.ndarray:
 
 
 # ============================================================================================== part 1: engine
-def _resolved(kind: str, calibrated: dict | None = None) -> dict:
-    from actseg.protocol import Open
+def _resolved(kind: str, calibrated: dict | None = None):
+    from actseg.protocol import StreamSettings
     from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-    from actseg.service.daemon.session import resolve_settings
+    from actseg.service.stream.settings import resolve_settings
     if kind == "old":
-        return resolve_settings(Open("s", L, 1 / FPS, CHANNELS), PAPER_DEFAULTS, Limits())
+        return resolve_settings(StreamSettings(L, 1 / FPS, CHANNELS), PAPER_DEFAULTS, Limits())
     if kind == "selfcal":
-        return resolve_settings(Open("s", L, 1 / FPS, CHANNELS), ModelDefaults(), Limits())
-    s = resolve_settings(Open("s", L, 1 / FPS, CHANNELS, calibrate=False), ModelDefaults(), Limits())
+        return resolve_settings(StreamSettings(L, 1 / FPS, CHANNELS), ModelDefaults(), Limits())
+    s = resolve_settings(StreamSettings(L, 1 / FPS, CHANNELS, calibrate=False), ModelDefaults(), Limits())
     if kind == "calib":
-        s = dict(s)
-        for k, v in calibrated.items():
-            s[k] = np.asarray(v, dtype=float) if k == "noise_sd" else v
+        s = s.replace(**calibrated)
     return s
 
 
@@ -107,22 +105,22 @@ def calibrated_settings(X: np.ndarray) -> dict:
     return out.settings
 
 
-def describe(s: dict) -> str:
-    noise = s["noise_sd"]
+def describe(s) -> str:
+    noise = s.noise_sd
     noise = (f"{float(np.min(noise)):.3g}-{float(np.max(noise)):.3g}" if np.ndim(noise)
              else f"{float(noise):.3g}")
-    return (f"decimation {s.get('decimation', 1)}, order {s['order']}, noise_sd {noise}, coef_var "
-            f"{float(s['coef_var']):.3g}, hazard {float(s['hazard']):.4g}, lag {s['lag']}, R {s['max_hypotheses']}")
+    return (f"decimation {s.decimation}, order {s.order}, noise_sd {noise}, coef_var "
+            f"{float(s.coef_var):.3g}, hazard {float(s.hazard):.4g}, lag {s.lag}, R {s.max_hypotheses}")
 
 
-def run_pipeline(settings: dict, X: np.ndarray, start: int, end: int, fit_clock: list | None = None,
+def run_pipeline(settings, X: np.ndarray, start: int, end: int, fit_clock: list | None = None,
                  batch: int = 1):
     """StreamSession.process, `batch` input frames per frames message; frames [0, start) untimed (start and end
     multiples of batch). (wall s, cpu s, hypotheses at end, switches)."""
     from actseg.protocol import Frames
     from actseg.service.daemon.config import Limits
     from actseg.service.daemon.session import StreamSession
-    ses = StreamSession("s", dict(settings), Limits())
+    ses = StreamSession("s", settings, Limits())
     ses.open_messages()
     msgs = [Frames("s", i, np.arange(i, i + batch) / FPS, X[i:i + batch]) for i in range(0, end, batch)]
     for m in msgs[:start // batch]:
@@ -137,11 +135,11 @@ def run_pipeline(settings: dict, X: np.ndarray, start: int, end: int, fit_clock:
     return wall, cpu, ses.seg.n, ses.profile_revision
 
 
-def run_bare(settings: dict, X: np.ndarray, start: int, end: int, chunk: int = int(FPS)):
+def run_bare(settings, X: np.ndarray, start: int, end: int, chunk: int = int(FPS)):
     """OnlineSegmenter.run_finite on raw frames (decimation 1) or on block means, one second of input per call."""
     from actseg.service.daemon.session import build_segmenter
     from actseg.service.online.decimation import block_means
-    m = int(settings.get("decimation") or 1)
+    m = settings.decimation
     seg = build_segmenter(settings)
     if start:
         W = X[:start] if m == 1 else block_means(X[:start], m)

@@ -260,7 +260,8 @@ def engine_round_robin(streams: int, max_h: int, frames: int = 300) -> tuple[flo
     """(us per frame, MB of engine state) when `streams` segmenters take one frame each in turn, as in the
     daemon: with enough streams their states no longer fit in cache and every frame is fetched from memory."""
     from actseg.service import GaussWishartPoly, OnlineSegmenter
-    from actseg.service.daemon.session import engine_bytes
+    from actseg.protocol import StreamSettings
+    from actseg.service.stream.settings import engine_bytes
     model = GaussWishartPoly(dims=L, order=ORDER, dt=1 / FPS)
     segs = [OnlineSegmenter(model, hazard=1 / 120, lag=30, max_hypotheses=max_h, on_nan="missing")
             for _ in range(streams)]
@@ -272,7 +273,7 @@ def engine_round_robin(streams: int, max_h: int, frames: int = 300) -> tuple[flo
         for seg, X in zip(segs, data):
             seg.run(X[i:i + 1])
     us = (time.perf_counter() - t0) / (frames * streams) * 1e6
-    mb = streams * engine_bytes({"dims": L, "order": ORDER, "max_hypotheses": max_h, "lag": 30}) / 2**20
+    mb = streams * engine_bytes(StreamSettings(L, 1 / FPS, order=ORDER, max_hypotheses=max_h, lag=30)) / 2**20
     return us, mb
 
 

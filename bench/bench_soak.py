@@ -237,14 +237,15 @@ def main(argv=None) -> int:
     lost = {s: frames_total - sum(1 for t in fast.q[s] if t < frames_total) for s in names}
     mismatched = events_expected = events_lost = None
     if not args.no_verify:       # the daemon's own per-stream pipeline, in-process, one frame per message
-        from actseg.protocol import Boundary, Frames, Open, Update
+        from actseg.protocol import Boundary, Frames, StreamSettings, Update
         from actseg.service.daemon.config import Limits, ModelDefaults
-        from actseg.service.daemon.session import StreamSession, resolve_settings
+        from actseg.service.daemon.session import StreamSession
+        from actseg.service.stream.settings import resolve_settings
         mismatched = events_expected = events_lost = 0
         for i, s in enumerate(names):
             X = motion(frames_total, args.dims, seed=i)
-            msg = Open(s, args.dims, DT, lag=args.lag, max_hypotheses=args.max_hypotheses)
-            session = StreamSession(s, resolve_settings(msg, ModelDefaults(), Limits()), Limits())
+            requested = StreamSettings(args.dims, DT, lag=args.lag, max_hypotheses=args.max_hypotheses)
+            session = StreamSession(s, resolve_settings(requested, ModelDefaults(), Limits()), Limits())
             want_q, want_events = {}, set()
             for t in range(frames_total):
                 for m in session.process(Frames(s, t, np.array([t * DT]), X[t:t + 1])).published:

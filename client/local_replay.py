@@ -3,19 +3,23 @@ numbers, boundary events) run in-process, batch for batch as `replay --to` sends
 messages are the ones a daemon with built-in defaults would publish."""
 from __future__ import annotations
 
-from actseg.protocol import Frames, Open
+from actseg.protocol import Frames, StreamSettings
 from actseg.client.replay_input import ReplayInput, batches
+from actseg.protocol.settings import check_names
 from actseg.service.daemon.config import Events, Limits, ModelDefaults
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.settings import resolve_settings
 
 
 def local_session(inp: ReplayInput, stream: str, settings: dict, all_lags: bool = False,
                   defaults: ModelDefaults | None = None, limits: Limits | None = None,
                   threshold: float = Events.threshold, policy: str = Events.policy) -> StreamSession:
-    msg = Open(stream, inp.dims, inp.dt, list(inp.channels), all_lags=all_lags, first_counter=inp.first_counter,
-               **settings)
+    """The session of a replay: `settings` are keyword settings as `open` names them (the model options')."""
+    check_names(settings)
+    requested = StreamSettings(inp.dims, inp.dt, tuple(inp.channels), all_lags=all_lags,
+                               first_counter=inp.first_counter, **settings)
     limits = limits or Limits()
-    resolved = resolve_settings(msg, defaults or ModelDefaults(), limits)
+    resolved = resolve_settings(requested, defaults or ModelDefaults(), limits)
     return StreamSession(stream, resolved, limits, threshold, policy=policy)
 
 

@@ -37,32 +37,56 @@ def replay_speed(text: str):
     return value
 
 
+# Hand-written per flag: its help (and a metavar); which settings have a flag, their names and types come from
+# the declaration (protocol/settings.py, ``flag``).
+_HELP = {
+    "order": "polynomial order K of each segment (default 3)",
+    "noise_sd": "expected noise s.d. per analysis frame in data units (radians), one value or one per channel "
+                "(default: the preset's 0.0032, then calibrated; fixed: 0.05)",
+    "coef_var": "prior coefficient variance relative to the noise, B = I/coef_var (default: the preset's 1.5e5, "
+                "then calibrated; fixed: 160)",
+    "nu": "Wishart degrees of freedom (default L + 2)",
+    "hazard": "P(a segment ends after an analysis frame) (default: a 1-s mean segment, e.g. 1/30 at 30 Hz)",
+    "lag": "published boundary probabilities q(D) at lag D analysis frames (default: 1.5 s of them)",
+    "max_hypotheses": "run-length hypotheses kept per stream (default 192)",
+    "decimation": "input frames per analysis frame, averaged (default: the daemon's analysis rate, about 30 Hz: 4 "
+                  "at 120 Hz; 1: every frame as it arrives)",
+}
+_METAVAR = {"noise_sd": "SD[,SD...]", "decimation": "M"}
+
+
+def _flag_type(kind):
+    """The argparse type of a setting's wire kind (Optional of Int, Float, or the noise_sd kind)."""
+    from actseg.protocol.fields import FloatOrArray, Int, Optional
+
+    inner = kind.inner if isinstance(kind, Optional) else kind
+    if isinstance(inner, FloatOrArray):
+        return _noise_sd
+    return int if isinstance(inner, Int) else float
+
+
+def flag_settings() -> dict:
+    """{setting name: its wire kind} of the settings with a CLI flag, in declaration order."""
+    from actseg.protocol.settings import FIELDS
+
+    return {f.name: f.metadata["kind"] for f in FIELDS if f.metadata["flag"]}
+
+
 def add_model_options(parser: argparse.ArgumentParser, max_hypotheses: bool = True, stream: bool = True) -> None:
+    """--order .. --decimation (max_hypotheses=False: without --max-hypotheses; stream=False: without
+    --decimation)."""
     g = parser.add_argument_group("model (left out: the daemon's defaults; with --local the built-in ones; any of "
                                   "--order .. --hazard: fixed settings, no self-calibration)")
-    g.add_argument("--order", type=int, default=None,
-                   help="polynomial order K of each segment (default 3)")
-    g.add_argument("--noise-sd", type=_noise_sd, default=None, metavar="SD[,SD...]",
-                   help="expected noise s.d. per analysis frame in data units (radians), one value or one per "
-                        "channel (default: the preset's 0.0032, then calibrated; fixed: 0.05)")
-    g.add_argument("--coef-var", type=float, default=None,
-                   help="prior coefficient variance relative to the noise, B = I/coef_var (default: the preset's "
-                        "1.5e5, then calibrated; fixed: 160)")
-    g.add_argument("--nu", type=float, default=None, help="Wishart degrees of freedom (default L + 2)")
-    g.add_argument("--hazard", type=float, default=None,
-                   help="P(a segment ends after an analysis frame) (default: a 1-s mean segment, e.g. 1/30 at 30 Hz)")
-    g.add_argument("--lag", type=int, default=None,
-                   help="published boundary probabilities q(D) at lag D analysis frames (default: 1.5 s of them)")
-    if max_hypotheses:
-        g.add_argument("--max-hypotheses", type=int, default=None,
-                       help="run-length hypotheses kept per stream (default 192)")
-    if stream:
-        g.add_argument("--decimation", type=int, default=None, metavar="M",
-                       help="input frames per analysis frame, averaged (default: the daemon's analysis rate, about "
-                            "30 Hz: 4 at 120 Hz; 1: every frame as it arrives)")
+    omit = set() if max_hypotheses else {"max_hypotheses"}
+    if not stream:
+        omit.add("decimation")
+    for name, kind in flag_settings().items():
+        if name in omit:
+            continue
+        g.add_argument("--" + name.replace("_", "-"), type=_flag_type(kind), default=None,
+                       metavar=_METAVAR.get(name), help=_HELP[name])
 
 
 def model_settings(args) -> dict:
-    return {"order": args.order, "noise_sd": args.noise_sd, "coef_var": args.coef_var, "nu": args.nu,
-            "hazard": args.hazard, "lag": args.lag, "max_hypotheses": args.max_hypotheses,
-            "decimation": getattr(args, "decimation", None)}
+    """The settings of the model options (None where left out), as `open` names them."""
+    return {name: getattr(args, name, None) for name in flag_settings()}

@@ -18,21 +18,15 @@ import time
 import zmq
 import zmq.asyncio
 
+from actseg.protocol import StreamSettings
 from actseg.client.errors import DaemonError, DaemonTimeout
-from actseg.client.rig_core import RigCore
+from actseg.client.rig_core import RigCore, requested_settings
 
 DEFAULT_TIMEOUT = 10.0
 POKE_INTERVAL = 0.2     # seconds between ack requests while waiting for acknowledgements
 # Messages from this size on are sent without copying (pyzmq hands the bytes to libzmq and releases them from a
 # background thread when sent); smaller ones are copied, which is cheaper than that hand-over.
 ZERO_COPY_MIN_BYTES = 65536
-
-
-def _settings(order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
-              granularity, decimation=None, calibrate=None):
-    return dict(order=order, noise_sd=noise_sd, coef_var=coef_var, nu=nu, hazard=hazard, lag=lag,
-                max_hypotheses=max_hypotheses, all_lags=all_lags, first_counter=first_counter, profile=profile,
-                granularity=granularity, decimation=decimation, calibrate=calibrate)
 
 
 def _configure(sock, linger_ms: int, sndhwm: int, identity: bytes | None, timeout: float) -> None:
@@ -142,17 +136,17 @@ class RigPublisher(_RigBase):
         """The latest `stream_profile` for this stream: which settings it uses, preset or calibrated."""
         return self.core.last_profile(stream)
 
-    def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None, coef_var=None,
-             nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False, first_counter=0,
-             profile=None, granularity=None, decimation=None, calibrate=None, timeout: float | None = None):
-        """Open (or resume) a stream; returns the daemon's `opened` (next_counter, resumed, seq). Settings left
-        None take the daemon's defaults (protocol/SPEC.md, `open`): with no model setting the stream is analysed
-        at about 30 Hz and calibrates itself; ``last_profile(stream)`` is the latest `stream_profile`."""
-        data = self.core.open_message(stream, dims, dt, channels, **_settings(
-            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
-            granularity, decimation, calibrate))
+    def open(self, stream: str, dims: int | None = None, dt: float | None = None, channels=(), *,
+             settings: StreamSettings | None = None, timeout: float | None = None, **changes):
+        """Open (or resume) a stream; returns the daemon's `opened` (next_counter, resumed, seq). The settings
+        are dims, dt, channels and keyword settings named as in `open` (protocol/settings.py; another name is a
+        TypeError), or ``settings=StreamSettings(...)`` (keywords then change it). Settings left None take the
+        daemon's defaults (protocol/SPEC.md, `open`): with no model setting the stream is analysed at about 30 Hz
+        and calibrates itself; ``last_profile(stream)`` is the latest `stream_profile`."""
+        s = requested_settings(dims, dt, channels, settings, **changes)
+        data = self.core.open_message(stream, s)
         known = stream in self.core.streams     # a re-open (resume) must not lose what we hold on failure
-        self.core.register_open(stream, dims, first_counter, data)
+        self.core.register_open(stream, s.dims, s.first_counter, data)
         self.core.take_answer("open", stream)
         self._send(data)
         try:
@@ -281,15 +275,12 @@ class AsyncRigPublisher(_RigBase):
         """The latest `stream_profile` for this stream: which settings it uses, preset or calibrated."""
         return self.core.last_profile(stream)
 
-    async def open(self, stream: str, dims: int, dt: float, channels=(), *, order=None, noise_sd=None,
-                   coef_var=None, nu=None, hazard=None, lag=None, max_hypotheses=None, all_lags=False,
-                   first_counter=0, profile=None, granularity=None, decimation=None, calibrate=None,
-                   timeout: float | None = None):
-        data = self.core.open_message(stream, dims, dt, channels, **_settings(
-            order, noise_sd, coef_var, nu, hazard, lag, max_hypotheses, all_lags, first_counter, profile,
-            granularity, decimation, calibrate))
+    async def open(self, stream: str, dims: int | None = None, dt: float | None = None, channels=(), *,
+                   settings: StreamSettings | None = None, timeout: float | None = None, **changes):
+        s = requested_settings(dims, dt, channels, settings, **changes)
+        data = self.core.open_message(stream, s)
         known = stream in self.core.streams
-        self.core.register_open(stream, dims, first_counter, data)
+        self.core.register_open(stream, s.dims, s.first_counter, data)
         self.core.take_answer("open", stream)
         await self._send(data)
         try:

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from actseg.protocol import (REPLY, Ack, Close, Closed, ErrorCode, ErrorMessage, Heartbeat, Open, Opened,
-                             ProtocolError, StreamProfile, decode, encode)
+                             ProtocolError, StreamProfile, StreamSettings, decode, encode)
+from actseg.protocol.settings import check_names
 from actseg.protocol.codec import encode_frames
 from actseg.protocol.limits import MAX_BATCH_FRAMES, MAX_BATCH_VALUES, STREAM_ID_RE
 from actseg.client.errors import DaemonError
@@ -39,6 +40,20 @@ class StreamState:
     resumed_at: int | None = None          # the last resume point handled (later duplicates of the error are stale)
 
 
+def requested_settings(dims=None, dt=None, channels=(), settings: StreamSettings | None = None,
+                       **changes) -> StreamSettings:
+    """What a rig's `open` asks for: dims, dt, channels and keyword settings (the names of StreamSettings that
+    `open` carries; anything else is a TypeError), or a StreamSettings, optionally with keyword changes."""
+    check_names(changes)
+    if settings is not None:
+        if dims is not None or dt is not None or tuple(channels):
+            raise TypeError("give either settings or dims, dt and channels")
+        return settings.replace(**changes) if changes else settings
+    if dims is None or dt is None:
+        raise TypeError("open needs dims and dt (or settings=StreamSettings(...))")
+    return StreamSettings(int(dims), float(dt), tuple(channels), **changes)
+
+
 class RigCore:
     def __init__(self, max_unacked: int = 100_000):
         self.max_unacked = int(max_unacked)
@@ -50,8 +65,8 @@ class RigCore:
 
     # -- building messages ---------------------------------------------------------------------------------
     @staticmethod
-    def open_message(stream: str, dims: int, dt: float, channels=(), **settings) -> bytes:
-        return encode(Open(stream, int(dims), float(dt), list(channels), **settings))
+    def open_message(stream: str, settings: StreamSettings) -> bytes:
+        return encode(Open.of(stream, settings))
 
     def frames_message(self, stream: str, X, ts=None) -> tuple[bytes, int, np.ndarray, np.ndarray]:
         """Encode a batch (n, L) or one frame (L,); returns (bytes, first counter, ts, X) and books it."""

@@ -5,7 +5,8 @@ from hypothesis import given, settings, strategies as st
 from actseg.protocol import Boundary, Frames, Open, Update
 from actseg.service import GaussWishartPoly
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.settings import resolve_settings
 from actseg.service.offline import RenewalSmoother
 from actseg.service.online.decimation import BlockMeans, block_means, decimation_for
 
@@ -80,7 +81,7 @@ def test_a_decimated_stream_equals_the_offline_smoother_at_its_rate():
     msg = Open("s", dims, dt, order=2, noise_sd=0.05, coef_var=160.0, hazard=0.05, lag=n - 1,
                max_hypotheses=4096, decimation=m, all_lags=True)
     limits = Limits()
-    s = StreamSession("s", resolve_settings(msg, PAPER_DEFAULTS, limits), limits)
+    s = StreamSession("s", resolve_settings(msg.settings(), PAPER_DEFAULTS, limits), limits)
     assert s.step == m and s.dt_analysis == dt * m
     out = []
     for i in range(0, T, 5):

@@ -13,7 +13,8 @@ from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, Upd
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings
+from actseg.service.daemon.session import SessionError, StreamSession
+from actseg.service.stream.settings import resolve_settings
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 
@@ -28,7 +29,7 @@ def motion(T, seed=0):
 
 def session():
     msg = Open("s", DIMS, DT, lag=LAG, max_hypotheses=R)
-    return StreamSession("s", resolve_settings(msg, PAPER_DEFAULTS, Limits()), Limits())
+    return StreamSession("s", resolve_settings(msg.settings(), PAPER_DEFAULTS, Limits()), Limits())
 
 
 def test_store_roundtrip_is_atomic_and_survives_corruption(tmp_path):

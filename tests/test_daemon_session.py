@@ -2,11 +2,12 @@
 import numpy as np
 import pytest
 
-from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, Update
+from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, StreamSettings, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
 from actseg.service.daemon.events import ThresholdAtLag
-from actseg.service.daemon.session import SessionError, StreamSession, resolve_settings
+from actseg.service.daemon.session import SessionError, StreamSession
+from actseg.service.stream.settings import resolve_settings
 
 DIMS, LAG, DT = 3, 6, 1 / 120
 
@@ -23,7 +24,7 @@ def piecewise(T=240, seed=0):
 
 def make_session(first_counter=0, max_gap=50, policy="detector", **kw) -> StreamSession:
     msg = Open("s", DIMS, DT, lag=LAG, max_hypotheses=32, first_counter=first_counter, **kw)
-    return StreamSession("s", resolve_settings(msg, PAPER_DEFAULTS, Limits(max_gap_frames=max_gap)),
+    return StreamSession("s", resolve_settings(msg.settings(), PAPER_DEFAULTS, Limits(max_gap_frames=max_gap)),
                          Limits(max_gap_frames=max_gap), policy=policy)
 
 
@@ -198,53 +199,53 @@ def test_snapshot_covers_the_last_seq():
 
 def test_resolve_settings_defaults_and_refusals():
     lim = Limits(max_lag=40, max_hypotheses=100)
-    s = resolve_settings(Open("s", 4, 0.01), ModelDefaults(order=2, lag=12, max_hypotheses=64), lim)
+    s = resolve_settings(StreamSettings(4, 0.01), ModelDefaults(order=2, lag=12, max_hypotheses=64), lim)
     # 100 Hz is analysed at 33 Hz (decimation 3); the hazard is per analysis frame (a mean segment of 1 s)
-    assert (s["order"], s["lag"], s["max_hypotheses"], s["nu"], s["decimation"]) == (2, 12, 64, None, 3)
-    assert s["hazard"] == pytest.approx(0.03) and not s["calibrate"]     # the daemon fixed a model setting
-    s = resolve_settings(Open("s", 4, 0.01, max_hypotheses=50), ModelDefaults(order=2, lag=12), lim)
-    assert (s["order"], s["lag"], s["max_hypotheses"], s["noise_sd"], s["coef_var"]) == (2, 12, 50, 0.05, 160.0)
+    assert (s.order, s.lag, s.max_hypotheses, s.nu, s.decimation) == (2, 12, 64, None, 3)
+    assert s.hazard == pytest.approx(0.03) and not s.calibrate           # the daemon fixed a model setting
+    s = resolve_settings(StreamSettings(4, 0.01, max_hypotheses=50), ModelDefaults(order=2, lag=12), lim)
+    assert (s.order, s.lag, s.max_hypotheses, s.noise_sd, s.coef_var) == (2, 12, 50, 0.05, 160.0)
     for msg, code in [(Open("s", 4, 0.01, lag=41, max_hypotheses=5), ErrorCode.LIMIT_EXCEEDED),
                       (Open("s", 4, 0.01, max_hypotheses=0), ErrorCode.LIMIT_EXCEEDED),
                       (Open("s", 4, 0.01, max_hypotheses=5, profile="fast"), ErrorCode.BAD_SETTINGS)]:
         with pytest.raises(SessionError) as info:
-            resolve_settings(msg, PAPER_DEFAULTS, lim)
+            resolve_settings(msg.settings(), PAPER_DEFAULTS, lim)
         assert info.value.code == code
 
 
 def test_open_naming_a_profile_or_granularity_takes_its_settings(tmp_path, monkeypatch):
     from actseg.service.calibration.granularity import preset
     want = preset("movements").settings(4, 1 / 30)
-    s = resolve_settings(Open("s", 4, 1 / 30, granularity="movements"), ModelDefaults(), Limits())
-    assert (s["order"], s["noise_sd"], s["coef_var"]) == (want["order"], want["noise_sd"], want["coef_var"])
-    assert s["order"] == 3 and s["hazard"] == pytest.approx(want["hazard"])
-    s = resolve_settings(Open("s", 4, 1 / 30, granularity="movements", order=2), ModelDefaults(), Limits())
-    assert s["order"] == 2                                    # what the open message says wins
+    s = resolve_settings(StreamSettings(4, 1 / 30, granularity="movements"), ModelDefaults(), Limits())
+    assert (s.order, s.noise_sd, s.coef_var) == (want["order"], want["noise_sd"], want["coef_var"])
+    assert s.order == 3 and s.hazard == pytest.approx(want["hazard"])
+    s = resolve_settings(StreamSettings(4, 1 / 30, granularity="movements", order=2), ModelDefaults(), Limits())
+    assert s.order == 2                                       # what the open message says wins
     preset("movements").save(tmp_path / "lab7.toml")
     monkeypatch.setenv("ACTSEG_PROFILE_DIR", str(tmp_path))
-    s = resolve_settings(Open("s", 4, 1 / 30, profile="lab7"), ModelDefaults(), Limits())
-    assert s["order"] == 3 and s["noise_sd"] == want["noise_sd"]
-    s = resolve_settings(Open("s", 4, 1 / 120, granularity="movements"), ModelDefaults(), Limits())
-    assert s["decimation"] == 4 and s["order"] == 3          # a 120 Hz stream is analysed at the preset's 30 Hz
-    s = resolve_settings(Open("s", 4, 1 / 120, profile="lab7"), ModelDefaults(), Limits())
-    assert s["decimation"] == 4                               # a 30 Hz profile sets a 120 Hz stream's rate
+    s = resolve_settings(StreamSettings(4, 1 / 30, profile="lab7"), ModelDefaults(), Limits())
+    assert s.order == 3 and s.noise_sd == want["noise_sd"]
+    s = resolve_settings(StreamSettings(4, 1 / 120, granularity="movements"), ModelDefaults(), Limits())
+    assert s.decimation == 4 and s.order == 3                # a 120 Hz stream is analysed at the preset's 30 Hz
+    s = resolve_settings(StreamSettings(4, 1 / 120, profile="lab7"), ModelDefaults(), Limits())
+    assert s.decimation == 4                                  # a 30 Hz profile sets a 120 Hz stream's rate
     for msg in (Open("s", 4, 1 / 120, profile="lab7", decimation=1),    # ... and refuses another
                 Open("s", 4, 1 / 100, profile="lab7"),                  # 100 Hz is no multiple of 30 Hz
                 Open("s", 4, 1 / 30, profile="nope")):
         with pytest.raises(SessionError) as info:
-            resolve_settings(msg, PAPER_DEFAULTS, Limits())
+            resolve_settings(msg.settings(), PAPER_DEFAULTS, Limits())
         assert info.value.code == ErrorCode.BAD_SETTINGS
 
 
 def test_engine_memory_budget_per_stream():
-    from actseg.service.daemon.session import engine_bytes
-    small = resolve_settings(Open("s", 30, DT), PAPER_DEFAULTS, Limits())
+    from actseg.service.stream.settings import engine_bytes
+    small = resolve_settings(StreamSettings(30, DT), PAPER_DEFAULTS, Limits())
     assert 0.9e6 < engine_bytes(small) < 1e6                   # L=30, R=192 (the default): about 0.95 MB
-    auto = resolve_settings(Open("s", 30, DT), ModelDefaults(), Limits())
+    auto = resolve_settings(StreamSettings(30, DT), ModelDefaults(), Limits())
     # a 60-s window of 30 Hz analysis frames kept for calibrations and replays (430 kB)
     assert 1.3e6 < engine_bytes(auto) < 1.5e6
     with pytest.raises(SessionError) as info:
-        resolve_settings(Open("s", 512, DT, max_hypotheses=4096), ModelDefaults(), Limits())
+        resolve_settings(StreamSettings(512, DT, max_hypotheses=4096), ModelDefaults(), Limits())
     assert info.value.code == ErrorCode.LIMIT_EXCEEDED and "MiB" in info.value.message
     # the estimate matches what the engine allocates (within the per-slot bookkeeping)
     seg = StreamSession("s", small, Limits()).seg

@@ -353,13 +353,14 @@ def test_config_limits_only_tighten_the_protocol_limits(example_config):
 
 
 def test_config_model_section_builds_the_engine(example_config):
-    from actseg.protocol import Open
+    from actseg.protocol import StreamSettings
     from actseg.service.daemon.config import Limits
-    from actseg.service.daemon.session import StreamSession, resolve_settings
+    from actseg.service.daemon.session import StreamSession
+    from actseg.service.stream.settings import resolve_settings
     defaults = ModelDefaults(**example_config["model"])
-    s = resolve_settings(Open("rig", 30, 1 / 120), defaults, Limits())
+    s = resolve_settings(StreamSettings(30, 1 / 120), defaults, Limits())
     # a 120 Hz rig that names nothing: analysed at 30 Hz on the movement preset, 1.5 s lag, self-calibrating
-    assert (s["decimation"], s["order"], s["noise_sd"], s["lag"], s["calibrate"]) == (4, 3, 0.0032, 45, True)
+    assert (s.decimation, s.order, s.noise_sd, s.lag, s.calibrate) == (4, 3, 0.0032, 45, True)
     assert StreamSession("rig", s, Limits()).seg is not None
 
 

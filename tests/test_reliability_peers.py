@@ -20,11 +20,12 @@ from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
 from actseg.client.boundary_events import standing
-from actseg.protocol import Boundary, Close, Frames, Open, StreamClosed, Update, encode
+from actseg.protocol import Boundary, Close, Frames, Open, StreamClosed, StreamSettings, Update, encode
 from actseg.protocol.codec import encode_frames
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.settings import resolve_settings
 
 
 def _frame(event):
@@ -238,7 +239,7 @@ def test_boundary_events_reach_a_late_subscriber_through_the_snapshot(daemon):
                 assert m is not None
                 rest.append(m)
     # what the daemon's pipeline publishes for this stream, run in-process: the boundaries that stand
-    session = StreamSession("late2", resolve_settings(Open("late2", dims, DT, lag=lag, max_hypotheses=R),
+    session = StreamSession("late2", resolve_settings(StreamSettings(dims, DT, lag=lag, max_hypotheses=R),
                                                       PAPER_DEFAULTS, Limits()), Limits())
     published = session.process(Frames("late2", 0, np.arange(200) * DT, X[:200])).published
     published += session.process(Frames("late2", 200, np.arange(200, 300) * DT, X[200:])).published

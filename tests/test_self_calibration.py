@@ -4,7 +4,8 @@ import numpy as np
 from actseg.protocol import Boundary, Frames, Open, StreamProfile, Update
 from actseg.service.daemon import self_calibration as selfcal
 from actseg.service.daemon.config import Limits, ModelDefaults
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.settings import resolve_settings
 
 DT = 1 / 30          # an analysis-rate stream (decimation 1): 16 s is 480 frames
 
@@ -27,7 +28,7 @@ def motion(T=480, dims=3, seed=3):
 def session(dims=3, **kw) -> StreamSession:
     limits = Limits()
     msg = Open("s", dims, DT, channels=[f"c{i}" for i in range(dims)], **kw)
-    return StreamSession("s", resolve_settings(msg, ModelDefaults(), limits), limits)
+    return StreamSession("s", resolve_settings(msg.settings(), ModelDefaults(), limits), limits)
 
 
 def run(s, X, batch=7, start=0):
@@ -39,7 +40,7 @@ def run(s, X, batch=7, start=0):
 
 def test_open_without_model_settings_starts_on_the_preset_and_calibrates():
     s = session()
-    assert s.settings["calibrate"] and s.settings["granularity"] == "movements"
+    assert s.settings.calibrate and s.settings.granularity == "movements"
     assert s.model_settings["order"] == 3 and s.model_settings["noise_sd"] == 0.0032
     assert s.lag == 45                                   # 1.5 s at 30 Hz
     out = s.open_messages()[1:] + run(s, motion())
@@ -112,14 +113,14 @@ def test_too_few_observed_frames_fail_with_a_reason():
 
 def test_fixed_settings_never_calibrate():
     s = session(order=3, noise_sd=0.01)
-    assert not s.settings["calibrate"] and s.schedule is None
+    assert not s.settings.calibrate and s.schedule is None
     assert s.open_messages()[1].status == "fixed"
 
 
 def test_the_activity_level_takes_its_scales_from_every_frame_seen_so_far():
     X = motion(T=750, seed=5)                            # 25 s: the first activity calibration is due at 20 s
     s = session(granularity="activities")
-    assert s.settings["calibrate"] and s.model_settings["order"] == 0
+    assert s.settings.calibrate and s.model_settings["order"] == 0
     out = run(s, X) + s.close()
     (p,) = [m for m in out if isinstance(m, StreamProfile) and m.revision == 1]
     assert p.status == "calibrated" and p.order == 0 and p.frame == 600 + 90      # at 20 s + the 3-s grace

@@ -30,9 +30,11 @@ def run(args) -> int:
     from actseg.client.commands.segment import _progress, _Stages
     from actseg.client.readers import load_recording
     from actseg.service.calibration import make_model
-    from actseg.protocol import Open
+    from actseg.client.model_options import model_settings
+    from actseg.protocol import StreamSettings
     from actseg.service.daemon.config import Limits, ModelDefaults
-    from actseg.service.daemon.session import SessionError, engine_bytes, resolve_settings
+    from actseg.service.stream.errors import SessionError
+    from actseg.service.stream.settings import engine_bytes, resolve_settings
     from actseg.service.online.decimation import block_means
     from actseg.service.online.pruning import compare_with_exact, smallest_within
 
@@ -50,26 +52,23 @@ def run(args) -> int:
     # a setting left out: what the daemon would start a stream on (its analysis rate, the preset or the paper's
     # priors; a self-calibrating stream's later settings depend on its data, see `actseg calibrate`)
     try:
-        s = resolve_settings(Open("hypotheses", X.shape[1], rec.dt, order=args.order, noise_sd=args.noise_sd,
-                                  coef_var=args.coef_var, nu=args.nu, hazard=args.hazard, lag=args.lag,
-                                  decimation=args.decimation),
-                             ModelDefaults(), Limits(max_hypotheses=2**16, max_stream_bytes=2**40))
-        dta = rec.dt * s["decimation"]
-        X = block_means(X, s["decimation"])
-        order, lag, hazard = s["order"], s["lag"], s["hazard"]
-        model = make_model(X.shape[1], dta, order, s["noise_sd"], s["coef_var"], s["nu"], s["velocity_prec"])
+        requested = StreamSettings(X.shape[1], rec.dt, **model_settings(args))   # (--candidates: max_hypotheses)
+        s = resolve_settings(requested, ModelDefaults(), Limits(max_hypotheses=2**16, max_stream_bytes=2**40))
+        dta = s.dt_analysis
+        X = block_means(X, s.decimation)
+        order, lag, hazard = s.order, s.lag, s.hazard
+        model = make_model(X.shape[1], dta, order, s.noise_sd, s.coef_var, s.nu, s.velocity_prec)
     except (ValueError, TypeError, SessionError) as e:
         print(f"actseg hypotheses: {getattr(e, 'message', e)}", file=sys.stderr)
         return 1
     with _progress(args.quiet) as progress:
         exact_us, rows = compare_with_exact(model, X, hazard=hazard, lag=lag, candidates=args.candidates,
                                             stage=_Stages(progress))
-    settings = {"dims": X.shape[1], "order": order, "lag": lag}
     print(f"{rec.source}: {X.shape[0]} analysis frames ({X.shape[0] * dta:.1f} s at {1 / dta:.4g} Hz, decimation "
-          f"{s['decimation']}), {X.shape[1]} channels, order {order}, lag {lag}; exact filter {exact_us:.0f} us/frame")
+          f"{s.decimation}), {X.shape[1]} channels, order {order}, lag {lag}; exact filter {exact_us:.0f} us/frame")
     print(f"{'max_hypotheses':>14}  {'max |q - exact|':>15}  {'us/frame':>8}  {'memory/stream':>13}")
     for r in rows:
-        mem = engine_bytes({**settings, "max_hypotheses": r.max_hypotheses})
+        mem = engine_bytes(s.replace(max_hypotheses=r.max_hypotheses, calibrate=False))   # the filter alone
         print(f"{r.max_hypotheses:>14}  {r.max_error:>15.1e}  {r.us_per_frame:>8.1f}  {mem / 2**20:>10.2f} MB")
     best = smallest_within(rows, args.tolerance)
     if best is None:

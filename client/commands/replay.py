@@ -106,10 +106,10 @@ def _apply_profile(args, inp, settings):
     if profile.velocity_prec != 1.0 and not args.quiet:
         print("actseg replay: warning: the protocol has no velocity_prec setting yet; the profile's zero-velocity "
               "prior is not applied", file=sys.stderr)
-    from_profile = profile.settings(inp.dims, inp.dt * settings["decimation"])
+    from_profile = profile.stream_settings(inp.dims, inp.dt * settings["decimation"])
     for key in settings:
-        if settings[key] is None and from_profile.get(key) is not None:
-            settings[key] = from_profile[key]
+        if settings[key] is None and getattr(from_profile, key) is not None:
+            settings[key] = getattr(from_profile, key)
     return inp, settings
 
 

@@ -5,8 +5,9 @@
     res.profile.save("me.toml")                         # order, noise_sd per channel, coef_var, hazard, ...
     prof = Profile.load("me.toml")
     seg = prof.segmenter(dims=X.shape[1], dt=dt)        # an OnlineSegmenter with the profile's settings
-    settings = load_profile("me.toml")                  # dict with the protocol's names (for the daemon)
+    settings = load_profile("me.toml")                  # dict with the protocol's names (a report)
     settings = stream_settings("me", dims=8, dt=1/30)   # the same, checked against a live stream's dims and rate
+    s = prof.stream_settings(dims=8, dt=1/30)           # a StreamSettings: what a stream opened with it gets
 
 Modules: ``evidence`` (the objective), ``search`` (grid + local refinement), ``granularity`` (movements vs
 activities, presets), ``fit`` (``calibrate``), ``profile`` (TOML files, ``load_profile``), ``toml_writer``.

@@ -119,11 +119,26 @@ class Profile:
         return OnlineSegmenter(self.model(dims, dt), hazard=self.hazard(dt), lag=lag,
                                max_hypotheses=max_hypotheses, **kwargs)
 
+    def stream_settings(self, dims: int, dt: float) -> "StreamSettings":
+        """What this profile gives a stream of `dims` channels analysed at interval dt (decimation 1): the model
+        settings (``noise_sd`` a float when all channels share it, else a float64 array), the hazard at dt, the
+        profile's lag and max_hypotheses (None: the daemon's), its granularity, name and velocity_prec."""
+        from actseg.protocol.settings import StreamSettings
+
+        sd = self.noise_sd_for(dims)
+        return StreamSettings(
+            dims=dims, dt=float(dt), channels=tuple(self.channels), order=self.order,
+            noise_sd=float(sd[0]) if np.all(sd == sd[0]) else sd.copy(), coef_var=float(self.coef_var),
+            nu=None if self.nu is None else float(self.nu), hazard=self.hazard(dt), lag=self.lag,
+            max_hypotheses=self.max_hypotheses, profile=self.name, granularity=self.granularity, decimation=1,
+            velocity_prec=float(self.velocity_prec))
+
     def settings(self, dims: int | None = None, dt: float | None = None) -> dict[str, Any]:
-        """Model/segmenter settings with the protocol's names (order, noise_sd, coef_var, nu, hazard, lag,
-        max_hypotheses) plus velocity_prec, dt, fps, granularity, channels, mean_segment_s, max_segment_s,
-        max_segment_len, profile. ``hazard`` is per frame at dt (default: the profile's rate; None if neither
-        is known). ``noise_sd`` is a float when all channels share it, else a float64 array."""
+        """The profile as a plain report (`segment --json`, ``load_profile``): the stream settings' names (order,
+        noise_sd, coef_var, nu, hazard, lag, max_hypotheses, velocity_prec, dt, granularity, channels, profile;
+        what a stream gets is ``stream_settings``) plus fps, mean_segment_s, max_segment_s, max_segment_len,
+        method. ``hazard`` is per frame at dt (default: the profile's rate; None if neither is known).
+        ``noise_sd`` is a float when all channels share it, else a float64 array."""
         dt = dt if dt is not None else self.dt
         sd = np.atleast_1d(np.asarray(self.noise_sd, dtype=float)) if dims is None else self.noise_sd_for(dims)
         noise = float(sd[0]) if np.all(sd == sd[0]) else sd.copy()

@@ -30,6 +30,7 @@ def _jsonable(value):
 
 class SessionRecorder:
     def __init__(self, directory: str | Path, stream: str, settings: dict):
+        """`settings`: the stream's resolved settings as JSON (StreamSettings.to_json, a checkpoint's)."""
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())

@@ -135,21 +135,21 @@ def run_calibration(granularity: str, X: np.ndarray, dt: float, channels=(), sd=
             profile = activities_profile(X, dt, channels=channels)
             if sd is not None:
                 profile.noise_sd = [float(v) for v in np.maximum(np.asarray(sd, dtype=float), 1e-6)]
-            s = profile.settings(L, dt)
-            noise = np.broadcast_to(np.atleast_1d(np.asarray(s["noise_sd"], dtype=float)), (L,)).copy()
+            s = profile.stream_settings(L, dt)
+            noise = np.broadcast_to(np.atleast_1d(np.asarray(s.noise_sd, dtype=float)), (L,)).copy()
         else:
             profile = calibrate(X[:, moving], dt, granularity="movements", analysis_fps=None,
                                 channels=[channels[i] for i in moving] if len(channels) == L else (),
                                 **ONLINE_FIT).profile
-            s = profile.settings(moving.size, dt)
+            s = profile.stream_settings(moving.size, dt)
             noise = np.empty(L)
-            noise[moving] = np.broadcast_to(np.atleast_1d(np.asarray(s["noise_sd"], dtype=float)), (moving.size,))
+            noise[moving] = np.broadcast_to(np.atleast_1d(np.asarray(s.noise_sd, dtype=float)), (moving.size,))
             noise[flat] = float(np.median(noise[moving]))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         return _failed(f"calibration failed: {exc}; the stream goes on with the settings in use", seconds)
-    settings = {"order": int(s["order"]), "noise_sd": [float(v) for v in noise],
-                "coef_var": float(s["coef_var"]), "nu": None if s.get("nu") is None else float(s["nu"]),
-                "velocity_prec": float(s.get("velocity_prec", 1.0)), "hazard": float(s["hazard"])}
+    settings = {"order": int(s.order), "noise_sd": [float(v) for v in noise], "coef_var": float(s.coef_var),
+                "nu": None if s.nu is None else float(s.nu), "velocity_prec": float(s.velocity_prec),
+                "hazard": float(s.hazard)}
     message = f"calibrated on {seconds:.1f} s of this stream"
     if flat.size and granularity != "activities":
         message += f"; channel{'s' if flat.size > 1 else ''} {_names(channels, flat)} constant: the median noise scale"

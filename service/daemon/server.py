@@ -42,8 +42,8 @@ from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.monitor import SocketMonitors
 from actseg.service.daemon.recorder import SessionRecorder, finish_leftovers
 from actseg.service.daemon.sdnotify import SystemdNotifier
-from actseg.service.daemon.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
-                                           same_settings)
+from actseg.service.daemon.session import FramesOutcome, SessionError, StreamSession
+from actseg.service.stream.settings import ResolvedSettings, resolve_settings, same_settings
 from actseg.service.daemon.calibration_workers import CalibrationWorkers
 from actseg.service.online.lane import LaneBatch, LaneRegistry
 
@@ -170,9 +170,9 @@ class Daemon:
         """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
         from actseg.service.daemon.session import build_segmenter
         import numpy as np
-        seg = build_segmenter({"dims": 2, "dt": 0.01, "channels": [], "order": 3, "noise_sd": 0.05,
-                               "coef_var": 160.0, "nu": None, "hazard": 0.01, "lag": 2,
-                               "max_hypotheses": 4, "all_lags": False, "first_counter": 0})
+        seg = build_segmenter(ResolvedSettings(dims=2, dt=0.01, order=3, noise_sd=0.05, coef_var=160.0, hazard=0.01,
+                                               lag=2, max_hypotheses=4, granularity="movements", decimation=1,
+                                               calibrate=False))
         from actseg.service.daemon.events import make_policy
         Q = seg.run(np.zeros((3, 2)))
         # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for
@@ -646,7 +646,7 @@ class Daemon:
 
     def _on_open(self, raw, envelope, msg: Open) -> None:
         try:
-            settings = resolve_settings(msg, self.cfg.model, self.cfg.limits)
+            settings = resolve_settings(msg.settings(), self.cfg.model, self.cfg.limits)
             existing = self.sessions.get(msg.stream)
             if existing is not None:
                 if not same_settings(existing.settings, settings):
@@ -662,7 +662,8 @@ class Daemon:
             if len(self.sessions) >= self.cfg.limits.max_streams:
                 raise SessionError(ErrorCode.TOO_MANY_STREAMS,
                                    f"this daemon serves at most {self.cfg.limits.max_streams} streams")
-            recorder = SessionRecorder(self.cfg.record_dir, msg.stream, settings) if self.cfg.record_dir else None
+            recorder = (SessionRecorder(self.cfg.record_dir, msg.stream, settings.to_json()) if self.cfg.record_dir
+                        else None)
             try:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
                                         self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
@@ -685,7 +686,7 @@ class Daemon:
         self._publish(opened, None)
         self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
         self._reply(raw, envelope, opened[-1])
-        log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
+        log.info("stream opened", extra={"stream": msg.stream, "dims": settings.dims, "lag": settings.lag,
                                          "recording": recorder.base if recorder else None})
 
     def _frames_for_unknown_stream(self, raw, envelope, msg: Frames) -> None:

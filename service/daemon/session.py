@@ -19,150 +19,21 @@ not decrease. Every refusal is a SessionError with a protocol error code; the st
 from __future__ import annotations
 
 import math
-import re
 import threading
 from collections import deque
 
 import numpy as np
 
-from actseg.protocol import (Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened,
-                             StreamProfile, Update)
+from actseg.protocol import (Boundary, ErrorCode, Frames, SnapshotReply, StreamClosed, StreamOpened, StreamProfile,
+                             Update)
 from actseg.service.daemon import self_calibration as selfcal
-from actseg.service.daemon.config import Limits, ModelDefaults
+from actseg.service.daemon.config import Limits
 from actseg.service.daemon.events import event_id, make_policy
-from actseg.service.online.decimation import BlockMeans, decimation_for
+from actseg.service.online.decimation import BlockMeans
+from actseg.service.stream.errors import SessionError
+from actseg.service.stream.settings import MODEL_SETTINGS, ResolvedSettings, model_key
 
 MAX_FILLED_RANGES = 64   # gap ranges remembered to tell late frames from duplicates
-PROFILE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
-
-
-class SessionError(Exception):
-    def __init__(self, code: ErrorCode, message: str, counter: int | None = None, fatal: bool = False):
-        super().__init__(message)
-        self.code, self.message, self.counter, self.fatal = code, message, counter, fatal
-
-
-MODEL_KEYS = ("order", "noise_sd", "coef_var", "nu", "hazard")
-# The paper's priors (Endres et al. 2011), for streams that fix some model settings and leave others nil.
-PAPER_ORDER, PAPER_NOISE_SD, PAPER_COEF_VAR, PAPER_MEAN_SEGMENT_S = 3, 0.05, 160.0, 1.0
-CALIBRATION_ORDER = max(selfcal.ONLINE_FIT["orders"])
-
-
-def _profile_error(msg: str) -> SessionError:
-    return SessionError(ErrorCode.BAD_SETTINGS, msg)
-
-
-def resolve_settings(msg: Open, defaults: ModelDefaults, limits: Limits) -> dict:
-    """The settings a stream will run with: `open`'s values, then a named profile's, then (no model setting
-    given anywhere) the granularity's preset, then the daemon's [model] defaults and the paper's priors.
-
-    dt stays the input's frame interval; the engine runs at dt * decimation (the analysis rate), and hazard and
-    lag are per analysis frame."""
-    from actseg.service.calibration.granularity import preset
-    from actseg.service.calibration.profile import ProfileError, find_profile
-
-    s = msg.settings()
-    s["velocity_prec"] = 1.0
-    dt = s["dt"]
-    prof = None
-    if msg.profile is not None:
-        # a peer may only name profiles, never paths on the daemon's host
-        if not PROFILE_NAME.fullmatch(msg.profile):
-            raise _profile_error(f"profile {msg.profile!r}: a name of letters, digits, '_' and '-' (profiles "
-                                 "live in the daemon's profile directory)")
-        try:
-            prof = find_profile(msg.profile)
-        except ProfileError as exc:
-            raise _profile_error(str(exc)) from None
-        if msg.granularity is not None and prof.granularity != msg.granularity:
-            raise _profile_error(f"profile {prof.name!r} is for {prof.granularity}, not {msg.granularity}")
-    if s["decimation"] is None:
-        if prof is not None and prof.fps is not None:
-            k, message = prof.check_rate(dt)
-            if k == 0:
-                raise _profile_error(f"profile {prof.name!r}: {message}; calibrate one at a rate this stream's "
-                                     f"{1 / dt:g} Hz divides into (actseg calibrate --analysis-fps)")
-            s["decimation"] = k
-        else:
-            s["decimation"] = decimation_for(dt, defaults.analysis_fps)
-    dta = dt * s["decimation"]
-    if prof is not None and prof.fps is not None and prof.check_rate(dta)[0] != 1:
-        raise _profile_error(f"profile {prof.name!r} belongs to {prof.fps:g} Hz; this stream is analysed at "
-                             f"{1 / dta:g} Hz (decimation {s['decimation']})")
-    given = any(s[k] is not None for k in MODEL_KEYS)
-    fixed_by_daemon = any(getattr(defaults, k) is not None for k in MODEL_KEYS)
-    granularity = s["granularity"] or (prof.granularity if prof is not None else defaults.granularity)
-    if granularity not in ("movements", "activities"):
-        raise _profile_error(f"granularity must be movements or activities, not {granularity!r}")
-    s["granularity"] = granularity
-    base = None
-    if prof is not None:
-        try:
-            base = prof.settings(s["dims"], dta)
-        except ProfileError as exc:
-            raise _profile_error(str(exc)) from None
-    elif not given and not fixed_by_daemon:
-        base = preset(granularity).settings(s["dims"], dta)
-    if base is not None:
-        for name in MODEL_KEYS + ("lag", "max_hypotheses"):
-            if s[name] is None and base.get(name) is not None:
-                s[name] = base[name]
-        s["velocity_prec"] = float(base.get("velocity_prec", 1.0))
-    for name, paper in (("order", PAPER_ORDER), ("noise_sd", PAPER_NOISE_SD), ("coef_var", PAPER_COEF_VAR),
-                        ("hazard", min(0.5, dta / PAPER_MEAN_SEGMENT_S))):
-        if s[name] is None:
-            s[name] = getattr(defaults, name) if getattr(defaults, name) is not None else paper
-    if s["nu"] is None and defaults.nu is not None:
-        s["nu"] = defaults.nu
-    if s["lag"] is None:
-        s["lag"] = defaults.lag if defaults.lag is not None else max(1, int(round(defaults.lag_s / dta)))
-    if s["max_hypotheses"] is None:
-        s["max_hypotheses"] = defaults.max_hypotheses
-    if s["calibrate"] is None:
-        s["calibrate"] = bool(not given and prof is None and not fixed_by_daemon and defaults.calibrate == "auto")
-    if s["dims"] > limits.max_dims:
-        raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"dims={s['dims']} exceeds this daemon's {limits.max_dims}")
-    if s["lag"] > limits.max_lag:
-        raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"lag={s['lag']} exceeds this daemon's {limits.max_lag}")
-    if s["max_hypotheses"] == 0 or s["max_hypotheses"] > limits.max_hypotheses:
-        raise SessionError(ErrorCode.LIMIT_EXCEEDED, f"max_hypotheses={s['max_hypotheses']}: this daemon allows "
-                                                     f"1..{limits.max_hypotheses} (exact filtering is not served)")
-    need = engine_bytes(s)
-    if need > limits.max_stream_bytes:
-        raise SessionError(ErrorCode.LIMIT_EXCEEDED,
-                           f"these settings need {need / 2**20:.0f} MiB of engine memory; this daemon allows "
-                           f"{limits.max_stream_bytes / 2**20:.0f} MiB per stream (fewer max_hypotheses or dims)")
-    if s["nu"] is not None and not s["nu"] > s["dims"] - 1:
-        raise SessionError(ErrorCode.BAD_SETTINGS, f"nu={s['nu']} must exceed dims-1={s['dims'] - 1}")
-    return s
-
-
-def engine_bytes(settings: dict) -> int:
-    """Memory the engine allocates for a stream: per run-length hypothesis the Gauss-Wishart statistics
-    (8 * (L(L+1)/2 + S(S+1)/2 + S*L + 2) bytes, S = order + 1) plus 16 bytes of weights, for max_hypotheses + 1
-    slots (the statistics' rounded up: slot_capacity), and the D x (D+1) lag table. An open asking for more than
-    limits.max_stream_bytes is refused, so that one message cannot make the daemon allocate gigabytes (dims 512
-    with 4096 hypotheses would be 4 GB)."""
-    from actseg.service.models.gauss_wishart_poly import slot_capacity
-    order = max(settings["order"], CALIBRATION_ORDER) if settings.get("calibrate") else settings["order"]
-    L, S, R, D = settings["dims"], order + 1, settings["max_hypotheses"], settings["lag"]
-    statistics = slot_capacity(R + 1) * 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2)
-    total = statistics + (R + 1) * 16 + 8 * max(D, 1) * (D + 1)
-    if settings.get("calibrate"):   # the analysis frames a calibration window and a switch's replay keep
-        dta = settings["dt"] * settings.get("decimation", 1)
-        total += 8 * L * selfcal.Schedule.for_stream(settings.get("granularity") or "movements", dta).window
-    return total
-
-
-def same_settings(a: dict, b: dict) -> bool:
-    for key in a:
-        x, y = a[key], b[key]
-        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            if not np.array_equal(np.asarray(x, dtype=float), np.asarray(y, dtype=float)):
-                return False
-        elif x != y:
-            return False
-    return True
 
 
 _MODEL_CACHE: "OrderedDict" = None
@@ -170,8 +41,8 @@ MODEL_CACHE_SIZE = 32
 _MODEL_LOCK = threading.Lock()     # the loop (opens) and the switch thread build models
 
 
-def _model(settings: dict):
-    """The observation model for these settings, shared between streams that use the same ones.
+def _model(settings: ResolvedSettings):
+    """The observation model for these settings, shared between streams that use the same ones (model_key).
 
     Building a GaussWishartPoly tabulates per-length factors (a noticeable fraction of a second at L = 30), and
     the daemon would block every stream for that long on each open; a model is immutable once built (the
@@ -181,29 +52,23 @@ def _model(settings: dict):
         return _model_locked(settings)
 
 
-def _model_locked(settings: dict):
+def _model_locked(s: ResolvedSettings):
     global _MODEL_CACHE
     from collections import OrderedDict
 
     from actseg.service import GaussWishartPoly
     if _MODEL_CACHE is None:
         _MODEL_CACHE = OrderedDict()
-    noise = settings["noise_sd"]
-    noise_key = tuple(np.asarray(noise, dtype=float).tolist()) if isinstance(noise, np.ndarray) else float(noise)
-    velocity_prec = float(settings.get("velocity_prec", 1.0))   # a profile's zero-velocity prior
-    dta = float(settings["dt"]) * settings.get("decimation", 1)
-    key = (settings["dims"], settings["order"], dta, float(settings["coef_var"]),
-           None if settings["nu"] is None else float(settings["nu"]), noise_key, velocity_prec)
+    key = model_key(s)
     model = _MODEL_CACHE.get(key)
     if model is None:
-        noise_sd = np.asarray(noise, dtype=float) if isinstance(noise, np.ndarray) else noise
-        if velocity_prec == 1.0:
-            model = GaussWishartPoly(dims=settings["dims"], order=settings["order"], dt=dta,
-                                     coef_var=settings["coef_var"], nu=settings["nu"], noise_sd=noise_sd)
+        noise_sd = np.asarray(s.noise_sd, dtype=float) if isinstance(s.noise_sd, np.ndarray) else s.noise_sd
+        if s.velocity_prec == 1.0:      # a profile's zero-velocity prior needs the calibration's model
+            model = GaussWishartPoly(dims=s.dims, order=s.order, dt=s.dt_analysis, coef_var=s.coef_var, nu=s.nu,
+                                     noise_sd=noise_sd)
         else:
             from actseg.service.calibration.evidence import make_model
-            model = make_model(settings["dims"], dta, settings["order"], noise_sd, settings["coef_var"],
-                               settings["nu"], velocity_prec)
+            model = make_model(s.dims, s.dt_analysis, s.order, noise_sd, s.coef_var, s.nu, s.velocity_prec)
         _MODEL_CACHE[key] = model
         while len(_MODEL_CACHE) > MODEL_CACHE_SIZE:
             _MODEL_CACHE.popitem(last=False)
@@ -212,15 +77,15 @@ def _model_locked(settings: dict):
     return model
 
 
-def build_segmenter(settings: dict):
+def build_segmenter(settings: ResolvedSettings):
     """The engine for resolved settings (the BRIEF's API). NaN rows are missing frames, never an error."""
     from actseg.service import OnlineSegmenter
 
-    return OnlineSegmenter(_model(settings), hazard=settings["hazard"], lag=settings["lag"],
-                           max_hypotheses=settings["max_hypotheses"], on_nan="missing")
+    return OnlineSegmenter(_model(settings), hazard=settings.hazard, lag=settings.lag,
+                           max_hypotheses=settings.max_hypotheses, on_nan="missing")
 
 
-def replay_filter(engine_settings: dict, rows: np.ndarray):
+def replay_filter(engine_settings: ResolvedSettings, rows: np.ndarray):
     """A new segmenter for these settings, run on rows (a switch's replay of a stream's recent frames)."""
     seg = build_segmenter(engine_settings)
     if rows.shape[0]:
@@ -303,23 +168,23 @@ class History:
 
 
 class StreamSession:
-    def __init__(self, stream: str, settings: dict, limits: Limits, threshold: float = 0.5,
+    def __init__(self, stream: str, settings: ResolvedSettings, limits: Limits, threshold: float = 0.5,
                  keep_recent: int = 256, recorder=None, segmenter=None, policy: str = "detector"):
         self.stream = stream
         self.topic = stream.encode()
         self.settings = settings                 # as resolved at open (re-opens must match these)
         self.limits = limits
-        self.dims, self.lag, self.dt = settings["dims"], settings["lag"], settings["dt"]
-        self.step = int(settings.get("decimation") or 1)    # input frames per analysis frame
+        self.dims, self.lag, self.dt = settings.dims, settings.lag, settings.dt
+        self.step = settings.decimation                     # input frames per analysis frame
         self.dt_analysis = self.dt * self.step
-        self.all_lags = settings["all_lags"]
+        self.all_lags = settings.all_lags
         # the model in use: the open's settings until a calibration replaces them
-        self.model_settings = {k: settings[k] for k in MODEL_KEYS + ("velocity_prec",)}
+        self.model_settings = {k: getattr(settings, k) for k in MODEL_SETTINGS}
         self.seg = segmenter if segmenter is not None else build_segmenter(self._engine_settings())
         self.policy_kind, self.threshold = policy, threshold
         self.policy = make_policy(self.lag, threshold, self.dt_analysis, policy)
         self.blocks = BlockMeans(self.dims, self.step)
-        self.first_counter = settings["first_counter"]
+        self.first_counter = settings.first_counter
         self.next_counter = self.first_counter   # lowest counter not yet seen
         self.last_ts = -math.inf
         self.seq = -1                            # last sequence number published
@@ -334,9 +199,9 @@ class StreamSession:
         self.finished = 0                        # analysis frames whose results are published
         # self-calibration (self_calibration.py): the schedule, the fits asked for and returned, frames held
         self.profile_revision = 0
-        self.profile_status = "preset" if settings.get("calibrate") else "fixed"
-        self.schedule = (selfcal.Schedule.for_stream(settings.get("granularity") or "movements", self.dt_analysis,
-                                                     self.dims) if settings.get("calibrate") else None)
+        self.profile_status = "preset" if settings.calibrate else "fixed"
+        self.schedule = (selfcal.Schedule.for_stream(settings.granularity, self.dt_analysis, self.dims)
+                         if settings.calibrate else None)
         self.calib_index = 0                     # the next calibration of the schedule
         self.calib_window: np.ndarray | None = None   # its frames, once due (until its outcome is in)
         self.calib_submitted = False             # the daemon has a fit of calib_window under way
@@ -361,8 +226,8 @@ class StreamSession:
         self.durable_counter = -1                # highest counter covered by a completed checkpoint
         self.last_peer: tuple | None = None      # the envelope of the last peer that sent frames (durable acks)
 
-    def _engine_settings(self, model_settings: dict | None = None) -> dict:
-        return {**self.settings, **(model_settings or self.model_settings)}
+    def _engine_settings(self, model_settings: dict | None = None) -> ResolvedSettings:
+        return self.settings.replace(**(model_settings or self.model_settings))
 
     # -- sequence numbers -----------------------------------------------------------------------------------
     def _next_seq(self) -> int:
@@ -376,11 +241,7 @@ class StreamSession:
         return min(self.finished * self.step, self.next_counter - self.first_counter)
 
     def opened_message(self) -> StreamOpened:
-        s = self.settings
-        return StreamOpened(self.stream, self._next_seq(), s["dims"], s["dt"], list(s["channels"]), s["order"],
-                            s["noise_sd"], s["coef_var"], s["nu"], s["hazard"], s["lag"], s["max_hypotheses"],
-                            s["all_lags"], s["first_counter"], s.get("profile"), s.get("granularity"),
-                            self.step, bool(s.get("calibrate")))
+        return StreamOpened.of(self.stream, self._next_seq(), self.settings)
 
     def open_messages(self) -> list:
         """stream_opened, then stream_profile (revision 0): what a new stream publishes first."""
@@ -393,7 +254,7 @@ class StreamSession:
         noise = np.asarray(noise, dtype=float) if isinstance(noise, (list, np.ndarray)) else float(noise)
         status = outcome.status if outcome is not None else self.profile_status
         return StreamProfile(self.stream, self._next_seq(), self.profile_revision, self.finished * self.step,
-                             status, self.settings.get("granularity"), int(m["order"]), noise,
+                             status, self.settings.granularity, int(m["order"]), noise,
                              float(m["coef_var"]), None if m["nu"] is None else float(m["nu"]), float(m["hazard"]),
                              0.0 if outcome is None else float(outcome.seconds),
                              ("" if outcome is None else outcome.message)[:1000])
@@ -596,9 +457,9 @@ class StreamSession:
         if self.calib_window is None or self.calib_submitted or self.calib_outcome is not None:
             return None
         self.calib_submitted = True
-        granularity = self.settings.get("granularity") or "movements"
+        granularity = self.settings.granularity
         sd = self.calib_sd if granularity == "activities" else None
-        return (self.calib_index, granularity, self.calib_window, self.dt_analysis, list(self.settings["channels"]),
+        return (self.calib_index, granularity, self.calib_window, self.dt_analysis, list(self.settings.channels),
                 sd)
 
     def calibration_done(self, index: int, outcome: "selfcal.Outcome") -> None:
@@ -612,7 +473,7 @@ class StreamSession:
         return (S is not None and self.calib_outcome is not None and not self.preparing
                 and self.finished >= S and not self.closed)
 
-    def _calibrated_settings(self) -> dict:
+    def _calibrated_settings(self) -> ResolvedSettings:
         """The engine settings of the calibration's outcome (the stream's own settings, its model replaced)."""
         model = dict(self.calib_outcome.settings)
         model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
@@ -634,11 +495,11 @@ class StreamSession:
         if engine_state is None:
             return PreparedSwitch(outcome, None, None)
         settings = self._calibrated_settings()
-        seg = OnlineSegmenter.from_state(_model(settings), engine_state, hazard=settings["hazard"])
+        seg = OnlineSegmenter.from_state(_model(settings), engine_state, hazard=settings.hazard)
         late = self.history.count - self._job_count   # frames run meanwhile (a released hold): caught up here
         if late:
             seg.run_finite(seg.check_block(self.history.last(late)))
-        return PreparedSwitch(outcome, seg, {k: settings[k] for k in self.model_settings})
+        return PreparedSwitch(outcome, seg, {k: getattr(settings, k) for k in self.model_settings})
 
     def prepare_switch(self) -> PreparedSwitch:
         """The switch, made ready inline (`replay --local`): the same filter state a worker's replay gives."""
@@ -760,11 +621,11 @@ class StreamSession:
         holds it)."""
         import json
         state = {f"engine.{k}": v for k, v in self.seg.get_state().items()}
-        settings = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.settings.items()}
+        settings = self.settings.to_json()
         model = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.model_settings.items()}
         state.update({
             "stream": self.stream, "settings": json.dumps(settings),
-            "noise_sd_is_array": isinstance(self.settings["noise_sd"], np.ndarray),
+            "noise_sd_is_array": isinstance(self.settings.noise_sd, np.ndarray),
             "model_settings": json.dumps(model),
             "next_counter": self.next_counter, "last_ts": self.last_ts, "seq": self.seq,
             "frames_received": self.frames_received, "t": self.t, "finished": self.finished,
@@ -795,15 +656,18 @@ class StreamSession:
         import json
 
         from actseg.service import OnlineSegmenter
-        settings = json.loads(str(state["settings"]))
-        if bool(state["noise_sd_is_array"]):
-            settings["noise_sd"] = np.asarray(settings["noise_sd"], dtype=float)
+        raw = json.loads(str(state["settings"]))
+        # settings a checkpoint may leave out (or nil), with what a stream without them ran with
+        for name, value in (("decimation", 1), ("granularity", "movements"), ("calibrate", False)):
+            if raw.get(name) is None:
+                raw[name] = value
+        settings = ResolvedSettings.from_json(raw)     # a noise_sd list is per channel (noise_sd_is_array)
         model = json.loads(str(state["model_settings"])) if "model_settings" in state else None
         if model is not None and isinstance(model["noise_sd"], list):
             model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
         engine = {k[len("engine."):]: v for k, v in state.items() if k.startswith("engine.")}
-        full = {**settings, **(model or {})}
-        seg = OnlineSegmenter.from_state(_model(full), engine, hazard=full["hazard"])
+        full = settings.replace(**(model or {}))
+        seg = OnlineSegmenter.from_state(_model(full), engine, hazard=full.hazard)
         self = cls(str(state["stream"]), settings, limits, threshold, keep_recent, recorder, segmenter=seg,
                    policy=policy)
         if model is not None:

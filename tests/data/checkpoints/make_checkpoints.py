@@ -13,7 +13,8 @@ import numpy as np
 from actseg.protocol import Frames, Open
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-from actseg.service.daemon.session import StreamSession, resolve_settings
+from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.settings import resolve_settings
 
 DT = 1 / 30
 # (stream, the open, its daemon defaults, frames before the checkpoint, frames in all)
@@ -53,7 +54,7 @@ def main(out: Path) -> None:
     store = CheckpointStore(out)
     expected = {}
     for stream, msg, defaults, n, total in STREAMS:
-        s = StreamSession(stream, resolve_settings(msg, defaults, Limits()), Limits())
+        s = StreamSession(stream, resolve_settings(msg.settings(), defaults, Limits()), Limits())
         X = motion(total, msg.dims, seed=len(stream))
         feed(s, X, msg.first_counter, 0, n)
         store.write(stream, s.get_state())

@@ -1,0 +1,1 @@
+"""One stream's pipeline without I/O: what it runs with (settings.py)."""
