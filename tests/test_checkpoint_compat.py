@@ -8,7 +8,7 @@ import pytest
 
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import Limits
-from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.session import StreamSession
 
 DATA = Path(__file__).parent / "data" / "checkpoints"
 # stream, frames in the checkpoint, frames in all (make_checkpoints.STREAMS), dims

@@ -5,8 +5,8 @@ import pytest
 from actseg.protocol import Boundary, ErrorCode, Frames, Open, StreamClosed, StreamSettings, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-from actseg.service.daemon.events import ThresholdAtLag
-from actseg.service.daemon.session import SessionError, StreamSession
+from actseg.service.stream.event_policy import ThresholdAtLag
+from actseg.service.stream.session import SessionError, StreamSession
 from actseg.service.stream.settings import resolve_settings
 
 DIMS, LAG, DT = 3, 6, 1 / 120

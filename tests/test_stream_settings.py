@@ -8,14 +8,14 @@ import inspect
 import numpy as np
 import pytest
 
-from actseg.client.model_options import add_model_options, model_settings
+from actseg.client.cli.model_options import add_model_options, model_settings
 from actseg.client.rig import AsyncRigPublisher, RigPublisher
 from actseg.client.rig_core import RigCore, requested_settings
 from actseg.protocol import Open, StreamOpened, StreamSettings, decode, encode
 from actseg.protocol import settings as decl
 from actseg.protocol.fields import Bool, Float, FloatOrArray, Int, Optional, Str, StrList
 from actseg.service.daemon.config import Limits, ModelDefaults
-from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.session import StreamSession
 from actseg.service.stream.settings import ResolvedSettings, engine_bytes, resolve_settings, same_settings
 
 DIMS = 3

@@ -14,9 +14,9 @@ import numpy as np
 
 from actseg.protocol import ErrorCode
 from actseg.protocol.settings import FIELDS, MODEL_NAMES, NEEDED_NAMES, StreamSettings
-from actseg.service.daemon import self_calibration as selfcal
 from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.online.decimation import decimation_for
+from actseg.service.stream import self_calibration as selfcal
 from actseg.service.stream.errors import SessionError
 
 #: The model settings an open may fix (order .. hazard): naming any of them fixes the stream's model.

@@ -13,7 +13,7 @@ import numpy as np
 from actseg.protocol import Frames, Open
 from actseg.service.daemon.checkpoints import CheckpointStore
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits, ModelDefaults
-from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.session import StreamSession
 from actseg.service.stream.settings import resolve_settings
 
 DT = 1 / 30
