@@ -12,6 +12,9 @@ import argparse
 
 import numpy as np
 
+from actseg.protocol.fields import FloatOrArray, Int, Optional
+from actseg.protocol.settings import FIELDS
+
 
 def _noise_sd(text: str):
     """One number for every channel, or one per channel separated by commas."""
@@ -57,8 +60,6 @@ _METAVAR = {"noise_sd": "SD[,SD...]", "decimation": "M"}
 
 def _flag_type(kind):
     """The argparse type of a setting's wire kind (Optional of Int, Float, or the noise_sd kind)."""
-    from actseg.protocol.fields import FloatOrArray, Int, Optional
-
     inner = kind.inner if isinstance(kind, Optional) else kind
     if isinstance(inner, FloatOrArray):
         return _noise_sd
@@ -67,8 +68,6 @@ def _flag_type(kind):
 
 def flag_settings() -> dict:
     """{setting name: its wire kind} of the settings with a CLI flag, in declaration order."""
-    from actseg.protocol.settings import FIELDS
-
     return {f.name: f.metadata["kind"] for f in FIELDS if f.metadata["flag"]}
 
 

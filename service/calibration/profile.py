@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from actseg.protocol.settings import StreamSettings
+
 from . import toml_writer
 from .evidence import make_model
 
@@ -119,12 +121,10 @@ class Profile:
         return OnlineSegmenter(self.model(dims, dt), hazard=self.hazard(dt), lag=lag,
                                max_hypotheses=max_hypotheses, **kwargs)
 
-    def stream_settings(self, dims: int, dt: float) -> "StreamSettings":
+    def stream_settings(self, dims: int, dt: float) -> StreamSettings:
         """What this profile gives a stream of `dims` channels analysed at interval dt (decimation 1): the model
         settings (``noise_sd`` a float when all channels share it, else a float64 array), the hazard at dt, the
         profile's lag and max_hypotheses (None: the daemon's), its granularity, name and velocity_prec."""
-        from actseg.protocol.settings import StreamSettings
-
         sd = self.noise_sd_for(dims)
         return StreamSettings(
             dims=dims, dt=float(dt), channels=tuple(self.channels), order=self.order,

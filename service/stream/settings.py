@@ -14,7 +14,10 @@ import numpy as np
 
 from actseg.protocol import ErrorCode
 from actseg.protocol.settings import FIELDS, MODEL_NAMES, NEEDED_NAMES, StreamSettings
+from actseg.service.calibration.granularity import preset
+from actseg.service.calibration.profile import ProfileError, find_profile
 from actseg.service.daemon.config import Limits, ModelDefaults
+from actseg.service.models.gauss_wishart_poly import slot_capacity
 from actseg.service.online.decimation import decimation_for
 from actseg.service.stream import self_calibration as selfcal
 from actseg.service.stream.errors import SessionError
@@ -56,9 +59,6 @@ def resolve_settings(requested: StreamSettings, defaults: ModelDefaults, limits:
 
     dt stays the input's frame interval; the engine runs at dt * decimation (the analysis rate), and hazard and
     lag are per analysis frame."""
-    from actseg.service.calibration.granularity import preset
-    from actseg.service.calibration.profile import ProfileError, find_profile
-
     s = requested.to_dict()
     s["velocity_prec"] = 1.0
     dt = s["dt"]
@@ -143,7 +143,6 @@ def engine_bytes(settings: StreamSettings) -> int:
     limits.max_stream_bytes is refused, so that one message cannot make the daemon allocate gigabytes (dims 512
     with 4096 hypotheses would be 4 GB). Reads dims, order, max_hypotheses, lag and, for a self-calibrating
     stream, its analysis rate and granularity."""
-    from actseg.service.models.gauss_wishart_poly import slot_capacity
     order = max(settings.order, CALIBRATION_ORDER) if settings.calibrate else settings.order
     L, S, R, D = settings.dims, order + 1, settings.max_hypotheses, settings.lag
     statistics = slot_capacity(R + 1) * 8 * (L * (L + 1) // 2 + S * (S + 1) // 2 + S * L + 2)
