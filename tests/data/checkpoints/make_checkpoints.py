@@ -1,7 +1,7 @@
-"""Writes the checkpoint fixtures of tests/service/stream/test_checkpoint_compat.py: the state of two streams part-way, as the
-daemon's CheckpointStore writes it, and (expected.npz) what each stream publishes after it, up to its end. The
-committed files were written by commit 89b0b75; the test reads them with the current code, continues each
-stream and compares.
+"""Writes the checkpoint fixtures of tests/service/stream/test_checkpoint_compat.py: the state of two streams
+part-way, as the daemon's CheckpointStore writes it, and (expected.npz) what each stream publishes after it, up to
+its end. The committed files were written by commit 89b0b75; the test reads them with the current code, continues
+each stream and compares.
 
     .venv/bin/python tests/data/checkpoints/make_checkpoints.py tests/data/checkpoints
 """
