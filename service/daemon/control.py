@@ -67,7 +67,8 @@ class ControlServer:
         elif isinstance(msg, SnapshotRequest):
             reply = session.snapshot()
         elif isinstance(msg, CloseStreamRequest):
-            log.info("close requested over the control socket", extra={"stream": msg.stream})
+            self.pipeline.ratelog.info(("control", "close"), "close requested over the control socket",
+                                       stream=msg.stream)
             if not pipeline.close_when_free(msg.stream, "closed_by_control"):
                 # as a rig's close: once its fit or replay is in
                 task = asyncio.ensure_future(self._answer_close(raw, list(envelope), session))

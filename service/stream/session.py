@@ -26,6 +26,7 @@ import numpy as np
 
 from actseg.protocol import (Boundary, ErrorCode, Frames, SnapshotReply, StreamClosed, StreamOpened, StreamProfile,
                              Update)
+from actseg.protocol.limits import MAX_COUNTER
 from actseg.service.daemon.config import Limits
 from actseg.service.online.decimation import BlockMeans
 from actseg.service.stream import self_calibration as selfcal
@@ -316,6 +317,10 @@ class StreamSession:
                                counter)
         out = FramesOutcome()
         end = counter + n
+        if end > MAX_COUNTER:     # the stream's next counter (acks, list_streams, snapshots) must stay in range
+            raise SessionError(ErrorCode.OUT_OF_RANGE,
+                               f"frames {counter}..{end - 1} would move the stream's next counter to {end}, beyond "
+                               f"{MAX_COUNTER} (2^63-1); a stream's last frame counter is at most 2^63-2", counter)
         if counter < self.next_counter:                      # some or all already seen
             old_end = min(end, self.next_counter)
             out.duplicates, out.late = self._classify_old(counter, old_end)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from actseg.protocol import ErrorCode
+from actseg.protocol.limits import MAX_COUNTER
 from actseg.protocol.settings import FIELDS, MODEL_NAMES, NEEDED_NAMES, StreamSettings
 from actseg.service.calibration.granularity import preset
 from actseg.service.calibration.profile import ProfileError, find_profile
@@ -60,6 +61,9 @@ def resolve_settings(requested: StreamSettings, defaults: ModelDefaults, limits:
     dt stays the input's frame interval; the engine runs at dt * decimation (the analysis rate), and hazard and
     lag are per analysis frame."""
     s = requested.to_dict()
+    if s["first_counter"] >= MAX_COUNTER:
+        raise SessionError(ErrorCode.OUT_OF_RANGE, f"first_counter {s['first_counter']} leaves no counter for a "
+                           f"frame: a stream's next counter must stay at most {MAX_COUNTER} (2^63-1)")
     s["velocity_prec"] = 1.0
     dt = s["dt"]
     prof = None
