@@ -4,6 +4,8 @@ the current boundary probability, a sparkline of the recent ones, its standing b
 An event is published at each revision (same id) and finally confirmed or retracted; the view keeps the latest
 publication of every id and shows the events that stand (client/boundary_events.standing), in time order, with
 their count. An event not final yet is provisional: it is marked with "?" and may still move or be retracted.
+A stream's row shows its latest incarnation: a stream closed and opened again starts a fresh row under its name
+(its event ids start again), and messages of an older incarnation are left out.
 """
 from __future__ import annotations
 
@@ -49,6 +51,7 @@ class StreamView:
     profile: StreamProfile | None = None
     gaps: int = 0
     dt: float | None = None
+    incarnation: int | None = None
 
     def apply_boundary(self, msg: Boundary) -> None:
         old = self.events.get(msg.id)
@@ -84,6 +87,13 @@ class LiveView:
         if stream is None:
             return
         v = self._view(stream)
+        incarnation = getattr(msg, "incarnation", None)
+        if incarnation is not None and incarnation != v.incarnation:
+            if v.incarnation is not None and incarnation < v.incarnation:
+                return                               # an incarnation that is over
+            if v.incarnation is not None:            # re-opened: nothing of the old one carries over
+                v = self.streams[stream] = StreamView(stream)
+            v.incarnation = incarnation
         if isinstance(msg, Update):
             col = msg.p if msg.p.ndim == 1 else msg.p[:, msg.lag]
             v.history.extend(col.tolist()[-HISTORY:])

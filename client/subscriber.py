@@ -6,10 +6,14 @@
         for msg in sub:                   # Update, Boundary, StreamOpened, StreamClosed (and SequenceGap)
             ...
 
-Every published message carries its stream's sequence number. A jump means messages were lost (the PUB
-high-water mark dropped them for a slow reader, or we joined late): it is counted in `gaps` and, with
-report_gaps=True, yielded as a SequenceGap. catch_up() is the ZeroMQ Guide's Clone pattern: subscribe first,
-then take a snapshot; published messages with seq <= snapshot.seq are already in it and are skipped.
+Every published message carries its stream's incarnation (which opening of the stream id) and sequence number
+(counted within the incarnation). A jump means messages were lost (the PUB high-water mark dropped them for a
+slow reader, or we joined late): it is counted in `gaps` and, with report_gaps=True, yielded as a SequenceGap.
+A stream closed and opened again (even with other dims, even by another daemon) is a new, higher incarnation:
+the subscriber follows it, counting its sequence numbers afresh (its first message should have seq 0), and drops
+any late message of an incarnation older than the one it follows. catch_up() is the ZeroMQ Guide's Clone
+pattern: subscribe first, then take a snapshot; published messages of the snapshot's incarnation with
+seq <= snapshot.seq are already in it, and those of older incarnations are over: both are skipped.
 The topic is the stream id; ZeroMQ filters by prefix, so frames of other streams with a longer id ("rig-10"
 for "rig-1") are dropped here by exact comparison.
 """
@@ -31,6 +35,7 @@ class SequenceGap:
     stream: str
     expected: int      # the seq that should have come next
     received: int      # the seq that came
+    incarnation: int | None = None   # the incarnation both belong to
 
     TYPE = "gap"
 
@@ -40,30 +45,59 @@ class SequenceGap:
 
 
 class SequenceTracker:
-    """Per-stream expected sequence numbers (shared by the sync and async subscribers)."""
+    """Per-stream incarnation and expected sequence number (shared by the sync and async subscribers)."""
 
     def __init__(self):
+        self.incarnation: dict[str, int] = {}   # the incarnation followed
         self.expected: dict[str, int] = {}
         self.gaps: list[SequenceGap] = []
-        self.stale = 0                       # messages already covered by a snapshot
+        self.stale = 0                       # messages already covered by a snapshot, or of an older incarnation
+        self.incarnations = 0                # times a stream's new incarnation was followed
 
-    def check(self, stream: str, seq: int):
+    def check(self, stream: str, incarnation: int, seq: int):
         """'ok', 'stale' (skip it) or a SequenceGap (deliver the message after reporting it)."""
+        current = self.incarnation.get(stream)
+        if current is not None and incarnation != current:
+            if incarnation < current:            # a late message of an incarnation that is over
+                self.stale += 1
+                return "stale"
+            self.incarnations += 1               # re-opened: its sequence numbers start again at 0
+            self.expected[stream] = 0
+        self.incarnation[stream] = incarnation
         exp = self.expected.get(stream)
         if exp is not None and seq < exp:
             self.stale += 1
             return "stale"
         self.expected[stream] = seq + 1
         if exp is not None and seq > exp:
-            gap = SequenceGap(stream, exp, seq)
+            gap = SequenceGap(stream, exp, seq, incarnation)
             self.gaps.append(gap)
             del self.gaps[:-1000]
             return gap
         return "ok"
 
-    def covered_by(self, stream: str, seq: int) -> None:
-        """A snapshot covers everything up to seq."""
-        self.expected[stream] = max(self.expected.get(stream, 0), seq + 1)
+    def covered_by(self, stream: str, incarnation: int, seq: int) -> bool:
+        """A snapshot covers everything of `incarnation` up to seq (and everything of older incarnations).
+        False when it is older than the incarnation already followed (the stream was re-opened since)."""
+        current = self.incarnation.get(stream)
+        if current is not None and incarnation < current:
+            return False
+        if current != incarnation:
+            self.incarnation[stream], self.expected[stream] = incarnation, seq + 1
+        else:
+            self.expected[stream] = max(self.expected.get(stream, 0), seq + 1)
+        return True
+
+    def covers(self, msg, snap) -> bool:
+        """Whether a message received before the snapshot `snap` is already in it, or of an older incarnation."""
+        if getattr(msg, "stream", None) != snap.stream:
+            return False
+        incarnation = getattr(msg, "incarnation", None)
+        if incarnation is None:
+            return False
+        if isinstance(msg, SequenceGap):
+            return incarnation < snap.incarnation
+        return incarnation < snap.incarnation or (incarnation == snap.incarnation and msg.seq <= snap.seq)
 
 
 _NOBLOCK, _POLLIN = zmq.NOBLOCK, zmq.POLLIN
@@ -130,7 +164,7 @@ class _Base:
             return
         if topic != msg.stream.encode() or (self.topics is not None and topic not in self.topics):
             return
-        verdict = self.tracker.check(msg.stream, msg.seq)
+        verdict = self.tracker.check(msg.stream, msg.incarnation, msg.seq)
         if verdict == "stale":
             return
         if type(verdict) is SequenceGap and self.report_gaps:
@@ -216,12 +250,11 @@ class Subscriber(_Base):
         return self._control_client().snapshot(stream)
 
     def catch_up(self, stream: str):
-        """Snapshot `stream` and skip published messages it already covers (Clone pattern)."""
+        """Snapshot `stream` and skip published messages it already covers (Clone pattern). A snapshot older
+        than the incarnation already followed (the stream was re-opened meanwhile) changes nothing."""
         snap = self.snapshot(stream)
-        self.tracker.covered_by(stream, snap.seq)
-        self._pending = deque(m for m in self._pending
-                              if getattr(m, "stream", None) != stream or getattr(m, "seq", snap.seq + 1) > snap.seq
-                              or isinstance(m, SequenceGap))
+        if self.tracker.covered_by(stream, snap.incarnation, snap.seq):
+            self._pending = deque(m for m in self._pending if not self.tracker.covers(m, snap))
         return snap
 
     def close(self) -> None:
@@ -301,10 +334,8 @@ class AsyncSubscriber(_Base):
 
     async def catch_up(self, stream: str):
         snap = await self.snapshot(stream)
-        self.tracker.covered_by(stream, snap.seq)
-        self._pending = deque(m for m in self._pending
-                              if getattr(m, "stream", None) != stream or getattr(m, "seq", snap.seq + 1) > snap.seq
-                              or isinstance(m, SequenceGap))
+        if self.tracker.covered_by(stream, snap.incarnation, snap.seq):
+            self._pending = deque(m for m in self._pending if not self.tracker.covers(m, snap))
         return snap
 
     def close(self) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 
 from actseg.protocol import limits
 from actseg.protocol.errors import ErrorCode, ProtocolError
+from actseg.protocol.fields import INCARNATION
 from actseg.protocol.messages import ALL, Frames, Message, Update
 
 _ABSENT = object()
@@ -122,6 +123,7 @@ _STREAM_MATCH = limits.STREAM_ID_RE.fullmatch
 _frombuffer = np.frombuffer
 _MAX_FRAMES, _MAX_DIMS, _MAX_VALUES = limits.MAX_BATCH_FRAMES, limits.MAX_DIMS, limits.MAX_BATCH_VALUES
 _MAX_COUNTER, _MAX_LAG, _MAX_DECIMATION = limits.MAX_COUNTER, limits.MAX_LAG, limits.MAX_DECIMATION
+_MAX_INCARNATION = INCARNATION.hi
 _valid_streams: set[str] = set()     # stream ids that passed STREAM_ID_RE (a set lookup is ~8x cheaper)
 
 
@@ -209,10 +211,12 @@ def _f8_array(a, max_rows: int, max_cols: int):
 
 def _update_fast(obj: dict) -> Update | None:
     """The common `update` message (most of a subscriber's input), as _frames_fast; None = use the generic path."""
-    if len(obj) != 9:
+    if len(obj) != 10:
         return None
     stream, seq, frame, lag, step = obj.get("stream"), obj.get("seq"), obj.get("frame"), obj.get("lag"), obj.get("step")
-    if type(step) is not int or not 1 <= step <= _MAX_DECIMATION:
+    incarnation = obj.get("incarnation")
+    if type(step) is not int or not 1 <= step <= _MAX_DECIMATION or type(incarnation) is not int \
+            or not 1 <= incarnation <= _MAX_INCARNATION:
         return None
     if type(seq) is not int or type(frame) is not int or type(lag) is not int or not 0 <= seq <= _MAX_COUNTER \
             or not 0 <= frame <= _MAX_COUNTER or not 0 <= lag <= _MAX_LAG or not _stream_ok(stream):
@@ -221,7 +225,7 @@ def _update_fast(obj: dict) -> Update | None:
     ts = _f8_array(obj.get("ts"), _MAX_FRAMES, 1)
     if p is None or ts is None or ts[2] != 1 or ts[1] != p[1] or (p[2] == 2 and p[0].shape[1] != lag + 1):
         return None
-    return Update(stream, seq, frame, lag, p[0], ts[0], step)
+    return Update(stream, incarnation, seq, frame, lag, p[0], ts[0], step)
 
 
 def to_wire(msg: Message) -> dict:
@@ -248,13 +252,13 @@ _packer = msgpack.Packer(use_bin_type=True, use_single_float=False, autoreset=Tr
 _packb = _packer.pack
 
 # The hot-path encoders below write the canonical bytes as a join of pieces: the parts that depend only on the
-# stream id or on the array shapes are packed once and cached (a rig or a stream sends the same shapes over and
-# over), the counter is packed per message and the array bytes are copied once. Same bytes as packing the map
+# stream id (and incarnation) or on the array shapes are packed once and cached (a rig or a stream sends the same
+# shapes over and over), the counter is packed per message and the array bytes are copied once. Same bytes as packing the map
 # (tests/test_protocol_codec.py compares them), at a third of the cost for one frame.
 _CACHE_MAX = 1024          # entries per piece cache; cleared when full (a peer cycling through shapes or ids)
 _frames_heads: dict[str, bytes] = {}
 _frames_arrays: dict[tuple, tuple[bytes, bytes]] = {}
-_update_heads: dict[str, bytes] = {}
+_update_heads: dict[tuple, bytes] = {}
 _update_arrays: dict[tuple, tuple[bytes, bytes]] = {}
 
 
@@ -280,14 +284,17 @@ def _remember(cache: dict, key, value):
     return value
 
 
-def encode_update(stream: str, seq: int, frame: int, lag: int, p: np.ndarray, ts: np.ndarray, step: int = 1) -> bytes:
+def encode_update(stream: str, incarnation: int, seq: int, frame: int, lag: int, p: np.ndarray, ts: np.ndarray,
+                  step: int = 1) -> bytes:
     """Canonical bytes of an `update` message, equal to encode(Update(...)), for the daemon's hot path.
 
     The caller guarantees p float64 C-contiguous (n,) or (n, lag+1) and ts float64 (n,)."""
-    head = _update_heads.get(stream)
+    key = (stream, incarnation)
+    head = _update_heads.get(key)
     if head is None:
-        head = _remember(_update_heads, stream, _packer.pack_map_header(9) + _packb("v") + _packb(_SCHEMA_VERSION)
-                         + _packb("type") + _packb("update") + _packb("stream") + _packb(stream) + _packb("seq"))
+        head = _remember(_update_heads, key, _packer.pack_map_header(10) + _packb("v") + _packb(_SCHEMA_VERSION)
+                         + _packb("type") + _packb("update") + _packb("stream") + _packb(stream)
+                         + _packb("incarnation") + _packb(incarnation) + _packb("seq"))
     shape = p.shape
     n = ts.shape[0]
     key = (lag, shape, n)

@@ -7,6 +7,10 @@ Directions (SPEC.md section per direction):
                                 stream_closed, daemon_heartbeat (topic "$daemon")
   CONTROL  client -> daemon     (REQ/DEALER -> ROUTER): status, list_streams, snapshot, close_stream
   CONTROL_REPLY daemon -> client: status_reply, streams_reply, snapshot_reply, closed, error
+
+Every message about one stream that the daemon publishes (and `opened`, `snapshot_reply`, the stream summaries)
+carries its `incarnation` (protocol/incarnation.py): which opening of the stream id it belongs to. Sequence
+numbers count within one incarnation.
 """
 from __future__ import annotations
 
@@ -19,8 +23,8 @@ import numpy as np
 
 from actseg.protocol import limits
 from actseg.protocol.errors import ErrorCode, ProtocolError
-from actseg.protocol.fields import (CHANNEL, COUNTER, DIMS, LAG, NAME, SEQ, STREAM_ID, TEXT, Array, Bool, Field,
-                                    Float, FloatOrArray, Int, Optional, Record, RecordList, Str, StrList)
+from actseg.protocol.fields import (CHANNEL, COUNTER, DIMS, INCARNATION, LAG, NAME, SEQ, STREAM_ID, TEXT, Array, Bool,
+                                    Field, Float, FloatOrArray, Int, Optional, Record, RecordList, Str, StrList)
 
 # --- stream settings shared by `open` and `stream_opened` -----------------------------------------------------
 # In `open`, a setting left nil takes the daemon's default ([model] in its config). Built in: a stream that names
@@ -150,9 +154,10 @@ class Heartbeat(Message):
 class Opened(Message):
     """Answer to `open`: `next_counter` is the first counter the daemon still needs (resume point)."""
     TYPE: ClassVar[str] = "opened"
-    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("resumed", Bool()), Field("next_counter", COUNTER),
-                               Field("seq", SEQ), Field("durable", Bool()))
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("incarnation", INCARNATION), Field("resumed", Bool()),
+                               Field("next_counter", COUNTER), Field("seq", SEQ), Field("durable", Bool()))
     stream: str
+    incarnation: int
     resumed: bool
     next_counter: int
     seq: int
@@ -204,8 +209,10 @@ class Closed(Message):
 @dataclass(slots=True, eq=False)
 class StreamOpened(Message):
     TYPE: ClassVar[str] = "stream_opened"
-    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ)) + SETTINGS_FIELDS
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("incarnation", INCARNATION),
+                               Field("seq", SEQ)) + SETTINGS_FIELDS
     stream: str
+    incarnation: int
     seq: int
     dims: int
     dt: float
@@ -242,11 +249,12 @@ class Update(Message):
     the source timestamp of each analysis frame's last input frame (NaN when none of its frames arrived).
     """
     TYPE: ClassVar[str] = "update"
-    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("frame", COUNTER),
-                               Field("lag", LAG), Field("p", _UPDATE_P),
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("incarnation", INCARNATION), Field("seq", SEQ),
+                               Field("frame", COUNTER), Field("lag", LAG), Field("p", _UPDATE_P),
                                Field("ts", Array(dtypes=("<f8",), ndims=(1,), nan=True)),
                                Field("step", Int(1, limits.MAX_DECIMATION), False, 1))
     stream: str
+    incarnation: int
     seq: int
     frame: int
     lag: int
@@ -276,11 +284,13 @@ class Boundary(Message):
     stands (a final, unconfirmed publication retracts an earlier provisional one).
     """
     TYPE: ClassVar[str] = "boundary"
-    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("id", EVENT_ID),
-                               Field("frame", COUNTER), Field("time", Float(0.0)), Field("p", Float(0.0, 1.0)),
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("incarnation", INCARNATION), Field("seq", SEQ),
+                               Field("id", EVENT_ID), Field("frame", COUNTER), Field("time", Float(0.0)),
+                               Field("p", Float(0.0, 1.0)),
                                Field("revision", Int(0, 2**31 - 1)), Field("final", Bool(), False, True),
                                Field("confirmed", Bool(), False, True))
     stream: str
+    incarnation: int
     seq: int
     id: str
     frame: int
@@ -294,9 +304,10 @@ class Boundary(Message):
 @dataclass(slots=True, eq=False)
 class StreamClosed(Message):
     TYPE: ClassVar[str] = "stream_closed"
-    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("frames", COUNTER),
-                               Field("reason", NAME))
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("incarnation", INCARNATION), Field("seq", SEQ),
+                               Field("frames", COUNTER), Field("reason", NAME))
     stream: str
+    incarnation: int
     seq: int
     frames: int
     reason: str
@@ -313,8 +324,8 @@ class StreamProfile(Message):
     stream's own analysis frames), "failed" (a calibration could not succeed: `message` says why, and the
     settings stay those in use before). `revision` counts the switches of the stream (0 at open)."""
     TYPE: ClassVar[str] = "stream_profile"
-    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("revision", Int(0, 2**31 - 1)),
-                               Field("frame", COUNTER), Field("status", NAME),
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("incarnation", INCARNATION), Field("seq", SEQ),
+                               Field("revision", Int(0, 2**31 - 1)), Field("frame", COUNTER), Field("status", NAME),
                                Field("granularity", Optional(inner=NAME), False, None),
                                Field("order", Int(0, limits.MAX_ORDER)), Field("noise_sd", _NOISE_SD),
                                Field("coef_var", Float(0.0, lo_open=True)),
@@ -322,6 +333,7 @@ class StreamProfile(Message):
                                Field("hazard", Float(0.0, 1.0, lo_open=True, hi_open=True)),
                                Field("seconds", Float(0.0), False, 0.0), Field("message", TEXT, False, ""))
     stream: str
+    incarnation: int
     seq: int
     revision: int
     frame: int
@@ -395,8 +407,9 @@ class StatusReply(Message):
     durable: bool
 
 
-STREAM_SUMMARY = Record(fields=(Field("stream", STREAM_ID), Field("dims", DIMS), Field("lag", LAG),
-                                Field("frames", COUNTER), Field("seq", SEQ), Field("next_counter", COUNTER)))
+STREAM_SUMMARY = Record(fields=(Field("stream", STREAM_ID), Field("incarnation", INCARNATION), Field("dims", DIMS),
+                                Field("lag", LAG), Field("frames", COUNTER), Field("seq", SEQ),
+                                Field("next_counter", COUNTER)))
 
 
 @dataclass(slots=True, eq=False)
@@ -420,8 +433,8 @@ class SnapshotReply(Message):
     `events` the most recent boundary events (oldest first). `frame` is the input frame where the last analysis
     frame starts and `step` the stream's decimation, as in `update`."""
     TYPE: ClassVar[str] = "snapshot_reply"
-    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("seq", SEQ), Field("dims", DIMS),
-                               Field("dt", Float(limits.MIN_DT, limits.MAX_DT)), Field("lag", LAG),
+    FIELDS: ClassVar[tuple] = (Field("stream", STREAM_ID), Field("incarnation", INCARNATION), Field("seq", SEQ),
+                               Field("dims", DIMS), Field("dt", Float(limits.MIN_DT, limits.MAX_DT)), Field("lag", LAG),
                                Field("frame", Optional(inner=COUNTER), False, None),
                                Field("q", Optional(inner=Array(dtypes=("<f8",), ndims=(1,),
                                                                max_rows=limits.MAX_LAG + 1, nan=True)), False, None),
@@ -429,6 +442,7 @@ class SnapshotReply(Message):
                                Field("next_counter", COUNTER, False, 0),
                                Field("step", Int(1, limits.MAX_DECIMATION), False, 1))
     stream: str
+    incarnation: int
     seq: int
     dims: int
     dt: float

@@ -139,8 +139,8 @@ def test_recorder_skips_types_it_does_not_know(bench):
         seq: int
         profile: str
 
-    msgs = [Update("a", 1, 0, 30, np.zeros(2), np.zeros(2)), StreamProfile("a", 2, "calibrated"),
-            Boundary("a", 3, "a:40", 40, 0.4, 0.9, 0, True, True), StreamClosed("a", 4, 120, "close")]
+    msgs = [Update("a", 1, 1, 0, 30, np.zeros(2), np.zeros(2)), StreamProfile("a", 2, "calibrated"),
+            Boundary("a", 1, 3, "a:40", 40, 0.4, 0.9, 0, True, True), StreamClosed("a", 1, 4, 120, "close")]
     rec = bench.Recorder("unused", ["a"], subscriber=FakeSubscriber(msgs))
     rec._run()                    # returns once every stream is closed
     counters = rec.stop()

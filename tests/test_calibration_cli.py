@@ -111,7 +111,10 @@ def test_replay_with_a_profile_equals_explicit_options(calibrated, tmp_path):
     explicit = ["--order", "3", "--noise-sd", ",".join(repr(v) for v in p.noise_sd), "--coef-var", repr(p.coef_var),
                 "--hazard", repr(p.hazard(1 / 30))]
     assert main(["replay", str(EXCERPT), "--local", "--jsonl", str(b), "--quiet", *explicit]) == 0
-    assert a.read_text() == b.read_text() and a.read_text().count("\n") >= 300
+    # equal in every field but the incarnation (each replay opens its stream afresh)
+    rows_a, rows_b = ([{k: v for k, v in json.loads(x).items() if k != "incarnation"}
+                       for x in f.read_text().splitlines()] for f in (a, b))
+    assert rows_a == rows_b and len(rows_a) >= 300
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -57,6 +57,13 @@ def read_lines(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+def without_incarnation(rows: list[dict]) -> list[dict]:
+    """The lines but for their incarnation, the one field in which two openings of a stream differ; every line
+    of one file has the same one."""
+    assert len({r["incarnation"] for r in rows}) == 1
+    return [{k: v for k, v in r.items() if k != "incarnation"} for r in rows]
+
+
 def test_replay_through_daemon_equals_local(daemon, tmp_path):
     watched, local = tmp_path / "watch.jsonl", tmp_path / "local.jsonl"
     watch = start_watch(daemon, "amc", watched)
@@ -65,13 +72,14 @@ def test_replay_through_daemon_equals_local(daemon, tmp_path):
     finish(watch)
     run(["replay", str(AMC), "--channels", "arms", "--local", "--jsonl", str(local), "--stream", "amc",
          "--batch", "5", *MODEL])
-    assert watched.read_bytes() == local.read_bytes()
+    assert without_incarnation(read_lines(watched)) == without_incarnation(read_lines(local))
     lines = read_lines(local)
     updates = [x for x in lines if x["type"] == "update"]
     # 120 Hz input, analysed at 30 Hz: one update row per block of 4 frames, named by its first input frame
     assert [x["frame"] for x in updates] == list(range(0, 360, 4)) and {x["lag"] for x in updates} == {20}
-    assert all(set(x) == {"type", "stream", "seq", "frame", "lag", "p", "ts"} for x in updates)
-    assert all(set(x) == {"type", "stream", "frame", "time", "p", "seq", "id", "revision", "final", "confirmed"}
+    assert all(set(x) == {"type", "stream", "incarnation", "seq", "frame", "lag", "p", "ts"} for x in updates)
+    assert all(set(x) == {"type", "stream", "incarnation", "frame", "time", "p", "seq", "id", "revision", "final",
+                          "confirmed"}
                for x in lines if x["type"] == "boundary")
 
     # The same engine, called directly on the block means with the movement preset (3 s: too short for the
@@ -87,7 +95,7 @@ def test_replay_through_daemon_equals_local(daemon, tmp_path):
     (archive,) = [p for p in daemon.record_dir.glob("amc-*.npz")]
     again = tmp_path / "again.jsonl"
     run(["replay", str(archive), "--local", "--jsonl", str(again), "--stream", "amc", "--batch", "5"])
-    assert again.read_bytes() == local.read_bytes()
+    assert without_incarnation(read_lines(again)) == without_incarnation(lines)
 
 
 def test_live_session_with_lost_frames_replays_exactly(daemon, tmp_path):
@@ -111,7 +119,7 @@ def test_live_session_with_lost_frames_replays_exactly(daemon, tmp_path):
         assert np.array_equal(z["X"], X[sent], equal_nan=True) and z["timestamps"][0] == 1000.0
     replayed = tmp_path / "replayed.jsonl"
     run(["replay", str(archive), "--local", "--jsonl", str(replayed), "--stream", "live"])
-    assert replayed.read_bytes() == watched.read_bytes()
+    assert without_incarnation(read_lines(replayed)) == without_incarnation(read_lines(watched))
     # 200 frames at 120 Hz analysed at 30 Hz: 50 update rows, the lost frames thinning their blocks
     assert len([1 for x in read_lines(watched) if x["type"] == "update"]) == 50
 
@@ -153,7 +161,7 @@ def test_a_self_calibrating_stream_through_the_daemon_equals_local_and_its_close
     assert replay.returncode == 0, replay.stderr.read()
     finish(watch)
     run(["replay", str(path), "--local", "--jsonl", str(local), "--stream", "selfcal", "--batch", "8"])
-    assert watched.read_bytes() == local.read_bytes()
+    assert without_incarnation(read_lines(watched)) == without_incarnation(read_lines(local))
     profiles = [x for x in read_lines(local) if x["type"] == "stream_profile"]
     assert [(p["revision"], p["status"], p["frame"]) for p in profiles] == [(0, "preset", 0),
                                                                            (1, "calibrated", 390 * 4)]

@@ -17,6 +17,13 @@ def field_names(cls) -> set:
     return {f.name for f in cls.FIELDS} | {"type"}
 
 
+def without_incarnation(rows: list[dict]) -> list[dict]:
+    """The lines but for their incarnation, the one field in which two openings of a stream differ; every line
+    of one file has the same one."""
+    assert len({r["incarnation"] for r in rows}) == 1
+    return [{k: v for k, v in r.items() if k != "incarnation"} for r in rows]
+
+
 def test_jsonl_lines_carry_every_field_and_standing_works_on_them(tmp_path):
     out = tmp_path / "local.jsonl"
     assert main(["replay", str(AMC), "--channels", "arms", "--local", "--jsonl", str(out), "--stream", "amc",
@@ -25,7 +32,8 @@ def test_jsonl_lines_carry_every_field_and_standing_works_on_them(tmp_path):
     assert [r["type"] for r in (rows[0], rows[-1])] == ["stream_opened", "stream_closed"]
     assert set(rows[0]) == field_names(StreamOpened) and rows[0]["dt"] == 1 / 120 and rows[0]["lag"] == 120
     assert rows[1]["type"] == "stream_profile" and rows[1]["status"] == "fixed" and rows[1]["order"] == 3
-    assert rows[-1] == {"type": "stream_closed", "stream": "amc", "seq": 382, "frames": 360, "reason": "close"}
+    assert rows[-1] == {"type": "stream_closed", "stream": "amc", "incarnation": rows[0]["incarnation"], "seq": 382,
+                        "frames": 360, "reason": "close"}
     updates = [r for r in rows if r["type"] == "update"]
     # one line per analysis frame, at its input frame: the message's step is spelled out in the frames
     assert len(updates) == 360 and all(set(r) == field_names(Update) - {"step"} for r in updates)
@@ -46,7 +54,7 @@ def test_jsonl_lines_carry_every_field_and_standing_works_on_them(tmp_path):
     # the same events from the messages themselves
     inp = load_replay_input(AMC, channels="arms")
     messages = list(replay_local(inp, "amc", {"lag": 120, "order": 3, "decimation": 1}))
-    assert [r for m in messages for r in lines(m)] == rows
+    assert without_incarnation([r for m in messages for r in lines(m)]) == without_incarnation(rows)
     assert [(m.id, m.frame, m.revision) for m in standing(m for m in messages if isinstance(m, Boundary))] == \
         [(r["id"], r["frame"], r["revision"]) for r in kept]
     assert isinstance(messages[-1], StreamClosed)

@@ -10,17 +10,17 @@ from actseg.protocol import DAEMON_TOPIC, DaemonHeartbeat, Update, encode
 
 def test_tracker_gaps_and_stale():
     t = SequenceTracker()
-    assert t.check("a", 5) == "ok"                 # joined late: no gap for the first message
-    assert t.check("a", 6) == "ok"
-    gap = t.check("a", 9)
+    assert t.check("a", 1, 5) == "ok"                 # joined late: no gap for the first message
+    assert t.check("a", 1, 6) == "ok"
+    gap = t.check("a", 1, 9)
     assert isinstance(gap, SequenceGap) and (gap.expected, gap.received, gap.lost) == (7, 9, 2)
-    assert t.check("a", 8) == "stale"
-    t.covered_by("b", 20)
-    assert t.check("b", 20) == "stale" and t.check("b", 21) == "ok"
+    assert t.check("a", 1, 8) == "stale"
+    t.covered_by("b", 1, 20)
+    assert t.check("b", 1, 20) == "stale" and t.check("b", 1, 21) == "ok"
 
 
 def update(stream, seq):
-    return encode(Update(stream, seq, seq, 2, np.array([0.25]), np.array([0.0])))
+    return encode(Update(stream, 1, seq, seq, 2, np.array([0.25]), np.array([0.0])))
 
 
 def test_prefix_topics_are_filtered_exactly_and_gaps_reported():

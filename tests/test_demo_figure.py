@@ -9,10 +9,10 @@ from actseg.protocol import Boundary, StreamOpened, Update
 
 def test_updates_of_a_decimated_stream_land_on_the_analysis_grid():
     r = StreamResults(40, 1 / 120)
-    r.apply(StreamOpened("s", 0, 2, 1 / 120, lag=2, decimation=4))
+    r.apply(StreamOpened("s", 1, 0, 2, 1 / 120, lag=2, decimation=4))
     # two updates of 5 analysis frames each: input frames 0..19 and 20..39
-    r.apply(Update("s", 1, 0, 2, np.arange(5) / 10, np.zeros(5), step=4))
-    r.apply(Update("s", 2, 20, 2, np.arange(5, 10) / 10, np.zeros(5), step=4))
+    r.apply(Update("s", 1, 1, 0, 2, np.arange(5) / 10, np.zeros(5), step=4))
+    r.apply(Update("s", 1, 2, 20, 2, np.arange(5, 10) / 10, np.zeros(5), step=4))
     assert r.step == 4 and r.q_lag.size == 10 and r.frames_published == 40
     assert r.q_lag.tolist() == pytest.approx(np.arange(10) / 10)
     prob = r.boundary_probability()            # P(analysis frame a starts a segment) = q_{a+D}(D)

@@ -106,7 +106,7 @@ def test_counter_overflow_across_the_batch():
 
 
 def test_direction_filter():
-    data = encode(Update("a", 0, 0, 2, np.array([0.5]), np.array([0.0])))
+    data = encode(Update("a", 1, 0, 0, 2, np.array([0.5]), np.array([0.0])))
     assert decode(data, PUBLISH).TYPE == "update"
     assert code_of(data, INGEST) == ErrorCode.UNKNOWN_TYPE
     assert code_of(raw(type="status"), INGEST) == ErrorCode.UNKNOWN_TYPE
@@ -125,12 +125,12 @@ def test_settings_cross_checks():
 
 
 def test_update_shapes():
-    ok = Update("a", 0, 0, 2, np.zeros((4, 3)), np.zeros(4))
+    ok = Update("a", 1, 0, 0, 2, np.zeros((4, 3)), np.zeros(4))
     assert decode(encode(ok)).p.shape == (4, 3)
     with pytest.raises(ProtocolError):
-        encode(Update("a", 0, 0, 2, np.zeros((4, 2)), np.zeros(4)))
+        encode(Update("a", 1, 0, 0, 2, np.zeros((4, 2)), np.zeros(4)))
     with pytest.raises(ProtocolError):
-        encode(Update("a", 0, 0, 2, np.zeros(4), np.zeros(3)))
+        encode(Update("a", 1, 0, 0, 2, np.zeros(4), np.zeros(3)))
 
 
 def test_encode_refuses_what_decode_would_refuse():
@@ -150,4 +150,4 @@ def test_fast_update_encoder_equals_canonical_encoder():
     from actseg.protocol.codec import encode_update
     for p in (np.array([0.5]), np.linspace(0, 1, 12).reshape(3, 4)):
         ts = np.array([1.0, np.nan, 2.0])[:p.shape[0]]
-        assert encode_update("s", 1, 2, 3, p, ts) == encode(Update("s", 1, 2, 3, p, ts))
+        assert encode_update("s", 1, 1, 2, 3, p, ts) == encode(Update("s", 1, 1, 2, 3, p, ts))

@@ -42,8 +42,8 @@ def test_update_encoder_equals_canonical(n, lag, all_lags):
     ts = rng.random(n)
     ts[0] = np.nan
     for stream, seq, frame in [("s", 0, 0), ("a" * 64, 2**40, 2**63 - 1), ("s", 70000, 128)]:
-        data = codec.encode_update(stream, seq, frame, lag, p, ts)
-        assert data == encode(Update(stream, seq, frame, lag, p, ts))
+        data = codec.encode_update(stream, 1, seq, frame, lag, p, ts)
+        assert data == encode(Update(stream, 1, seq, frame, lag, p, ts))
         back = decode(data, PUBLISH)
         assert back.p.shape == p.shape and back.p.tobytes() == p.tobytes() and back.seq == seq
 

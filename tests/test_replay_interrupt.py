@@ -68,6 +68,13 @@ def lines(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+def without_incarnation(rows: list[dict]) -> list[dict]:
+    """The lines but for their incarnation, the one field in which two openings of a stream differ; every line
+    of one file has the same one."""
+    assert len({r["incarnation"] for r in rows}) == 1
+    return [{k: v for k, v in r.items() if k != "incarnation"} for r in rows]
+
+
 def replay_proc(daemon, recording, stream, *extra):
     return subprocess.Popen([*CLI, "replay", str(recording), "--to", daemon.ingest, "--stream", stream, *MODEL,
                              *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -136,7 +143,7 @@ def test_resume_continues_to_the_output_of_an_uninterrupted_replay(daemon, recor
     finish(watch)
     res = cli("replay", str(recording), "--local", "--jsonl", str(local), "--stream", stream, *MODEL)
     assert res.returncode == 0, res.stderr
-    assert out.read_bytes() == local.read_bytes()
+    assert without_incarnation(lines(out)) == without_incarnation(lines(local))
     assert lines(out)[-1]["frames"] == T
 
 
@@ -235,7 +242,7 @@ def test_a_control_close_of_a_calibrating_stream_publishes_what_a_rigs_close_doe
         finish(watch)
     res = cli("replay", str(path), "--local", "--jsonl", str(local), "--stream", "selfcal", "--batch", "8")
     assert res.returncode == 0, res.stderr
-    got, want = lines(watched), lines(local)
+    got, want = without_incarnation(lines(watched)), without_incarnation(lines(local))
     assert got[-1]["reason"] == "closed_by_control" and want[-1]["reason"] == "close"
     got[-1]["reason"] = "close"
     assert got == want

@@ -75,6 +75,7 @@ def run_bridge(args, pylsl) -> int:
             if args.control:
                 try:
                     snap = sub.catch_up(stream)
+                    publisher.follow(snap.incarnation)
                     publisher.learn(snap.dt, snap.lag)
                 except DaemonError:
                     pass   # not open yet: its stream_opened will tell

@@ -6,9 +6,13 @@
                            daemon publishes at lag D), stamped with frame b's time. Frames b < 0 do not exist,
                            and the last D frames never reach lag D, so frame b's sample arrives D frames late.
   <prefix>-boundaries      type Markers, strings, irregular: one JSON object per event, stamped with the
-                           boundary frame's time: {"type": "boundary", "stream", "id", "frame", "time", "p",
-                           "revision", "final", "confirmed"}; also "stream_opened", "stream_closed" and "gap"
-                           (lost published messages) objects, stamped on arrival.
+                           boundary frame's time: {"type": "boundary", "stream", "incarnation", "id", "frame",
+                           "time", "p", "revision", "final", "confirmed"}; also "stream_opened", "stream_closed"
+                           and "gap" (lost published messages) objects, stamped on arrival.
+
+Incarnations. A stream closed and opened again (same id, any settings) is a new incarnation: the outlets follow
+it (frame numbers start again, so the frame times of the old one are forgotten; the probability outlet is made
+anew when its dt, lag or decimation differ), and messages of an older incarnation are dropped.
 
 Stamps. With stamps='source' a frame's time is the timestamp its update echoes: for a stream fed by
 `actseg bridge lsl --name`, the capture's LSL time mapped to this machine's clock, so LabRecorder lines the
@@ -81,6 +85,7 @@ class LslResultsPublisher:
         self.events_outlet = self._events_outlet()
         self.samples_pushed = 0
         self.events_pushed = 0
+        self.incarnation: int | None = None     # the incarnation followed
 
     # -- outlets ----------------------------------------------------------------------------------------------
     def _events_outlet(self):
@@ -131,24 +136,39 @@ class LslResultsPublisher:
 
     # -- messages -----------------------------------------------------------------------------------------------
     def handle(self, msg) -> None:
-        if getattr(msg, "stream", None) != self.stream:
+        if getattr(msg, "stream", None) != self.stream or not self.follow(getattr(msg, "incarnation", None)):
             return
         if isinstance(msg, Update):
             self._update(msg)
         elif isinstance(msg, Boundary):
             t = float(self.clock.time_of([msg.frame], self.pylsl.local_clock())[0])
-            self._marker({"type": "boundary", "stream": msg.stream, "id": msg.id, "frame": msg.frame,
+            self._marker({"type": "boundary", "stream": msg.stream, "incarnation": msg.incarnation, "id": msg.id,
+                          "frame": msg.frame,
                           "time": msg.time, "p": msg.p, "revision": msg.revision, "final": msg.final,
                           "confirmed": msg.confirmed}, t)
         elif isinstance(msg, StreamOpened):
             self.learn(msg.dt, msg.lag, msg.decimation)
-            self._marker({"type": "stream_opened", "stream": msg.stream, "dims": msg.dims, "dt": msg.dt,
-                          "lag": msg.lag, "channels": list(msg.channels)}, self.pylsl.local_clock())
+            self._marker({"type": "stream_opened", "stream": msg.stream, "incarnation": msg.incarnation,
+                          "dims": msg.dims, "dt": msg.dt, "lag": msg.lag, "channels": list(msg.channels)},
+                         self.pylsl.local_clock())
         elif isinstance(msg, StreamClosed):
-            self._marker({"type": "stream_closed", "stream": msg.stream, "frames": msg.frames,
-                          "reason": msg.reason}, self.pylsl.local_clock())
+            self._marker({"type": "stream_closed", "stream": msg.stream, "incarnation": msg.incarnation,
+                          "frames": msg.frames, "reason": msg.reason}, self.pylsl.local_clock())
         elif getattr(msg, "TYPE", "") == "gap":
             self._marker({"type": "gap", "stream": msg.stream, "lost": msg.lost}, self.pylsl.local_clock())
+
+    def follow(self, incarnation: int | None) -> bool:
+        """Whether a message of `incarnation` is to be pushed: the one followed, or a newer one (which is then
+        followed: the frame times of the old one no longer apply). None (a message without one): yes."""
+        if incarnation is None or incarnation == self.incarnation:
+            return True
+        if self.incarnation is not None and incarnation < self.incarnation:
+            return False
+        if self.incarnation is not None:
+            self.clock = FrameClock(self.clock.dt)
+            self.log(f"stream {self.stream} re-opened (incarnation {incarnation}): following it")
+        self.incarnation = incarnation
+        return True
 
     def _decide_stamps(self, ts: np.ndarray) -> None:
         finite = ts[np.isfinite(ts)]

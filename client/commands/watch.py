@@ -9,14 +9,16 @@ standing events (the latest revision of each event id, retracted ones dropped) i
 "?" marks a provisional event (not final yet: it may still move or be retracted).
 
 JSON lines (--jsonl OUT, or stdout when it is not a terminal), every field of every published message:
-    {"type": "stream_opened", "stream": s, "seq": n, "dims": L, "dt": seconds, "channels": [...], ...}
-    {"type": "update", "stream": s, "seq": n, "frame": t, "lag": D, "p": q_t(D), "ts": seconds}
-    {"type": "boundary", "stream": s, "frame": b, "time": seconds, "p": p, "seq": n, "id": "s:e0",
-     "revision": r, "final": bool, "confirmed": bool}
-    {"type": "stream_closed", "stream": s, "seq": n, "frames": T, "reason": why}
+    {"type": "stream_opened", "stream": s, "incarnation": i, "seq": n, "dims": L, "dt": seconds, ...}
+    {"type": "update", "stream": s, "incarnation": i, "seq": n, "frame": t, "lag": D, "p": q_t(D), "ts": seconds}
+    {"type": "boundary", "stream": s, "incarnation": i, "frame": b, "time": seconds, "p": p, "seq": n,
+     "id": "s:e0", "revision": r, "final": bool, "confirmed": bool}
+    {"type": "stream_closed", "stream": s, "incarnation": i, "seq": n, "frames": T, "reason": why}
 An event is published again at each revision (same id); its final line says whether it stands
 (confirmed) or is retracted. actseg.client.boundary_events.standing(lines) gives the events that stand.
-Lost messages (sequence gaps) are reported on stderr. With --control the view first catches up from a snapshot
+A stream closed and opened again (same name, any settings) is followed as a new incarnation: its lines carry the
+new incarnation, seq and event ids start again, and stderr says so. Lost messages (sequence gaps) are reported on
+stderr. With --control the view first catches up from a snapshot
 of each named stream. "actseg watch: subscribed" on stderr means the subscription is live. Without a daemon
 heartbeat within --ready-timeout it exits with status 1 and says why, as far as the connection's handshake tells
 (nothing listens there; the daemon refused this Curve key; it requires Curve; the server key is wrong); --wait
@@ -41,6 +43,7 @@ def run(args) -> int:
     ctx = context_from_args(args)              # Curve keys given: an encrypted, authenticated subscription
     sub = Subscriber(args.from_, args.stream, control=args.control, report_gaps=True, context=ctx)
     open_streams = set()
+    incarnations: dict = {}                    # stream -> the incarnation followed
     view = live_ctx = None
     if live:
         from rich.console import Console
@@ -67,6 +70,7 @@ def run(args) -> int:
                 try:
                     snap = sub.catch_up(stream)
                     open_streams.add(stream)
+                    incarnations.setdefault(stream, snap.incarnation)
                     print(f"actseg watch: caught up with {stream} at seq {snap.seq} (frame {snap.frame})",
                           file=sys.stderr, flush=True)
                 except DaemonError:
@@ -78,6 +82,12 @@ def run(args) -> int:
             now = time.monotonic()
             if msg is not None:
                 last_message = now
+                incarnation = getattr(msg, "incarnation", None)
+                if incarnation is not None and incarnations.get(msg.stream, incarnation) != incarnation:
+                    print(f"actseg watch: {msg.stream}: re-opened (incarnation {incarnation}, after "
+                          f"{incarnations[msg.stream]}): following it", file=sys.stderr, flush=True)
+                if incarnation is not None:
+                    incarnations[msg.stream] = incarnation
                 if isinstance(msg, SequenceGap):
                     print(f"actseg watch: {msg.stream}: lost {msg.lost} messages (seq {msg.expected}.."
                           f"{msg.received - 1})", file=sys.stderr, flush=True)

@@ -19,10 +19,12 @@ import numpy as np
 from actseg.protocol import (Ack, Boundary, Close, Closed, CloseStreamRequest, DaemonHeartbeat, ErrorCode, ErrorMessage, Frames, Heartbeat,
                              ListStreamsRequest, Open, Opened, SnapshotReply, SnapshotRequest, StatusReply,
                              StatusRequest, StreamClosed, StreamOpened, StreamProfile, StreamsReply, Update,
-                             encode)
+                             encode, to_wire)
 from actseg.protocol.describe import describe
 
 NAN = float("nan")
+# a stream's incarnation (protocol/incarnation.py): opened at 1718000000.000 s since the Unix epoch, random bits 677
+INC = (1718000000000 << 11) | 677
 
 
 def valid_messages():
@@ -42,50 +44,52 @@ def valid_messages():
     yield "close", Close("rig-1")
     yield "heartbeat_stream", Heartbeat("rig-1", 1718000000.25)
     yield "heartbeat_bare", Heartbeat()
-    yield "opened", Opened("rig-1", resumed=False, next_counter=0, seq=0, durable=False)
-    yield "opened_resumed", Opened("rig-1", resumed=True, next_counter=4812, seq=9931, durable=True)
+    yield "opened", Opened("rig-1", INC, resumed=False, next_counter=0, seq=0, durable=False)
+    yield "opened_resumed", Opened("rig-1", INC, resumed=True, next_counter=4812, seq=9931, durable=True)
     yield "error_frames", ErrorMessage(int(ErrorCode.DIMS_MISMATCH), "frames have 4 values per row, stream has 3",
                                        "frames", "rig-1", 17)
     yield "error_undecodable", ErrorMessage(int(ErrorCode.MALFORMED), "not a msgpack message (ValueError)")
     yield "ack", Ack("rig-1", 2, False)
     yield "closed", Closed("rig-1", 240, 240)
-    yield "stream_opened", StreamOpened("rig-1", 0, dims=3, dt=1 / 120, channels=ch, order=3, noise_sd=0.05,
+    yield "stream_opened", StreamOpened("rig-1", INC, 0, dims=3, dt=1 / 120, channels=ch, order=3, noise_sd=0.05,
                                         coef_var=160.0, nu=None, hazard=1 / 120, lag=30, max_hypotheses=256,
                                         decimation=1, calibrate=False)
     yield "stream_opened_self_calibrating", StreamOpened(
-        "rig-1", 0, dims=3, dt=1 / 120, channels=ch, order=3, noise_sd=0.0032, coef_var=1.5e5, nu=None,
+        "rig-1", INC, 0, dims=3, dt=1 / 120, channels=ch, order=3, noise_sd=0.0032, coef_var=1.5e5, nu=None,
         hazard=1 / 30, lag=45, max_hypotheses=192, granularity="movements", decimation=4, calibrate=True)
-    yield "stream_profile_preset", StreamProfile("rig-1", 1, 0, 0, "preset", "movements", 3, 0.0032, 1.5e5, None,
-                                                 1 / 30)
+    yield "stream_profile_preset", StreamProfile("rig-1", INC, 1, 0, 0, "preset", "movements", 3, 0.0032, 1.5e5,
+                                                 None, 1 / 30)
     yield "stream_profile_calibrated", StreamProfile(
-        "rig-1", 87, 1, 1560, "calibrated", "movements", 3, np.array([0.0031, 0.0029, 0.0042]), 1.25e5, None,
-        1 / 30, 10.0, "calibrated on 10.0 s of this stream")
+        "rig-1", INC, 87, 1, 1560, "calibrated", "movements", 3, np.array([0.0031, 0.0029, 0.0042]), 1.25e5,
+        None, 1 / 30, 10.0, "calibrated on 10.0 s of this stream")
     yield "stream_profile_failed", StreamProfile(
-        "rig-1", 88, 2, 3960, "failed", "movements", 3, np.array([0.0031, 0.0029, 0.0042]), 1.25e5, None, 1 / 30,
-        60.0, "cannot calibrate: channel rshoulder_rz constant over the window")
-    yield "update_decimated", Update("rig-1", 5, 1200, 45, np.array([0.125, 0.5]), np.array([10.025, 10.05833]),
-                                     4)
-    yield "update_one", Update("rig-1", 1, 0, 30, np.array([0.0]), np.array([0.0]))
-    yield "update_batch_missing_ts", Update("rig-1", 2, 1, 30, np.array([0.125, 0.5]), np.array([1 / 120, NAN]))
-    yield "update_all_lags", Update("rig-1", 3, 3, 2, np.array([[1.0, 0.0, 0.0], [0.25, 0.5, 0.0]]),
+        "rig-1", INC, 88, 2, 3960, "failed", "movements", 3, np.array([0.0031, 0.0029, 0.0042]), 1.25e5, None,
+        1 / 30, 60.0, "cannot calibrate: channel rshoulder_rz constant over the window")
+    yield "update_decimated", Update("rig-1", INC, 5, 1200, 45, np.array([0.125, 0.5]),
+                                     np.array([10.025, 10.05833]), 4)
+    yield "update_one", Update("rig-1", INC, 1, 0, 30, np.array([0.0]), np.array([0.0]))
+    yield "update_batch_missing_ts", Update("rig-1", INC, 2, 1, 30, np.array([0.125, 0.5]),
+                                            np.array([1 / 120, NAN]))
+    yield "update_all_lags", Update("rig-1", INC, 3, 3, 2, np.array([[1.0, 0.0, 0.0], [0.25, 0.5, 0.0]]),
                                     np.array([0.025, 0.03333]))
-    yield "boundary", Boundary("rig-1", 4, "rig-1:96", 96, 0.8, 0.875, 0)
-    yield "boundary_revised", Boundary("rig-1", 7, "rig-1:3", 97, 0.8083333333333333, 0.4375, 2, True, False)
-    yield "stream_closed", StreamClosed("rig-1", 5, 240, "close")
+    yield "boundary", Boundary("rig-1", INC, 4, "rig-1:96", 96, 0.8, 0.875, 0)
+    yield "boundary_revised", Boundary("rig-1", INC, 7, "rig-1:3", 97, 0.8083333333333333, 0.4375, 2, True,
+                                       False)
+    yield "stream_closed", StreamClosed("rig-1", INC, 5, 240, "close")
     yield "daemon_heartbeat", DaemonHeartbeat(1718000000.5, 12.25, 3)
     yield "status", StatusRequest()
     yield "list_streams", ListStreamsRequest()
     yield "snapshot", SnapshotRequest("rig-1")
     yield "close_stream", CloseStreamRequest("rig-1")
     yield "status_reply", StatusReply("actseg 0.1.0 protocol 1", 12.5, 1, 240, 0, False)
-    yield "streams_reply", StreamsReply([{"stream": "rig-1", "dims": 3, "lag": 30, "frames": 240, "seq": 5,
-                                          "next_counter": 240}])
-    yield "snapshot_reply", SnapshotReply("rig-1", 5, 3, 1 / 120, 2, 239, np.array([0.0625, 0.125, 0.25]),
+    yield "streams_reply", StreamsReply([{"stream": "rig-1", "incarnation": INC, "dims": 3, "lag": 30,
+                                          "frames": 240, "seq": 5, "next_counter": 240}])
+    yield "snapshot_reply", SnapshotReply("rig-1", INC, 5, 3, 1 / 120, 2, 239, np.array([0.0625, 0.125, 0.25]),
                                           [{"id": "rig-1:96", "seq": 4, "frame": 96, "time": 0.8, "p": 0.875,
                                             "revision": 0, "final": True, "confirmed": True}], 240)
-    yield "snapshot_reply_decimated", SnapshotReply("rig-1", 5, 3, 1 / 120, 2, 236, np.array([0.0625, 0.125, 0.25]),
-                                                    [], 240, 4)
-    yield "snapshot_reply_empty", SnapshotReply("rig-1", 0, 3, 1 / 120, 2)
+    yield "snapshot_reply_decimated", SnapshotReply("rig-1", INC, 5, 3, 1 / 120, 2, 236,
+                                                    np.array([0.0625, 0.125, 0.25]), [], 240, 4)
+    yield "snapshot_reply_empty", SnapshotReply("rig-1", INC, 0, 3, 1 / 120, 2)
 
 
 def _pack(obj) -> bytes:
@@ -128,6 +132,13 @@ def invalid_messages():
     yield "open_channels_count", _pack({"v": 1, "type": "open", "stream": "rig-1", "dims": 3, "dt": 0.01,
                                         "channels": ["a", "b"]}), ErrorCode.BAD_ARRAY
     yield "ext_type", _pack({"v": 1, "type": "close", "stream": msgpack.ExtType(5, b"x")}), ErrorCode.WRONG_TYPE
+    update_ok = to_wire(Update("rig-1", INC, 1, 0, 30, np.array([0.0]), np.array([0.0])))
+    yield "update_no_incarnation", _pack({k: v for k, v in update_ok.items() if k != "incarnation"}), \
+        ErrorCode.MISSING_FIELD
+    yield "update_incarnation_0", _pack({**update_ok, "incarnation": 0}), ErrorCode.OUT_OF_RANGE
+    yield "stream_closed_incarnation_2_53", _pack({"v": 1, "type": "stream_closed", "stream": "rig-1",
+                                                   "incarnation": 2**53, "seq": 5, "frames": 240,
+                                                   "reason": "close"}), ErrorCode.OUT_OF_RANGE
     yield "invalid_utf8", b"\x83\xa1v\x01\xa4type\xa5close\xa6stream\xa2\xff\xfe", ErrorCode.WRONG_TYPE
 
 

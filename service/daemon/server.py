@@ -487,7 +487,7 @@ class Daemon:
         for messages from other tasks, when woken)."""
         for msg in msgs:
             if type(msg) is Update:
-                data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
+                data = encode_update(msg.stream, msg.incarnation, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
             else:
                 data = encode(msg, validate=False)
             self._outbox.append((msg.stream.encode(), data, msg.TYPE, t_received))
@@ -654,8 +654,8 @@ class Daemon:
                                        f"stream {msg.stream} is open with different settings")
                 self.activity[msg.stream] = time.monotonic()
                 existing.awaiting_resume = False     # the rig knows where the stream stands now
-                self._reply(raw, envelope, Opened(msg.stream, True, existing.next_counter, max(existing.seq, 0),
-                                                  self.durable))
+                self._reply(raw, envelope, Opened(msg.stream, existing.incarnation, True, existing.next_counter,
+                                                  max(existing.seq, 0), self.durable))
                 if existing.durable_counter >= existing.first_counter:
                     self._reply(raw, envelope, Ack(msg.stream, existing.durable_counter, True))
                 return
@@ -683,7 +683,8 @@ class Daemon:
             self.calibrations.ensure_started()   # worker processes start with the first self-calibrating stream
         opened = session.open_messages()
         self._publish(opened, None)
-        self._reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
+        self._reply(raw, envelope, Opened(msg.stream, session.incarnation, False, session.next_counter, session.seq,
+                                          self.durable))
         self._reply(raw, envelope, opened[-1])
         log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
                                          "recording": recorder.base if recorder else None})

@@ -27,6 +27,7 @@ import numpy as np
 
 from actseg.protocol import (Boundary, ErrorCode, Frames, Open, SnapshotReply, StreamClosed, StreamOpened,
                              StreamProfile, Update)
+from actseg.protocol.incarnation import legacy_incarnation, new_incarnation
 from actseg.service.daemon import self_calibration as selfcal
 from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.daemon.events import event_id, make_policy
@@ -304,8 +305,11 @@ class History:
 
 class StreamSession:
     def __init__(self, stream: str, settings: dict, limits: Limits, threshold: float = 0.5,
-                 keep_recent: int = 256, recorder=None, segmenter=None, policy: str = "detector"):
+                 keep_recent: int = 256, recorder=None, segmenter=None, policy: str = "detector",
+                 incarnation: int | None = None):
         self.stream = stream
+        # which opening of this stream id (protocol/incarnation.py): new at open, kept by a checkpoint's restore
+        self.incarnation = new_incarnation() if incarnation is None else int(incarnation)
         self.topic = stream.encode()
         self.settings = settings                 # as resolved at open (re-opens must match these)
         self.limits = limits
@@ -377,10 +381,10 @@ class StreamSession:
 
     def opened_message(self) -> StreamOpened:
         s = self.settings
-        return StreamOpened(self.stream, self._next_seq(), s["dims"], s["dt"], list(s["channels"]), s["order"],
-                            s["noise_sd"], s["coef_var"], s["nu"], s["hazard"], s["lag"], s["max_hypotheses"],
-                            s["all_lags"], s["first_counter"], s.get("profile"), s.get("granularity"),
-                            self.step, bool(s.get("calibrate")))
+        return StreamOpened(self.stream, self.incarnation, self._next_seq(), s["dims"], s["dt"], list(s["channels"]),
+                            s["order"], s["noise_sd"], s["coef_var"], s["nu"], s["hazard"], s["lag"],
+                            s["max_hypotheses"], s["all_lags"], s["first_counter"], s.get("profile"),
+                            s.get("granularity"), self.step, bool(s.get("calibrate")))
 
     def open_messages(self) -> list:
         """stream_opened, then stream_profile (revision 0): what a new stream publishes first."""
@@ -392,10 +396,10 @@ class StreamSession:
         noise = m["noise_sd"]
         noise = np.asarray(noise, dtype=float) if isinstance(noise, (list, np.ndarray)) else float(noise)
         status = outcome.status if outcome is not None else self.profile_status
-        return StreamProfile(self.stream, self._next_seq(), self.profile_revision, self.finished * self.step,
-                             status, self.settings.get("granularity"), int(m["order"]), noise,
-                             float(m["coef_var"]), None if m["nu"] is None else float(m["nu"]), float(m["hazard"]),
-                             0.0 if outcome is None else float(outcome.seconds),
+        return StreamProfile(self.stream, self.incarnation, self._next_seq(), self.profile_revision,
+                             self.finished * self.step, status, self.settings.get("granularity"), int(m["order"]),
+                             noise, float(m["coef_var"]), None if m["nu"] is None else float(m["nu"]),
+                             float(m["hazard"]), 0.0 if outcome is None else float(outcome.seconds),
                              ("" if outcome is None else outcome.message)[:1000])
 
     # -- frames ---------------------------------------------------------------------------------------------
@@ -568,7 +572,7 @@ class StreamSession:
 
     def _publish_block(self, t0: int, Q: np.ndarray, ts: np.ndarray) -> list:
         p = Q if self.all_lags else Q[:, self.lag].copy()
-        msgs = [Update(self.stream, self._next_seq(), t0 * self.step, self.lag, p,
+        msgs = [Update(self.stream, self.incarnation, self._next_seq(), t0 * self.step, self.lag, p,
                        np.asarray(ts, dtype=np.float64), self.step)]
         msgs.extend(self._boundaries(self.policy.feed(t0, Q)))
         self.last_q = Q[-1].copy()
@@ -582,8 +586,8 @@ class StreamSession:
             # subscriber refuses anything else, so the event would be lost: clamp (publications skip validation)
             p = min(1.0, max(0.0, float(ev.p)))
             frame = ev.frame * self.step
-            msg = Boundary(self.stream, self._next_seq(), event_id(self.stream, ev.event_key()), frame,
-                           frame * self.dt, p, ev.revision, ev.final, ev.confirmed)
+            msg = Boundary(self.stream, self.incarnation, self._next_seq(), event_id(self.stream, ev.event_key()),
+                           frame, frame * self.dt, p, ev.revision, ev.final, ev.confirmed)
             self.recent.append({"id": msg.id, "seq": msg.seq, "frame": msg.frame, "time": msg.time, "p": msg.p,
                                 "revision": msg.revision, "final": msg.final, "confirmed": msg.confirmed})
             msgs.append(msg)
@@ -736,7 +740,7 @@ class StreamSession:
         self.closed = True
         last = self.finished - 1
         msgs.extend(self._boundaries(self.policy.flush(last, self.last_q)) if last >= 0 else [])
-        msgs.append(StreamClosed(self.stream, self._next_seq(), self.frames, reason))
+        msgs.append(StreamClosed(self.stream, self.incarnation, self._next_seq(), self.frames, reason))
         if self.recorder is not None:
             self.recorder.finish()
             self.recorder = None
@@ -745,13 +749,13 @@ class StreamSession:
     # -- snapshots (Clone pattern) --------------------------------------------------------------------------
     def snapshot(self) -> SnapshotReply:
         frame = (self.finished - 1) * self.step if self.last_q is not None else None
-        return SnapshotReply(self.stream, max(self.seq, 0), self.dims, self.dt, self.lag, frame,
+        return SnapshotReply(self.stream, self.incarnation, max(self.seq, 0), self.dims, self.dt, self.lag, frame,
                              None if self.last_q is None else self.last_q.copy(), list(self.recent),
                              self.next_counter, self.step)
 
     def summary(self) -> dict:
-        return {"stream": self.stream, "dims": self.dims, "lag": self.lag, "frames": self.frames,
-                "seq": max(self.seq, 0), "next_counter": self.next_counter}
+        return {"stream": self.stream, "incarnation": self.incarnation, "dims": self.dims, "lag": self.lag,
+                "frames": self.frames, "seq": max(self.seq, 0), "next_counter": self.next_counter}
 
     # -- checkpoints ----------------------------------------------------------------------------------------
     def get_state(self) -> dict:
@@ -763,7 +767,7 @@ class StreamSession:
         settings = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.settings.items()}
         model = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.model_settings.items()}
         state.update({
-            "stream": self.stream, "settings": json.dumps(settings),
+            "stream": self.stream, "incarnation": self.incarnation, "settings": json.dumps(settings),
             "noise_sd_is_array": isinstance(self.settings["noise_sd"], np.ndarray),
             "model_settings": json.dumps(model),
             "next_counter": self.next_counter, "last_ts": self.last_ts, "seq": self.seq,
@@ -804,8 +808,11 @@ class StreamSession:
         engine = {k[len("engine."):]: v for k, v in state.items() if k.startswith("engine.")}
         full = {**settings, **(model or {})}
         seg = OnlineSegmenter.from_state(_model(full), engine, hazard=full["hazard"])
+        # a checkpoint written before checkpoints carried the incarnation gets the same one at every restore
+        incarnation = (int(state["incarnation"]) if "incarnation" in state
+                       else legacy_incarnation(str(state["stream"]), str(state["settings"])))
         self = cls(str(state["stream"]), settings, limits, threshold, keep_recent, recorder, segmenter=seg,
-                   policy=policy)
+                   policy=policy, incarnation=incarnation)
         if model is not None:
             self.model_settings = model
         self.next_counter = int(state["next_counter"])
