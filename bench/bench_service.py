@@ -88,7 +88,7 @@ def role_pub_sender(endpoint: str, n_msgs: int, batch: int) -> None:
     t0 = time.perf_counter()
     more = zmq.SNDMORE | zmq.NOBLOCK
     for i in range(n_msgs):
-        data = encode_update("bench", i, i * batch, 30, p, ts)
+        data = encode_update("bench", 1, i, i * batch, 30, p, ts)
         s.send(b"bench", more)                                  # as the daemon publishes (_flush_outbox)
         s.send(data, zmq.NOBLOCK, copy=len(data) < 65536)
     elapsed = time.perf_counter() - t0
@@ -190,12 +190,12 @@ def codec_micro() -> list[tuple[str, float]]:
     from actseg.protocol.codec import encode_frames, encode_update
     x, ts = motion(1, 0), np.zeros(1)
     fr = encode_frames("bench", 7, ts, x)
-    up = encode_update("bench", 7, 7, 30, np.array([0.5]), ts)
+    up = encode_update("bench", 1, 7, 7, 30, np.array([0.5]), ts)
     n = 20000
     rows = []
     for label, stmt in [("encode frames (1 x 30)", lambda: encode_frames("bench", 7, ts, x)),
                         ("decode+validate frames (1 x 30)", lambda: decode(fr, INGEST)),
-                        ("encode update (1 frame)", lambda: encode_update("bench", 7, 7, 30, np.array([0.5]), ts)),
+                        ("encode update (1 frame)", lambda: encode_update("bench", 1, 7, 7, 30, np.array([0.5]), ts)),
                         ("decode+validate update (1 frame)", lambda: decode(up, PUBLISH))]:
         rows.append((label, min(timeit.repeat(stmt, number=n, repeat=3)) / n * 1e6))
     return rows
