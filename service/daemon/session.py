@@ -15,6 +15,9 @@ the skipped counters become missing frames (time advances, no likelihood term; t
 limits.max_gap_frames. Frames at or below the highest counter seen are dropped: DUPLICATE_FRAMES if they were
 processed (normal after a re-send), LATE_FRAMES if their slot was already filled in as missing. Timestamps must
 not decrease. Every refusal is a SessionError with a protocol error code; the stream's state is unchanged by it.
+
+Incarnation. Every message a session publishes carries its incarnation (actseg.protocol.incarnation): a new one
+for every session opened, the checkpoint's for a restored one; sequence numbers count within it from 0.
 """
 from __future__ import annotations
 
