@@ -292,7 +292,9 @@ def test_publish_lsl_pushes_probabilities_and_events_into_lsl(daemon, arms):
     for e, stamp in boundaries:
         assert stamp == ts[e["frame"]] and e["stream"] == stream and e["id"].startswith(f"{stream}:e")
         assert e["time"] == pytest.approx(e["frame"] * dt)
-    assert events[-1] == {"type": "stream_closed", "stream": stream, "frames": T, "reason": "close"}
+    assert {k: v for k, v in events[-1].items() if k != "incarnation"} == {"type": "stream_closed", "stream": stream,
+                                                                          "frames": T, "reason": "close"}
+    assert {e.get("incarnation") for e in events} == {events[-1]["incarnation"]}      # one opening of the stream
 
 
 # ------------------------------------------------------------------------------- both ways, one bridge

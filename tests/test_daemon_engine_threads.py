@@ -97,6 +97,14 @@ def _session_messages(rng, n_streams=5, frames=60):
 
 
 def _run(messages, workers: int, one_at_a_time: bool, prepare=None):
+    # the streams' incarnations 1, 2, ... in the order they open, so that two runs publish the same bytes
+    import itertools
+    from unittest import mock
+    with mock.patch("actseg.service.daemon.session.new_incarnation", itertools.count(1).__next__):
+        return _run_daemon(messages, workers, one_at_a_time, prepare)
+
+
+def _run_daemon(messages, workers: int, one_at_a_time: bool, prepare=None):
     d = make_daemon(workers)
     if prepare is not None:
         prepare(d)

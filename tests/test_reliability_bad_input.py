@@ -47,10 +47,10 @@ X_GOOD = motion(seed=11)
 
 
 def fingerprint(msgs):
-    """What a subscriber saw, without the stream name (each case streams under its own name)."""
+    """What a subscriber saw, without the stream name and incarnation (each case opens a stream of its own)."""
     out = []
     for m in msgs:
-        d = {f.name: getattr(m, f.name) for f in m.FIELDS if f.name not in ("stream", "id")}
+        d = {f.name: getattr(m, f.name) for f in m.FIELDS if f.name not in ("stream", "id", "incarnation")}
         out.append((m.TYPE, tuple((k, v.tobytes() if isinstance(v, np.ndarray) else v) for k, v in d.items())))
     return out
 

@@ -77,7 +77,7 @@ def test_a_checkpoint_taken_while_a_calibration_is_under_way_resumes_to_the_same
             np.testing.assert_array_equal(a.p, b.p)
         elif isinstance(a, (Boundary, StreamProfile)):
             assert a.to_dict().keys() == b.to_dict().keys()
-            assert all(np.array_equal(a.to_dict()[k], b.to_dict()[k]) for k in a.to_dict())
+            assert all(np.array_equal(a.to_dict()[k], b.to_dict()[k]) for k in a.to_dict() if k != "incarnation")
 
 
 def test_a_constant_channel_is_named_and_takes_the_median_noise_scale():
