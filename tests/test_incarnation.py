@@ -9,12 +9,12 @@ import zmq
 
 from actseg.client.boundary_events import standing
 from actseg.client.bridges.lsl_outbound import LslResultsPublisher
-from actseg.client.live_view import LiveView
+from actseg.client.cli.live_view import LiveView
 from actseg.client.subscriber import SequenceGap, SequenceTracker, Subscriber
 from actseg.protocol import Boundary, SnapshotReply, StreamClosed, StreamOpened, Update, decode, encode
 from actseg.protocol.incarnation import legacy_incarnation, new_incarnation, opened_at
 from actseg.service.daemon.config import Limits
-from actseg.service.daemon.session import StreamSession
+from actseg.service.stream.session import StreamSession
 
 SETTINGS = {"dims": 2, "dt": 0.01, "channels": [], "order": 1, "noise_sd": 0.1, "coef_var": 10.0, "nu": None,
             "hazard": 0.05, "lag": 3, "max_hypotheses": 16, "all_lags": False, "first_counter": 0, "profile": None,

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 
 import numpy as np
 
@@ -211,6 +212,5 @@ class LslResultsPublisher:
         seconds to take the last samples, as liblsl drops what it has not sent when an outlet goes."""
         outlets = [o for o in (self.q_outlet, self.events_outlet) if o is not None]
         if linger > 0 and any(o.have_consumers() for o in outlets):
-            import time
             time.sleep(linger)
         self.q_outlet = self.events_outlet = None
