@@ -113,17 +113,18 @@ def test_a_restart_that_resumes_the_stream_keeps_its_incarnation(tmp_path):
             with RigPublisher(d.ingest) as rig:
                 first = rig.open("kept", 2, DT, **FIXED)
                 send(rig, "kept", motion(40, 2, 3))
-        before = []
-        while not any(isinstance(m, Update) and m.frame + m.p.shape[0] >= 40 for m in before):
-            msg = sub.recv(timeout=10)
-            assert msg is not None
-            before.append(msg)
+            before = []
+            while not any(isinstance(m, Update) and m.frame + m.p.shape[0] >= 40 for m in before):
+                msg = sub.recv(timeout=10)
+                assert msg is not None
+                before.append(msg)
         # SIGTERM: a final checkpoint, the stream stays open; the daemon comes back on the same endpoints
         with DaemonProcess(config, args=args, metrics=False) as d:
+            started = time.time()                         # the first daemon has exited: later beats are the new one's
             while True:                                   # the subscription reaches the new daemon
                 msg = sub.recv(timeout=10)
                 assert msg is not None
-                if isinstance(msg, DaemonHeartbeat) and msg.uptime < 5:
+                if isinstance(msg, DaemonHeartbeat) and msg.t > started:
                     break
             with RigPublisher(d.ingest) as rig:
                 again = rig.open("kept", 2, DT, **FIXED)
