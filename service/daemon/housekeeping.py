@@ -24,6 +24,7 @@ class Housekeeping:
             await asyncio.sleep(period)
             now = time.monotonic()
             self.metrics.loop_lag.set(max(0.0, now - before - period))
+            self.pipeline.ratelog.report_expired(now)
             if self.notifier.watchdog_interval and now >= next_dog:
                 self.notifier.watchdog()
                 next_dog = now + self.notifier.watchdog_interval
@@ -53,4 +54,5 @@ class Housekeeping:
                 if session is None:
                     pipeline.activity.pop(stream, None)
                 elif pipeline.close_when_free(stream, "idle"):
-                    log.info("closed an idle stream", extra={"stream": stream, "idle_seconds": now - last})
+                    pipeline.ratelog.info(("stream", "idle"), "closed an idle stream", stream=stream,
+                                          idle_seconds=now - last)
