@@ -50,7 +50,7 @@ def every_setting_set() -> dict:
 def test_the_messages_schemas_and_attributes_are_the_declaration():
     wire = {f.name for f in decl.FIELDS if f.metadata["kind"] is not None}
     assert wire == set(decl.WIRE_NAMES) and "velocity_prec" not in wire      # a daemon-side setting, never sent
-    for cls, head in ((Open, ["stream"]), (StreamOpened, ["stream", "seq"])):
+    for cls, head in ((Open, ["stream"]), (StreamOpened, ["stream", "incarnation", "seq"])):
         names = [f.name for f in cls.FIELDS]
         assert names[:len(head)] == head and names[len(head):] == list(decl.WIRE_NAMES)
         assert [f.name for f in dataclasses.fields(cls)] == names
@@ -64,7 +64,7 @@ def test_a_stream_settings_value_crosses_the_wire_whole():
                and f.default is not dataclasses.MISSING)
     back = decode(encode(Open.of("rig-1", s)))
     assert back.settings() == s and back.channels == values["channels"]
-    assert decode(encode(StreamOpened.of("rig-1", 7, s))).settings() == s
+    assert decode(encode(StreamOpened.of("rig-1", 1, 7, s))).settings() == s
 
 
 def test_the_rig_takes_every_setting_of_the_declaration_and_nothing_else():
