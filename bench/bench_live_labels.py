@@ -219,7 +219,7 @@ class Trial:
 
 
 def load_trial(data: Path, name: str) -> Trial:
-    from actseg.client.cli.replay_input import load_replay_input
+    from actseg.client.replay_input import load_replay_input
 
     path = data / "cmu" / "subjects13-14" / f"{name}.amc"
     inp = load_replay_input(path, channels=CHANNELS)       # as `actseg replay --channels arms` reads it

@@ -67,7 +67,7 @@ def compare(ref, got) -> str:
 
 def main() -> int:
     from actseg.client.readers import load_recording
-    from actseg.client.cli.replay_input import ReplayInput
+    from actseg.client.replay_input import ReplayInput
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DATA, help="folder of subject folders with AMC files")
     ap.add_argument("--candidates", default="160,192,224,256",

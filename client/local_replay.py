@@ -4,7 +4,7 @@ messages are the ones a daemon with built-in defaults would publish."""
 from __future__ import annotations
 
 from actseg.protocol import Frames, StreamSettings
-from actseg.client.cli.replay_input import ReplayInput, batches
+from actseg.client.replay_input import ReplayInput, batches
 from actseg.protocol.settings import check_names
 from actseg.service.daemon.config import Events, Limits, ModelDefaults
 from actseg.service.stream.session import StreamSession

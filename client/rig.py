@@ -12,7 +12,6 @@ it does not answer. AsyncRigPublisher is the same API with `await`.
 """
 from __future__ import annotations
 
-import asyncio
 import time
 
 import zmq

@@ -18,7 +18,7 @@ from actseg.protocol import (REPLY, Ack, Close, Closed, ErrorCode, ErrorMessage,
                              ProtocolError, StreamProfile, StreamSettings, decode, encode)
 from actseg.protocol.settings import check_names
 from actseg.protocol.codec import encode_frames
-from actseg.protocol.limits import MAX_BATCH_FRAMES, MAX_BATCH_VALUES, STREAM_ID_RE
+from actseg.protocol.limits import MAX_BATCH_FRAMES, MAX_BATCH_VALUES
 from actseg.client.errors import DaemonError
 
 

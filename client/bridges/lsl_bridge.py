@@ -12,6 +12,10 @@ import signal
 import sys
 import time
 
+from actseg.client.errors import DaemonError, DaemonTimeout
+from actseg.client.rig import RigPublisher
+from actseg.client.subscriber import Subscriber
+from actseg.protocol import StreamClosed
 from actseg.client.bridges.lsl_channels import LslMappingError, stream_id_for
 from actseg.client.bridges.lsl_inbound import LslSource, SourceLost, SourceNotFound, resolve_source
 from actseg.client.bridges.lsl_outbound import LslResultsPublisher
@@ -36,8 +40,6 @@ class _Stop:
 
 def _drain(sub, publisher, stream: str, timeout: float, budget: int = 2000):
     """Hand queued published messages to the LSL publisher; returns the StreamClosed of `stream` if one came."""
-    from actseg.protocol import StreamClosed
-
     closed = None
     for _ in range(budget):
         msg = sub.recv(timeout=timeout)
@@ -52,12 +54,9 @@ def _drain(sub, publisher, stream: str, timeout: float, budget: int = 2000):
     return closed
 
 
-def run_bridge(args, pylsl) -> int:
-    from actseg.client.errors import DaemonError, DaemonTimeout
-    from actseg.client.cli.model_options import model_settings
-    from actseg.client.rig import RigPublisher
-    from actseg.client.subscriber import Subscriber
-
+def run_bridge(args, pylsl, settings: dict) -> int:
+    """Forward one LSL outlet to the daemon (and its results back) until the source ends or a signal stops it;
+    `settings` are the stream's keyword settings as `open` names them."""
     stream = args.stream or stream_id_for(args.name)
     stop = _Stop()
     previous = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -96,7 +95,7 @@ def run_bridge(args, pylsl) -> int:
             if publisher is not None:
                 publisher.learn(dt=m.dt)
             rig = RigPublisher(args.to, timeout=args.timeout)
-            answer = rig.open(stream, m.dims, m.dt, m.channels, **model_settings(args))
+            answer = rig.open(stream, m.dims, m.dt, m.channels, **settings)
             opened = True
             if answer.resumed:
                 say(f"stream {stream} was open on the daemon: resuming at counter {answer.next_counter}")

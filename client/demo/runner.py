@@ -63,7 +63,7 @@ def run_demo(display, inp, stream: str, settings: dict, speed: float | None, *, 
     """Replay `inp` through a fresh daemon; `display` shows progress. Always stops the daemon before returning
     (also on errors, Ctrl-C and SIGTERM/SIGHUP, which are turned into exceptions here)."""
     from actseg.client.daemon_process import DaemonProcess
-    from actseg.client.cli.replay_input import batches
+    from actseg.client.replay_input import batches
     from actseg.client.rig import RigPublisher
     from actseg.client.subscriber import Subscriber
 

@@ -15,7 +15,8 @@ activities, presets), ``fit`` (``calibrate``), ``profile`` (TOML files, ``load_p
 from .evidence import RenewalEvidence, coefficient_precision, make_model
 from .fit import DEFAULT_ANALYSIS_FPS, calibrate, summary_rows
 from .granularity import activities_profile, preset
-from .profile import GRANULARITIES, Profile, ProfileError, find_profile, load_profile, stream_settings
+from .lookup import find_profile, load_profile, stream_settings
+from .profile import GRANULARITIES, Profile, ProfileError
 from .search import CalibrationResult, OrderFit, calibrate_movements, decimate
 
 __all__ = ["calibrate", "calibrate_movements", "CalibrationResult", "OrderFit", "Profile", "ProfileError",

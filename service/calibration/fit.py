@@ -22,7 +22,7 @@ from actseg.service.offline.band import budget_band, prior_band
 
 from .evidence import RenewalEvidence
 from .granularity import ACTIVITY_COEF_VAR, ACTIVITY_ORDER, activities_profile, data_scale
-from .profile import GRANULARITIES, Profile
+from .profile import GRANULARITIES
 from .search import DEFAULT_ORDERS, CalibrationResult, OrderFit, calibrate_movements, decimate
 
 DEFAULT_ANALYSIS_FPS = 30.0

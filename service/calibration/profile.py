@@ -22,7 +22,6 @@ commands decimate an input at an integer multiple of it (every k-th frame); for 
 from __future__ import annotations
 
 import math
-import os
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +30,8 @@ from typing import Any
 import numpy as np
 
 from actseg.protocol.settings import StreamSettings
+
+from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
 
 from . import toml_writer
 from .evidence import make_model
@@ -112,8 +113,6 @@ class Profile:
                   max_hypotheses: int | None | str = "profile", **kwargs):
         """An OnlineSegmenter with this profile's model and hazard; lag / max_hypotheses fall back to the
         profile's, then to the engine's defaults (30, DEFAULT_MAX_HYPOTHESES)."""
-        from actseg.service.online import DEFAULT_MAX_HYPOTHESES, OnlineSegmenter
-
         dt = self._dt(dt)
         lag = lag if lag is not None else (self.lag if self.lag is not None else 30)
         if max_hypotheses == "profile":
@@ -266,63 +265,6 @@ def _clean(d):
     if isinstance(d, np.generic):
         return d.item()
     return d
-
-
-def profile_search_path() -> list[Path]:
-    """Where a profile *name* is looked up: $ACTSEG_PROFILE_DIR (':'-separated), ~/.config/actseg/profiles."""
-    dirs = [Path(p) for p in os.environ.get(PROFILE_DIR_ENV, "").split(os.pathsep) if p]
-    return dirs + [Path.home() / ".config" / "actseg" / "profiles"]
-
-
-def find_profile(path_or_name) -> Profile:
-    """A Profile from a file path, a name on the search path (NAME.toml), or a built-in granularity preset
-    ("movements", "activities"; see actseg.service.calibration.granularity)."""
-    from .granularity import preset
-
-    text = str(path_or_name)
-    p = Path(text).expanduser()
-    if p.suffix == ".toml" or os.sep in text or p.is_file():
-        if not p.is_file():
-            raise ProfileError(f"{p}: no such profile file")
-        return Profile.load(p)
-    for d in profile_search_path():
-        cand = d / f"{text}.toml"
-        if cand.is_file():
-            return Profile.load(cand)
-    if text in GRANULARITIES:
-        return preset(text)
-    raise ProfileError(f"profile {text!r} not found (looked for {text}.toml in "
-                       f"{', '.join(str(d) for d in profile_search_path())}; built-in: {', '.join(GRANULARITIES)})")
-
-
-def load_profile(path_or_name) -> dict[str, Any]:
-    """The daemon's entry point: a profile file or name -> a dict of model/segmenter settings with the protocol's
-    names (``Profile.settings()``; ``hazard`` per frame at the profile's own rate, or None for a rate-free
-    preset: compute it for the stream with ``dt / settings["mean_segment_s"]``)."""
-    return find_profile(path_or_name).settings()
-
-
-def stream_settings(profile: str | None, dims: int, dt: float, granularity: str | None = None) -> dict[str, Any]:
-    """What a live stream's `open` (profile and/or granularity named) resolves to: ``Profile.settings(dims, dt)``
-    with the hazard at the stream's dt. ``profile`` None and a granularity: the built-in preset of that level.
-    Raises ProfileError if the profile is not found, is for another granularity, has noise scales for another
-    number of channels, or belongs to another frame rate (a live stream cannot be decimated)."""
-    if profile is None and granularity is None:
-        raise ProfileError("name a profile or a granularity")
-    if profile is None:
-        from .granularity import preset
-        if granularity not in GRANULARITIES:
-            raise ProfileError(f"granularity must be one of {', '.join(GRANULARITIES)}, not {granularity!r}")
-        prof = preset(granularity)
-    else:
-        prof = find_profile(profile)
-        if granularity is not None and prof.granularity != granularity:
-            raise ProfileError(f"profile {prof.name!r} is for {prof.granularity}, not {granularity}")
-    k, message = prof.check_rate(dt)
-    if k != 1:
-        raise ProfileError(f"profile {prof.name!r}: {message}; calibrate one at this rate "
-                           f"(actseg calibrate --analysis-fps {1 / dt:g})")
-    return prof.settings(dims, dt)
 
 
 def profile_dict(profile: Profile) -> dict:

@@ -9,7 +9,6 @@ longer runs use the last entry.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from scipy.stats import nbinom

@@ -21,6 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from actseg.service.calibration import calibrate
+from actseg.service.calibration.granularity import activities_profile
+
 #: Seconds of analysis time at which a stream calibrates (movements: on the last window_s seconds; activities:
 #: on every frame so far, so each refinement sees more activities).
 MOVEMENT_SCHEDULE_S = (10.0, 30.0, 90.0)
@@ -118,9 +121,6 @@ def run_calibration(granularity: str, X: np.ndarray, dt: float, channels=(), sd=
     that move; a constant channel (a locked joint, an unused DOF) carries no evidence about the scales and gets
     the median noise scale of the others. activities: the data-scaled recipe with ``sd``, the per-channel s.d. of
     every frame so far (X is then only checked). Never raises for bad data: the reason is in the outcome."""
-    from actseg.service.calibration import calibrate
-    from actseg.service.calibration.granularity import activities_profile
-
     X = np.asarray(X, dtype=np.float64)
     L = X.shape[1]
     channels = list(channels)

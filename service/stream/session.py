@@ -22,8 +22,9 @@ for every session opened, the checkpoint's for a restored one; sequence numbers 
 from __future__ import annotations
 
 import math
+import json
 import threading
-from collections import deque
+from collections import OrderedDict, deque
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from actseg.protocol import (Boundary, ErrorCode, Frames, SnapshotReply, StreamC
 from actseg.protocol.incarnation import legacy_incarnation, new_incarnation
 from actseg.protocol.limits import MAX_COUNTER
 from actseg.service.daemon.config import Limits
+from actseg.service.calibration.evidence import make_model
+from actseg.service.models import GaussWishartPoly
+from actseg.service.online import OnlineSegmenter
 from actseg.service.online.decimation import BlockMeans
 from actseg.service.stream import self_calibration as selfcal
 from actseg.service.stream.errors import SessionError
@@ -59,9 +63,6 @@ def _model(settings: ResolvedSettings):
 
 def _model_locked(s: ResolvedSettings):
     global _MODEL_CACHE
-    from collections import OrderedDict
-
-    from actseg.service import GaussWishartPoly
     if _MODEL_CACHE is None:
         _MODEL_CACHE = OrderedDict()
     key = model_key(s)
@@ -72,7 +73,6 @@ def _model_locked(s: ResolvedSettings):
             model = GaussWishartPoly(dims=s.dims, order=s.order, dt=s.dt_analysis, coef_var=s.coef_var, nu=s.nu,
                                      noise_sd=noise_sd)
         else:
-            from actseg.service.calibration.evidence import make_model
             model = make_model(s.dims, s.dt_analysis, s.order, noise_sd, s.coef_var, s.nu, s.velocity_prec)
         _MODEL_CACHE[key] = model
         while len(_MODEL_CACHE) > MODEL_CACHE_SIZE:
@@ -84,8 +84,6 @@ def _model_locked(s: ResolvedSettings):
 
 def build_segmenter(settings: ResolvedSettings):
     """The engine for resolved settings (the BRIEF's API). NaN rows are missing frames, never an error."""
-    from actseg.service import OnlineSegmenter
-
     return OnlineSegmenter(_model(settings), hazard=settings.hazard, lag=settings.lag,
                            max_hypotheses=settings.max_hypotheses, on_nan="missing")
 
@@ -501,8 +499,6 @@ class StreamSession:
 
     def prepared(self, engine_state: dict | None) -> PreparedSwitch:
         """The switch a replay's filter state makes ready (None: nothing to replay, the calibration failed)."""
-        from actseg.service import OnlineSegmenter
-
         outcome = self.calib_outcome
         if engine_state is None:
             return PreparedSwitch(outcome, None, None)
@@ -631,7 +627,6 @@ class StreamSession:
         """Everything needed to continue exactly: engine state, counters, seq, events, the block in progress,
         the self-calibration's state and held frames. Arrays, numbers and strings only (an .npz without pickles
         holds it)."""
-        import json
         state = {f"engine.{k}": v for k, v in self.seg.get_state().items()}
         settings = self.settings.to_json()
         model = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.model_settings.items()}
@@ -665,9 +660,6 @@ class StreamSession:
     @classmethod
     def from_state(cls, state: dict, limits: Limits, threshold: float = 0.5, keep_recent: int = 256,
                    recorder=None, policy: str = "detector") -> "StreamSession":
-        import json
-
-        from actseg.service import OnlineSegmenter
         raw = json.loads(str(state["settings"]))
         # settings a checkpoint may leave out (or nil), with what a stream without them ran with
         for name, value in (("decimation", 1), ("granularity", "movements"), ("calibrate", False)):

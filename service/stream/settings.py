@@ -16,7 +16,8 @@ from actseg.protocol import ErrorCode
 from actseg.protocol.limits import MAX_COUNTER
 from actseg.protocol.settings import FIELDS, MODEL_NAMES, NEEDED_NAMES, StreamSettings
 from actseg.service.calibration.granularity import preset
-from actseg.service.calibration.profile import ProfileError, find_profile
+from actseg.service.calibration.lookup import find_profile
+from actseg.service.calibration.profile import ProfileError
 from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.models.gauss_wishart_poly import slot_capacity
 from actseg.service.online.decimation import decimation_for

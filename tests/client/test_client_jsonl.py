@@ -6,7 +6,7 @@ from actseg.client.boundary_events import standing
 from actseg.client.cli.main import main
 from actseg.client.jsonl import lines
 from actseg.client.local_replay import replay_local
-from actseg.client.cli.replay_input import load_replay_input
+from actseg.client.replay_input import load_replay_input
 from actseg.protocol import Boundary, StreamClosed, StreamOpened, Update
 from tests.helpers import DATA, without_incarnation
 

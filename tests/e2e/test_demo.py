@@ -75,7 +75,7 @@ def test_demo_runs_end_to_end_and_draws_the_png(tmp_path):
     m = re.search(r"^(\d+) boundaries detected", proc.stdout, re.M)
     assert m and int(m.group(1)) == len(printed) >= 3, proc.stdout
     from actseg.client.local_replay import replay_local
-    from actseg.client.cli.replay_input import load_replay_input
+    from actseg.client.replay_input import load_replay_input
     from actseg.client.boundary_events import standing
     from actseg.protocol import Boundary
 

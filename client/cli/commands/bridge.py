@@ -51,7 +51,8 @@ def run_lsl(args) -> int:
         print(f"actseg bridge lsl: {exc}", file=sys.stderr)
         return 1
     from actseg.client.bridges.lsl_bridge import run_bridge
-    return run_bridge(args, pylsl)
+    from actseg.client.cli.model_options import model_settings
+    return run_bridge(args, pylsl, model_settings(args))
 
 
 def _add_lsl(sub) -> None:

@@ -42,7 +42,7 @@ def run(args) -> int:
     from actseg.client.demo.runner import DemoError, _Terminated, run_demo
     from actseg.client.errors import DaemonError, DaemonTimeout
     from actseg.client.cli.model_options import model_settings
-    from actseg.client.cli.replay_input import load_replay_input
+    from actseg.client.replay_input import load_replay_input
     from actseg.service.evaluation.matching import match_boundaries
 
     t0 = time.perf_counter()

@@ -48,7 +48,7 @@ def _fail(message: str) -> int:
 
 def run(args) -> int:
     from actseg.client.cli.model_options import model_settings
-    from actseg.client.cli.replay_input import default_stream_name, load_replay_input
+    from actseg.client.replay_input import default_stream_name, load_replay_input
 
     if (args.to is None) == (not args.local):
         return _fail("give either --to ENDPOINT or --local")
@@ -192,7 +192,7 @@ def _run_remote(args, inp, stream, settings) -> int:
 
 def _replay_remote(args, inp, stream, settings) -> int:
     from actseg.client.errors import DaemonError, DaemonTimeout
-    from actseg.client.cli.replay_input import batches
+    from actseg.client.replay_input import batches
     from actseg.client.curve import context_from_args
     from actseg.client.rig import RigPublisher
     from actseg.protocol import ErrorCode

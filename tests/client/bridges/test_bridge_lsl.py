@@ -29,7 +29,7 @@ from actseg.client.bridges.lsl_outbound import FrameClock  # noqa: E402
 from actseg.client.demo import DEMO_DATA  # noqa: E402
 from actseg.client.local_replay import replay_local  # noqa: E402
 from actseg.client.readers import load_recording  # noqa: E402
-from actseg.client.cli.replay_input import ReplayInput  # noqa: E402
+from actseg.client.replay_input import ReplayInput  # noqa: E402
 from actseg.client.rig import RigPublisher  # noqa: E402
 from actseg.client.subscriber import Subscriber  # noqa: E402
 from actseg.client.boundary_events import standing

@@ -2,8 +2,8 @@
 
 Recorded sessions (`actseg serve --record-dir`, .npz with `counters`) are read exactly as archived, so the
 replay re-sends the same counters (same gaps) and timestamps. Other files go through
-actseg.client.readers.load_recording (ASF/AMC, BVH, C3D, CSV, NPZ with X and dt) when that package is
-present, else a plain .npz reader; their counters are 0..T-1 and timestamps i*dt (or the file's own).
+actseg.client.readers.load_recording (ASF/AMC, BVH, C3D, CSV, NPZ with X and dt); their counters are 0..T-1 and
+timestamps i*dt (or the file's own).
 """
 from __future__ import annotations
 
@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from actseg.client.readers import load_recording, select_channel_indices
 
 
 @dataclass
@@ -36,18 +38,6 @@ def default_stream_name(path) -> str:
     return name or "replay"
 
 
-def _select(names: list, spec):
-    try:
-        from actseg.client.readers import select_channel_indices
-        return list(select_channel_indices(names, spec))
-    except ImportError:
-        wanted = [s.strip() for s in spec.split(",")]
-        missing = [w for w in wanted if w not in names]
-        if missing:
-            raise ValueError(f"no channels named {missing}")
-        return [names.index(w) for w in wanted]
-
-
 def _recorded_session(path: Path, channels, fps) -> ReplayInput | None:
     if path.suffix.lower() != ".npz":
         return None
@@ -68,7 +58,7 @@ def _recorded_session(path: Path, channels, fps) -> ReplayInput | None:
         dt = 1.0 / float(fps)
     if channels is not None:
         names = names or [f"ch{i}" for i in range(X.shape[1])]
-        keep = _select(names, channels)
+        keep = list(select_channel_indices(names, channels))
         X, names = X[:, keep], [names[i] for i in keep]
     if X.shape[0] != counters.shape[0] or ts.shape[0] != X.shape[0]:
         raise ValueError(f"{path}: X, counters and timestamps differ in length")
@@ -87,23 +77,9 @@ def load_replay_input(path, channels=None, fps=None, degrees=None, angles=None, 
             raise ValueError(f"{path} is a recorded session, replayed exactly as it was streamed: "
                              f"--degrees/--radians, --angles and --unwrap/--no-unwrap do not apply")
         return recorded
-    try:
-        from actseg.client.readers import load_recording
-    except ImportError:
-        load_recording = None
-    if load_recording is not None:
-        rec = load_recording(path, channels=channels, fps=fps, degrees=degrees, angles=angles, unwrap=unwrap,
-                             report=report)
-        X, dt, names, ts = rec.X, rec.dt, list(rec.channels), rec.timestamps
-    else:
-        with np.load(path, allow_pickle=False) as z:
-            X = np.asarray(z["X"], dtype=np.float64)
-            dt = 1.0 / float(fps) if fps is not None else float(z["dt"])
-            names = [str(c) for c in z["channels"]] if "channels" in z.files else [f"ch{i}" for i in range(X.shape[1])]
-            ts = np.asarray(z["timestamps"], dtype=np.float64) if "timestamps" in z.files else None
-        if channels is not None:
-            keep = _select(names, channels)
-            X, names = X[:, keep], [names[i] for i in keep]
+    rec = load_recording(path, channels=channels, fps=fps, degrees=degrees, angles=angles, unwrap=unwrap,
+                         report=report)
+    X, dt, names, ts = rec.X, rec.dt, list(rec.channels), rec.timestamps
     T = X.shape[0]
     ts = np.arange(T) * dt if ts is None else np.asarray(ts, dtype=np.float64)
     return ReplayInput(np.ascontiguousarray(X, dtype=np.float64), float(dt), names, np.arange(T, dtype=np.int64),
