@@ -242,23 +242,25 @@ class RawCollector(threading.Thread):
         self.ctx.term()
 
 
-def expected(stream: str, frames: int, sent: list[float]) -> list[bytes]:
-    """What `replay --local` publishes for these messages, encoded as the daemon encodes it."""
+def expected(stream: str, frames: int, sent: list[float], incarnation: int) -> list[bytes]:
+    """What `replay --local` publishes for these messages, encoded as the daemon encodes it (with the daemon's
+    incarnation of the stream: each opening draws its own)."""
     from actseg.protocol import Frames, Open, Update, encode
     from actseg.protocol.codec import encode_update
     from actseg.service.daemon.config import Limits, ModelDefaults
-    from actseg.service.stream.session import StreamSession, resolve_settings
+    from actseg.service.stream.session import StreamSession
+    from actseg.service.stream.settings import resolve_settings
 
     limits = Limits()
-    session = StreamSession(stream, resolve_settings(Open(stream, DIMS, DT, **SETTINGS), ModelDefaults(), limits),
-                            limits)
+    session = StreamSession(stream, resolve_settings(Open(stream, DIMS, DT, **SETTINGS).settings(), ModelDefaults(),
+                                                     limits), limits, incarnation=incarnation)
     X = motion(frames, DIMS, seed=zlib.crc32(stream.encode()))
     msgs = list(session.open_messages())
     for t in range(frames):
         msgs.extend(session.process(Frames(stream, t, np.array([sent[t]]), X[t:t + 1])).published)
     msgs.extend(session.close("close"))
-    return [encode_update(m.stream, m.seq, m.frame, m.lag, m.p, m.ts, m.step) if isinstance(m, Update)
-            else encode(m, validate=False) for m in msgs]
+    return [encode_update(m.stream, m.incarnation, m.seq, m.frame, m.lag, m.p, m.ts, m.step)
+            if isinstance(m, Update) else encode(m, validate=False) for m in msgs]
 
 
 def rss_kib(pid: int) -> int:
@@ -326,7 +328,8 @@ def phase(daemon, eps, names, seconds, attack: bool) -> dict:
     mismatches = []
     for s in names:
         got = [p for p, _ in collector.got.get(s, [])]
-        want = expected(s, frames, result["sent"][s])
+        incarnation = decode(got[0], PUBLISH).incarnation if got else 0
+        want = expected(s, frames, result["sent"][s], incarnation)
         if got == want:
             identical += 1
         else:

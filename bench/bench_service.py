@@ -88,7 +88,7 @@ def role_pub_sender(endpoint: str, n_msgs: int, batch: int) -> None:
     t0 = time.perf_counter()
     more = zmq.SNDMORE | zmq.NOBLOCK
     for i in range(n_msgs):
-        data = encode_update("bench", i, i * batch, 30, p, ts)
+        data = encode_update("bench", 1, i, i * batch, 30, p, ts)
         s.send(b"bench", more)                                  # as the daemon publishes (_flush_outbox)
         s.send(data, zmq.NOBLOCK, copy=len(data) < 65536)
     elapsed = time.perf_counter() - t0
@@ -190,12 +190,12 @@ def codec_micro() -> list[tuple[str, float]]:
     from actseg.protocol.codec import encode_frames, encode_update
     x, ts = motion(1, 0), np.zeros(1)
     fr = encode_frames("bench", 7, ts, x)
-    up = encode_update("bench", 7, 7, 30, np.array([0.5]), ts)
+    up = encode_update("bench", 1, 7, 7, 30, np.array([0.5]), ts)
     n = 20000
     rows = []
     for label, stmt in [("encode frames (1 x 30)", lambda: encode_frames("bench", 7, ts, x)),
                         ("decode+validate frames (1 x 30)", lambda: decode(fr, INGEST)),
-                        ("encode update (1 frame)", lambda: encode_update("bench", 7, 7, 30, np.array([0.5]), ts)),
+                        ("encode update (1 frame)", lambda: encode_update("bench", 1, 7, 7, 30, np.array([0.5]), ts)),
                         ("decode+validate update (1 frame)", lambda: decode(up, PUBLISH))]:
         rows.append((label, min(timeit.repeat(stmt, number=n, repeat=3)) / n * 1e6))
     return rows
@@ -260,7 +260,8 @@ def engine_round_robin(streams: int, max_h: int, frames: int = 300) -> tuple[flo
     """(us per frame, MB of engine state) when `streams` segmenters take one frame each in turn, as in the
     daemon: with enough streams their states no longer fit in cache and every frame is fetched from memory."""
     from actseg.service import GaussWishartPoly, OnlineSegmenter
-    from actseg.service.stream.session import engine_bytes
+    from actseg.protocol import StreamSettings
+    from actseg.service.stream.settings import engine_bytes
     model = GaussWishartPoly(dims=L, order=ORDER, dt=1 / FPS)
     segs = [OnlineSegmenter(model, hazard=1 / 120, lag=30, max_hypotheses=max_h, on_nan="missing")
             for _ in range(streams)]
@@ -272,7 +273,7 @@ def engine_round_robin(streams: int, max_h: int, frames: int = 300) -> tuple[flo
         for seg, X in zip(segs, data):
             seg.run(X[i:i + 1])
     us = (time.perf_counter() - t0) / (frames * streams) * 1e6
-    mb = streams * engine_bytes({"dims": L, "order": ORDER, "max_hypotheses": max_h, "lag": 30}) / 2**20
+    mb = streams * engine_bytes(StreamSettings(L, 1 / FPS, order=ORDER, max_hypotheses=max_h, lag=30)) / 2**20
     return us, mb
 
 

@@ -38,9 +38,9 @@ from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import RecordDir
 from actseg.service.daemon.replies import Replier
 from actseg.service.stream import work_bounds
-from actseg.service.stream.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
-                                           same_settings)
+from actseg.service.stream.session import FramesOutcome, SessionError, StreamSession
 from actseg.service.online.lane import LaneBatch, LaneRegistry
+from actseg.service.stream.settings import resolve_settings, same_settings
 
 log = logging.getLogger("actseg.daemon")
 
@@ -136,7 +136,7 @@ class Pipeline:
         other tasks, when the pipeline task wakes)."""
         for msg in msgs:
             if type(msg) is Update:
-                data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
+                data = encode_update(msg.stream, msg.incarnation, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
             else:
                 data = encode(msg, validate=False)
             self._outbox.append((msg.stream.encode(), data, msg.TYPE, t_received))
@@ -372,7 +372,7 @@ class Pipeline:
     def _on_open(self, raw, envelope, msg: Open) -> None:
         reply = self.replier.reply
         try:
-            settings = resolve_settings(msg, self.cfg.model, self.cfg.limits)
+            settings = resolve_settings(msg.settings(), self.cfg.model, self.cfg.limits)
             too_costly = work_bounds.settings_fit(settings)
             if too_costly is not None:
                 raise SessionError(ErrorCode.LIMIT_EXCEEDED, too_costly)
@@ -383,8 +383,8 @@ class Pipeline:
                                        f"stream {msg.stream} is open with different settings")
                 self.activity[msg.stream] = time.monotonic()
                 existing.awaiting_resume = False     # the rig knows where the stream stands now
-                reply(raw, envelope, Opened(msg.stream, True, existing.next_counter, max(existing.seq, 0),
-                                            self.durable))
+                reply(raw, envelope, Opened(msg.stream, existing.incarnation, True, existing.next_counter,
+                                            max(existing.seq, 0), self.durable))
                 if existing.durable_counter >= existing.first_counter:
                     reply(raw, envelope, Ack(msg.stream, existing.durable_counter, True))
                 return
@@ -392,9 +392,10 @@ class Pipeline:
                 raise SessionError(ErrorCode.TOO_MANY_STREAMS,
                                    f"this daemon serves at most {self.cfg.limits.max_streams} streams")
             lost = self.unresumable.get(msg.stream)
-            if lost is not None and (lost.next_counter is None or settings["first_counter"] < lost.next_counter):
+            if lost is not None and (lost.next_counter is None or settings.first_counter < lost.next_counter):
                 raise SessionError(ErrorCode.CANNOT_RESUME, cannot_resume_text(lost), lost.next_counter)
-            recorder = self.record_dir.recorder(msg.stream, settings) if self.record_dir is not None else None
+            recorder = (self.record_dir.recorder(msg.stream, settings.to_json()) if self.record_dir is not None
+                        else None)
             try:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
                                         self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
@@ -414,10 +415,11 @@ class Pipeline:
             self.calibration.workers.ensure_started()   # worker processes start with the first such stream
         opened = session.open_messages()
         self.publish(opened, None)
-        reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
+        reply(raw, envelope, Opened(msg.stream, session.incarnation, False, session.next_counter, session.seq,
+                                    self.durable))
         reply(raw, envelope, opened[-1])
-        self.ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings["dims"],
-                          lag=settings["lag"], recording=recorder.base if recorder else None)
+        self.ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings.dims,
+                          lag=settings.lag, recording=recorder.base if recorder else None)
 
     def _unresumable(self, raw, envelope, ref_type: str, stream: str) -> bool:
         """Answer CANNOT_RESUME for a stream whose checkpoint was refused (True), instead of UNKNOWN_STREAM."""

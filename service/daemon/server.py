@@ -42,6 +42,7 @@ from actseg.service.daemon.replies import Replier
 from actseg.service.daemon.sdnotify import SystemdNotifier
 from actseg.service.stream.session import build_segmenter
 from actseg.service.online.lane import LaneBatch
+from actseg.service.stream.settings import ResolvedSettings
 
 log = logging.getLogger("actseg.daemon")
 # "ready" (with the bound endpoints) and "stopped" are logged whatever the configured level: supervisors and
@@ -122,9 +123,9 @@ class Daemon:
 
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
-        seg = build_segmenter({"dims": 2, "dt": 0.01, "channels": [], "order": 3, "noise_sd": 0.05,
-                               "coef_var": 160.0, "nu": None, "hazard": 0.01, "lag": 2,
-                               "max_hypotheses": 4, "all_lags": False, "first_counter": 0})
+        seg = build_segmenter(ResolvedSettings(dims=2, dt=0.01, order=3, noise_sd=0.05, coef_var=160.0, hazard=0.01,
+                                               lag=2, max_hypotheses=4, granularity="movements", decimation=1,
+                                               calibrate=False))
         Q = seg.run(np.zeros((3, 2)))
         # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for
         # its item type in every process: about a second, which the first batch would otherwise stall on)

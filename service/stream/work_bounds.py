@@ -34,9 +34,13 @@ def frame_work(dims: int, order: int, max_hypotheses: int, lag: int) -> int:
 def engine_order(settings) -> int:
     """The largest order the stream's engine may run with (a self-calibrating stream may switch to the
     calibration's largest order)."""
-    from actseg.service.stream.session import CALIBRATION_ORDER
-    order = int(settings["order"])
-    return max(order, CALIBRATION_ORDER) if settings.get("calibrate") else order
+    from actseg.service.stream.settings import CALIBRATION_ORDER
+    return max(settings.order, CALIBRATION_ORDER) if settings.calibrate else settings.order
+
+
+def settings_work(settings) -> int:
+    """Work units of one analysis frame of a stream with these (resolved) settings."""
+    return frame_work(settings.dims, engine_order(settings), settings.max_hypotheses, settings.lag)
 
 
 def row_bytes(lag: int, all_lags: bool) -> int:
@@ -45,10 +49,9 @@ def row_bytes(lag: int, all_lags: bool) -> int:
 
 
 def slice_rows(settings) -> int:
-    """Analysis frames one slice may complete: within SLICE_WORK and MAX_UPDATE_BYTES, at least 1."""
-    work = frame_work(settings["dims"], engine_order(settings), settings["max_hypotheses"], settings["lag"])
-    by_work = MAX_SLICE_WORK // work
-    by_bytes = (MAX_UPDATE_BYTES - UPDATE_OVERHEAD) // row_bytes(settings["lag"], settings["all_lags"])
+    """Analysis frames one slice may complete: within MAX_SLICE_WORK and MAX_UPDATE_BYTES, at least 1."""
+    by_work = MAX_SLICE_WORK // settings_work(settings)
+    by_bytes = (MAX_UPDATE_BYTES - UPDATE_OVERHEAD) // row_bytes(settings.lag, settings.all_lags)
     return max(1, min(by_work, by_bytes))
 
 
@@ -56,18 +59,17 @@ def settings_fit(settings) -> str | None:
     """Why one analysis frame of these settings costs more than MAX_FRAME_WORK (None: it does not). A slice
     holds at least one analysis frame, so such a stream could not bound the work of one step: `open` is refused
     (LIMIT_EXCEEDED)."""
-    order = engine_order(settings)
-    work = frame_work(settings["dims"], order, settings["max_hypotheses"], settings["lag"])
+    work = settings_work(settings)
     if work <= MAX_FRAME_WORK:
         return None
-    return (f"one analysis frame of dims={settings['dims']}, order {order}, max_hypotheses="
-            f"{settings['max_hypotheses']}, lag {settings['lag']} costs {work} work units, more than one step "
-            f"may ({MAX_FRAME_WORK}; protocol/SPEC.md, Work and output bounds): fewer max_hypotheses or dims")
+    return (f"one analysis frame of dims={settings.dims}, order {engine_order(settings)}, max_hypotheses="
+            f"{settings.max_hypotheses}, lag {settings.lag} costs {work} work units, more than one step may "
+            f"({MAX_FRAME_WORK}; protocol/SPEC.md, Work and output bounds): fewer max_hypotheses or dims")
 
 
 def largest_publication(settings, rows: int) -> int:
     """Bytes the largest message a stream publishes can take (its update of `rows` rows, or stream_opened with
     its channel names), with libzmq's per-message overhead: what a subscriber's queue holds per message."""
-    update = UPDATE_OVERHEAD + rows * row_bytes(settings["lag"], settings["all_lags"])
-    opened = 1024 + 70 * len(settings["channels"]) + 9 * int(settings["dims"])
+    update = UPDATE_OVERHEAD + rows * row_bytes(settings.lag, settings.all_lags)
+    opened = 1024 + 70 * len(settings.channels) + 9 * settings.dims
     return max(update, opened) + SNDHWM_OVERHEAD

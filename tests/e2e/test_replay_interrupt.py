@@ -16,7 +16,7 @@ import pytest
 
 from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
-from tests.helpers import CLI, finish, read_jsonl, start_watch
+from tests.helpers import CLI, finish, read_jsonl, start_watch, without_incarnation
 
 MODEL = ["--order", "1", "--noise-sd", "0.1", "--coef-var", "10", "--hazard", "0.01", "--lag", "10",
          "--max-hypotheses", "16"]
@@ -111,7 +111,7 @@ def test_resume_continues_to_the_output_of_an_uninterrupted_replay(daemon, recor
     finish(watch)
     res = cli("replay", str(recording), "--local", "--jsonl", str(local), "--stream", stream, *MODEL)
     assert res.returncode == 0, res.stderr
-    assert out.read_bytes() == local.read_bytes()
+    assert without_incarnation(read_jsonl(out)) == without_incarnation(read_jsonl(local))
     assert read_jsonl(out)[-1]["frames"] == T
 
 
@@ -210,7 +210,7 @@ def test_a_control_close_of_a_calibrating_stream_publishes_what_a_rigs_close_doe
         finish(watch)
     res = cli("replay", str(path), "--local", "--jsonl", str(local), "--stream", "selfcal", "--batch", "8")
     assert res.returncode == 0, res.stderr
-    got, want = read_jsonl(watched), read_jsonl(local)
+    got, want = without_incarnation(read_jsonl(watched)), without_incarnation(read_jsonl(local))
     assert got[-1]["reason"] == "closed_by_control" and want[-1]["reason"] == "close"
     got[-1]["reason"] = "close"
     assert got == want

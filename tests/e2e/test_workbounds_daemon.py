@@ -22,7 +22,8 @@ from actseg.client.subscriber import Subscriber
 from actseg.protocol import PUBLISH, REPLY, Close, Frames, Open, StreamClosed, Update, decode, encode
 from actseg.protocol.limits import MAX_MESSAGE_BYTES, MAX_UPDATE_BYTES
 from actseg.service.daemon.config import Limits, ModelDefaults
-from actseg.service.stream.session import StreamSession, resolve_settings
+from actseg.service.stream.session import StreamSession
+from actseg.service.stream.settings import resolve_settings
 
 DT = 1 / 120
 HUGE = dict(order=3, noise_sd=0.05, coef_var=160.0, hazard=0.01, lag=1024, max_hypotheses=192, all_lags=True,
@@ -167,7 +168,8 @@ def test_the_sliced_stream_publishes_what_replay_local_computes_and_no_message_b
     rig.send(encode(Close("huge1")))
     assert rig.poll(30_000)
     assert max(len(p) for p in payloads) <= MAX_UPDATE_BYTES
-    session = StreamSession("huge1", resolve_settings(Open("huge1", 1, DT, **HUGE), ModelDefaults(), Limits()),
+    session = StreamSession("huge1", resolve_settings(Open("huge1", 1, DT, **HUGE).settings(), ModelDefaults(),
+                                                     Limits()),
                             Limits())
     session.open_messages()
     want = [m for m in session.process(messages[0]).published]

@@ -29,7 +29,7 @@ from actseg.client.bridges.lsl_outbound import FrameClock  # noqa: E402
 from actseg.client.demo import DEMO_DATA  # noqa: E402
 from actseg.client.local_replay import replay_local  # noqa: E402
 from actseg.client.readers import load_recording  # noqa: E402
-from actseg.client.cli.replay_input import ReplayInput  # noqa: E402
+from actseg.client.replay_input import ReplayInput  # noqa: E402
 from actseg.client.rig import RigPublisher  # noqa: E402
 from actseg.client.subscriber import Subscriber  # noqa: E402
 from actseg.client.boundary_events import standing
@@ -287,7 +287,9 @@ def test_publish_lsl_pushes_probabilities_and_events_into_lsl(daemon, arms):
     for e, stamp in boundaries:
         assert stamp == ts[e["frame"]] and e["stream"] == stream and e["id"].startswith(f"{stream}:e")
         assert e["time"] == pytest.approx(e["frame"] * dt)
-    assert events[-1] == {"type": "stream_closed", "stream": stream, "frames": T, "reason": "close"}
+    assert {k: v for k, v in events[-1].items() if k != "incarnation"} == {"type": "stream_closed", "stream": stream,
+                                                                          "frames": T, "reason": "close"}
+    assert {e.get("incarnation") for e in events} == {events[-1]["incarnation"]}      # one opening of the stream
 
 
 # ------------------------------------------------------------------------------- both ways, one bridge

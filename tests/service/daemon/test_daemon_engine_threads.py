@@ -1,6 +1,8 @@
 """Engine threads (service/daemon/engine_pool.py): a batch's streams run in parallel, and nothing a peer or a
 subscriber sees changes — the same messages give the same publications and replies, byte for byte."""
+import itertools
 import threading
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -97,6 +99,12 @@ def _session_messages(rng, n_streams=5, frames=60):
 
 
 def _run(messages, workers: int, one_at_a_time: bool, prepare=None):
+    # the streams' incarnations 1, 2, ... in the order they open, so that two runs publish the same bytes
+    with mock.patch("actseg.service.stream.session.new_incarnation", itertools.count(1).__next__):
+        return _run_daemon(messages, workers, one_at_a_time, prepare)
+
+
+def _run_daemon(messages, workers: int, one_at_a_time: bool, prepare=None):
     d = make_daemon(workers)
     if prepare is not None:
         prepare(d)

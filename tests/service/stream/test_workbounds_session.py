@@ -8,20 +8,21 @@ import time
 import numpy as np
 import pytest
 
-from actseg.protocol import Boundary, ErrorCode, Frames, Open, Update, encode
+from actseg.protocol import Boundary, ErrorCode, Frames, StreamSettings, Update
 from actseg.protocol.codec import encode_update
 from actseg.protocol.limits import MAX_SLICE_WORK, MAX_UPDATE_BYTES
 from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.stream import work_bounds
-from actseg.service.stream.session import SessionError, StreamSession, build_segmenter, resolve_settings
+from actseg.service.stream.session import SessionError, StreamSession, build_segmenter
+from actseg.service.stream.settings import resolve_settings
 
 DT = 1 / 120
 FIXED = dict(order=3, noise_sd=0.05, coef_var=160.0, hazard=0.01)
 
 
 def session_for(dims, lag, all_lags, decimation=1, max_hypotheses=64):
-    s = resolve_settings(Open("s", dims, DT, lag=lag, all_lags=all_lags, decimation=decimation,
-                              max_hypotheses=max_hypotheses, **FIXED), ModelDefaults(), Limits())
+    s = resolve_settings(StreamSettings(dims, DT, lag=lag, all_lags=all_lags, decimation=decimation,
+                                        max_hypotheses=max_hypotheses, **FIXED), ModelDefaults(), Limits())
     return StreamSession("s", s, Limits()), s
 
 
@@ -43,7 +44,7 @@ def test_slices_give_the_engine_s_numbers_and_bounded_updates(dims, lag, all_lag
     assert len(ups) == -(-(T // decimation) // rows)          # one update per slice
     for u in ups:
         assert u.p.shape[0] <= rows
-        assert len(encode_update(u.stream, u.seq, u.frame, u.lag, u.p, u.ts, u.step)) <= MAX_UPDATE_BYTES
+        assert len(encode_update(u.stream, u.incarnation, u.seq, u.frame, u.lag, u.p, u.ts, u.step)) <= MAX_UPDATE_BYTES
     assert [m.seq for m in out.published] == sorted(m.seq for m in out.published)
     seg = build_segmenter(settings)
     Xa = X.reshape(-1, decimation, dims).mean(axis=1) if decimation > 1 else X
@@ -102,16 +103,19 @@ def test_a_refused_message_changes_nothing_even_beyond_its_first_slice():
 
 
 def test_settings_whose_one_frame_exceeds_a_slice_are_named():
-    assert work_bounds.settings_fit({"dims": 512, "order": 3, "max_hypotheses": 127, "lag": 30}) is not None
+    def resolved(dims, R):
+        return resolve_settings(StreamSettings(dims, DT, lag=30, max_hypotheses=R, **FIXED), ModelDefaults(),
+                                Limits(max_stream_bytes=2**31))
+    assert work_bounds.settings_fit(resolved(512, 127)) is not None
     for dims in (30, 128, 256):
-        assert work_bounds.settings_fit({"dims": dims, "order": 3, "max_hypotheses": 192, "lag": 45}) is None
+        assert work_bounds.settings_fit(resolved(dims, 192)) is None
 
 
 def test_the_work_model_does_not_under_count_the_engine():
     """Measured engine time per work unit stays below 4 ns (a unit is meant as about 1 ns of a core): a slice
     stays within about 8 ms even on a loaded machine. Best of three runs."""
     for dims, lag, R in [(1, 1024, 192), (30, 45, 192), (64, 30, 64), (1, 30, 192)]:
-        settings = resolve_settings(Open("s", dims, DT, lag=lag, max_hypotheses=R, decimation=1, **FIXED),
+        settings = resolve_settings(StreamSettings(dims, DT, lag=lag, max_hypotheses=R, decimation=1, **FIXED),
                                     ModelDefaults(), Limits())
         units = work_bounds.frame_work(dims, 3, R, lag)
         n = max(8, min(400, MAX_SLICE_WORK // units))
