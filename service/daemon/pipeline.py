@@ -106,10 +106,12 @@ class Pipeline:
         self._carry_bytes = 0                    # frames' bytes in the carries
         self._largest: dict[str, int] = {}       # stream -> bytes of the largest message it can publish
         self.publish_hwm: int | None = None      # the PUB high-water mark in force
+        self._pub_socket = None                  # the PUB socket whose mark follows the streams (start())
 
     # ------------------------------------------------------------------------------------------ queues
     def start(self, loop, wake: asyncio.Event, ingest_raw, pub_raw) -> None:
         self.loop, self._wake, self.ingest_raw, self.pub_raw = loop, wake, ingest_raw, pub_raw
+        self._pub_socket = pub_raw
         self._update_hwm()
 
     def _update_hwm(self) -> None:
@@ -121,10 +123,10 @@ class Pipeline:
         hwm = max(1, lim.publish_buffer_bytes // max(largest, MIN_LARGEST))
         if lim.publish_hwm:
             hwm = min(hwm, lim.publish_hwm)
-        if hwm != self.publish_hwm and self.pub_raw is not None:
-            self.pub_raw.setsockopt(zmq.SNDHWM, hwm)
+        if hwm != self.publish_hwm and self._pub_socket is not None:
+            self._pub_socket.setsockopt(zmq.SNDHWM, hwm)
             log.info("publish high-water mark", extra={"hwm": hwm, "largest_message_bytes": largest})
-        if self.pub_raw is not None:
+        if self._pub_socket is not None:
             self.publish_hwm = hwm
 
     def wake_up(self) -> None:
