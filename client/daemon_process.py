@@ -43,12 +43,15 @@ def write_toml(config: dict, path: Path) -> None:
 
 class DaemonProcess:
     def __init__(self, config: dict | None = None, args: list[str] = (), env: dict | None = None,
-                 metrics: bool = True, start_timeout: float = 120.0, python: str = sys.executable):
+                 metrics: bool = True, start_timeout: float = 120.0, python: str = sys.executable,
+                 preexec_fn=None):
+        """`preexec_fn` runs in the child before `actseg serve` (e.g. resource limits: resource.setrlimit)."""
         self.config, self.args, self.start_timeout = config or {}, list(args), start_timeout
         self.env = dict(os.environ, **(env or {}))
         self.env.setdefault("OMP_NUM_THREADS", "1")
         self.metrics_port = free_port() if metrics else 0
         self.python = python
+        self.preexec_fn = preexec_fn
         self.lines: list[str] = []
         self.proc = None
         self.ready = None
@@ -65,7 +68,7 @@ class DaemonProcess:
                 argv += [f"--{flag}", "tcp://127.0.0.1:*"]
         argv += self.args
         self.proc = subprocess.Popen(argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.PIPE, text=True)
+                                     stderr=subprocess.PIPE, text=True, preexec_fn=self.preexec_fn)
         got_ready = threading.Event()
 
         def pump():

@@ -36,11 +36,13 @@ class ErrorCode(IntEnum):
     DUPLICATE_FRAMES = 209     # frames already processed (dropped; normal after a re-send: a warning)
     LATE_FRAMES = 210          # frames arriving after their slot was treated as missing (dropped)
     RESUME_REQUIRED = 211      # the daemon restarted from a checkpoint: re-open and re-send from `counter`
+    MEMORY_BUDGET = 213        # the daemon's engine-memory budget cannot hold this stream now
+    PEER_QUOTA = 214           # this peer holds its share of the daemon's streams or engine memory
     # -- control --
     BAD_REQUEST = 300          # a control request the daemon cannot serve
     # -- the daemon itself --
     INTERNAL = 500             # the engine or daemon raised unexpectedly (the stream is closed)
-    OVERLOADED = 503           # the daemon sheds load
+    OVERLOADED = 503           # the daemon sheds load (control requests beyond a peer's rate, no descriptors left)
 
     @property
     def is_warning(self) -> bool:

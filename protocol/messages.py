@@ -386,13 +386,18 @@ class StatusReply(Message):
     TYPE: ClassVar[str] = "status_reply"
     FIELDS: ClassVar[tuple] = (Field("version", Str(max_len=limits.MAX_DAEMON_TEXT, printable=True)),
                                Field("uptime", Float(0.0)), Field("streams", Int(0, limits.MAX_STREAMS_IN_LIST)),
-                               Field("frames_in", COUNTER), Field("errors", COUNTER), Field("durable", Bool()))
+                               Field("frames_in", COUNTER), Field("errors", COUNTER), Field("durable", Bool()),
+                               Field("engine_bytes", COUNTER, False, 0), Field("engine_budget", COUNTER, False, 0),
+                               Field("left_on_disk", COUNTER, False, 0))
     version: str
     uptime: float
     streams: int
     frames_in: int
     errors: int
     durable: bool
+    engine_bytes: int = 0      # engine memory the open streams hold
+    engine_budget: int = 0     # the daemon-wide engine-memory budget
+    left_on_disk: int = 0      # checkpointed streams not restored for want of room (their files stay)
 
 
 STREAM_SUMMARY = Record(fields=(Field("stream", STREAM_ID), Field("dims", DIMS), Field("lag", LAG),

@@ -77,7 +77,7 @@ def valid_messages():
     yield "list_streams", ListStreamsRequest()
     yield "snapshot", SnapshotRequest("rig-1")
     yield "close_stream", CloseStreamRequest("rig-1")
-    yield "status_reply", StatusReply("actseg 0.1.0 protocol 1", 12.5, 1, 240, 0, False)
+    yield "status_reply", StatusReply("actseg 0.1.0 protocol 1", 12.5, 1, 240, 0, False, 2 * 2**20, 2**30, 0)
     yield "streams_reply", StreamsReply([{"stream": "rig-1", "dims": 3, "lag": 30, "frames": 240, "seq": 5,
                                           "next_counter": 240}])
     yield "snapshot_reply", SnapshotReply("rig-1", 5, 3, 1 / 120, 2, 239, np.array([0.0625, 0.125, 0.25]),

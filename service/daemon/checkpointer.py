@@ -28,28 +28,42 @@ class Checkpointer:
     def start(self, loop) -> None:
         self.loop = loop
 
-    def restore(self) -> list[StreamSession]:
-        """Every checkpointed stream, as it was at its checkpoint, awaiting its rig's re-send."""
+    def restore(self, admit=None) -> list[StreamSession]:
+        """Every checkpointed stream, as it was at its checkpoint, awaiting its rig's re-send. `admit(stream,
+        settings)` may refuse a stream before its checkpoint is read (the daemon's memory budget): that
+        checkpoint stays on disk, untouched."""
+        def check(stream, z):
+            return admit is None or admit(stream, json.loads(str(z["settings"])))
         restored = []
-        for stream, state in self.store.load_all():
-            try:
-                recorder = None
-                if self.cfg.record_dir:
-                    recorder = SessionRecorder(self.cfg.record_dir, stream, json.loads(str(state["settings"])))
-                session = StreamSession.from_state(state, self.cfg.limits, self.cfg.events.threshold,
-                                                   self.cfg.events.keep_recent, recorder,
-                                                   policy=self.cfg.events.policy)
-            except Exception as exc:
-                log.error("could not restore a stream", extra={"stream": stream,
-                                                                "error": f"{type(exc).__name__}: {exc}"})
-                continue
-            session.awaiting_resume = True
-            session.durable_counter = session.next_counter - 1
-            session.last_checkpoint = time.monotonic()
-            restored.append(session)
-            log.info("stream restored from its checkpoint", extra={"stream": stream, "frames": session.frames,
-                                                                    "next_counter": session.next_counter})
+        for stream, state in self.store.load_all(check):
+            session = self._session(stream, state)
+            if session is not None:
+                restored.append(session)
         return restored
+
+    def restore_one(self, stream: str) -> StreamSession | None:
+        """One stream from its checkpoint (an open of a stream left on disk at start-up), or None."""
+        state = self.store.load(stream)
+        return None if state is None else self._session(stream, state)
+
+    def _session(self, stream: str, state: dict) -> StreamSession | None:
+        try:
+            recorder = None
+            if self.cfg.record_dir:
+                recorder = SessionRecorder(self.cfg.record_dir, stream, json.loads(str(state["settings"])))
+            session = StreamSession.from_state(state, self.cfg.limits, self.cfg.events.threshold,
+                                               self.cfg.events.keep_recent, recorder,
+                                               policy=self.cfg.events.policy)
+        except Exception as exc:
+            log.error("could not restore a stream", extra={"stream": stream,
+                                                            "error": f"{type(exc).__name__}: {exc}"})
+            return None
+        session.awaiting_resume = True
+        session.durable_counter = session.next_counter - 1
+        session.last_checkpoint = time.monotonic()
+        log.info("stream restored from its checkpoint", extra={"stream": stream, "frames": session.frames,
+                                                                "next_counter": session.next_counter})
+        return session
 
     def maybe_checkpoint(self, session: StreamSession, now: float) -> None:
         ck = self.cfg.checkpoint

@@ -111,22 +111,48 @@ class CheckpointStore:
             self._fsync_dir()
         self._writer.submit(_remove)
 
-    def load_all(self) -> list[tuple[str, dict]]:
-        out = []
-        for path in sorted(self.directory.glob(f"*{SUFFIX}")):
+    def load_all(self, admit=None):
+        """Every readable checkpoint as (stream, state), the most recently written first. `admit(stream, z)`,
+        given the still unread file (np.load's lazy NpzFile), decides before its arrays are read: a checkpoint
+        it refuses stays on disk, unread."""
+        paths = []
+        for path in self.directory.glob(f"*{SUFFIX}"):
+            try:
+                paths.append((-path.stat().st_mtime, path.name, path))
+            except OSError:
+                continue
+        for _, _, path in sorted(paths):
             stream = path.name[:-len(SUFFIX)]
             if not STREAM_ID_RE.fullmatch(stream):
                 continue
-            try:
-                with np.load(path, allow_pickle=False) as z:
-                    state = {k: z[k] for k in z.files}
-                out.append((stream, state))
-            except Exception as exc:   # torn by a disk error, or not ours: keep it for inspection, start without
-                aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
-                os.replace(path, aside)
-                log.error("unreadable checkpoint moved aside", extra={"stream": stream, "path": str(aside),
-                                                                      "error": f"{type(exc).__name__}: {exc}"})
-        return out
+            state = self._load(stream, path, admit)
+            if state is not None:
+                yield stream, state
+
+    def load(self, stream: str) -> dict | None:
+        """One stream's checkpoint (None if there is none, or it was unreadable and moved aside)."""
+        path = self.path(stream)
+        return self._load(stream, path) if path.exists() else None
+
+    def _load(self, stream: str, path: Path, admit=None) -> dict | None:
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if admit is not None and not admit(stream, z):
+                    return None
+                return {k: z[k] for k in z.files}
+        except OSError as exc:
+            if exc.errno in (errno.EMFILE, errno.ENFILE, errno.ENOMEM):
+                raise                  # the daemon's trouble, not the file's: leave it where it is
+            self._aside(stream, path, exc)
+        except Exception as exc:   # torn by a disk error, or not ours: keep it for inspection, start without
+            self._aside(stream, path, exc)
+        return None
+
+    def _aside(self, stream: str, path: Path, exc: Exception) -> None:
+        aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
+        os.replace(path, aside)
+        log.error("unreadable checkpoint moved aside", extra={"stream": stream, "path": str(aside),
+                                                              "error": f"{type(exc).__name__}: {exc}"})
 
     def flush(self, timeout: float | None = None) -> None:
         """Wait for every queued write to finish."""

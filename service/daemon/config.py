@@ -55,6 +55,15 @@ class Limits:
     ingest_hwm: int = 10_000         # ROUTER receive high-water mark (beyond it TCP pushes back on the rig)
     ack_interval: float = 0.05       # seconds between acks of one stream (a heartbeat asks for one at once)
     max_stream_bytes: int = 128 * 2**20  # engine memory one stream may ask for (dims, order, max_hypotheses, lag)
+    max_engine_bytes: int = 0        # engine memory all streams together may hold; 0: half of the memory this
+                                     # process may use (cgroup limit or physical memory; admission.py)
+    peer_share: float = 0.5          # fraction of max_streams and of max_engine_bytes one peer may hold (1: no cap)
+    quota_local_peers: bool = False  # peer_share also for loopback and ipc:// peers without Curve (one host: they
+                                     # all are one peer, so by default the host's clients share the whole daemon)
+    control_rate: float = 200.0      # control requests per second one peer may make (bursts of as many); 0: any
+    max_connections: int = 0         # connections held at once over the three sockets; beyond, new ones are
+                                     # closed at once; 0: half of the file descriptors left after start-up
+    handshake_timeout: float = 10.0  # seconds a connection may take to finish the ZMTP/Curve handshake
 
 
 @dataclass(frozen=True)
@@ -142,6 +151,10 @@ def _coerce(owner: str, name: str, value: Any, annotation: str):
         if optional:
             return None
         raise ConfigError(f"{key}: a value is required")
+    if annotation.startswith("bool"):
+        if type(value) is not bool:
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
     if annotation.startswith("int"):
         if type(value) is not int:
             raise ConfigError(f"{key}: expected an integer, got {value!r}")
@@ -181,6 +194,11 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (lim.stream_idle_timeout >= 0, "limits.stream_idle_timeout >= 0"),
         (0 <= lim.ack_interval <= 10, "limits.ack_interval in 0..10 s"),
         (lim.max_stream_bytes >= 2**20, "limits.max_stream_bytes >= 1 MiB"),
+        (lim.max_engine_bytes == 0 or lim.max_engine_bytes >= 2**20, "limits.max_engine_bytes 0 (auto) or >= 1 MiB"),
+        (0 < lim.peer_share <= 1, "limits.peer_share in (0, 1]"),
+        (lim.control_rate >= 0, "limits.control_rate >= 0"),
+        (lim.max_connections >= 0, "limits.max_connections >= 0"),
+        (0 < lim.handshake_timeout <= 3600, "limits.handshake_timeout in (0, 3600] s"),
         (0 <= lim.max_gap_frames <= 10 ** 7, "limits.max_gap_frames in 0..10^7"),
         (m.order is None or 0 <= m.order <= wire.MAX_ORDER, f"model.order in 0..{wire.MAX_ORDER}"),
         ((m.noise_sd is None or m.noise_sd > 0) and (m.coef_var is None or m.coef_var > 0),

@@ -124,6 +124,17 @@ class Metrics:
                                                  registry=r)
         self.calibrations = Tally("actseg_calibrations", "Self-calibrations of streams, by what became of them "
                                   "(started, calibrated, failed, timed_out)", ["status"], registry=r)
+        self.engine_bytes = Gauge("actseg_engine_bytes", "Engine memory the open streams hold (their settings' "
+                                  "engine_bytes, summed)", registry=r)
+        self.engine_budget = Gauge("actseg_engine_budget_bytes", "The daemon-wide engine-memory budget ([limits] "
+                                   "max_engine_bytes, or half the memory the daemon may use)", registry=r)
+        self.left_on_disk = Gauge("actseg_streams_left_on_disk", "Checkpointed streams not restored for want of "
+                                  "engine memory (their checkpoints stay; they resume once there is room)", registry=r)
+        self.refused = Tally("actseg_admission_refused", "Requests refused by admission, by reason (memory_budget, "
+                             "peer_streams, peer_memory, control_rate, descriptors)", ["reason"], registry=r)
+        self.connections_shed = Tally("actseg_connections_shed", "Connections closed at once because the daemon "
+                                      "holds [limits] max_connections already (half-open floods)", ["socket"],
+                                      registry=r)
         self.loop_lag = Gauge("actseg_event_loop_lag_seconds", "Last measured event-loop scheduling delay",
                               registry=r)
         self._server = None

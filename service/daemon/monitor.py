@@ -23,12 +23,21 @@ for up to GRACE_SECONDS more before it counts as 'dropped': libzmq reads a large
 refuse it on the first one, before the sender's next batch has arrived (a sender that is slow, or descheduled,
 under load), and the rest of the oversize message then arrives within milliseconds. The duplicate is closed as
 soon as the cause is known (until then it keeps the kernel socket open).
+
+File descriptors. Duplicates are kept for at most MAX_TRACKED connections, a small fraction of the process's
+descriptor limit (the others are classified without one: 'peer_closed'), so that connections that never finish
+their handshake (held by libzmq for at most ZMQ_HANDSHAKE_IVL, `[limits] handshake_timeout`) cost one
+descriptor each, not two. The connections held at once over all sockets are capped (`max_connections`): a
+connection accepted beyond the cap is shut down at once (counted in actseg_connections_shed_total), so that a
+flood of half-open connections cannot take the descriptors the daemon needs for its streams, files and sockets
+(libzmq's accept loop spins on EMFILE).
 """
 from __future__ import annotations
 
 import asyncio
 import logging
 import os
+import resource
 import socket
 
 import zmq
@@ -38,13 +47,27 @@ from zmq.utils.monitor import parse_monitor_message
 log = logging.getLogger("actseg.daemon.monitor")
 
 _EVENT_NAMES = {zmq.EVENT_ACCEPTED: "accepted", zmq.EVENT_DISCONNECTED: "disconnected",
+                zmq.EVENT_ACCEPT_FAILED: "accept_failed",
                 zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL: "handshake_failed_protocol",
                 zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL: "handshake_failed",
                 zmq.EVENT_HANDSHAKE_FAILED_AUTH: "handshake_failed_auth"}
 _EVENTS = 0
 for _event in _EVENT_NAMES:
     _EVENTS |= _event
-MAX_TRACKED = 4096      # duplicated descriptors kept at most (one per live connection)
+
+
+def descriptor_limit() -> int:
+    return resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+
+
+def descriptors_open() -> int:
+    try:
+        return len(os.listdir("/proc/self/fd"))
+    except OSError:
+        return 64
+
+
+MAX_TRACKED = max(16, min(4096, descriptor_limit() // 16))   # duplicated descriptors kept at most
 GRACE_SECONDS = 0.25    # how long an open, silent connection is watched before it counts as 'dropped'
 
 
@@ -69,7 +92,7 @@ def classify_pending(fd: int) -> str:
 class SocketMonitors:
     """One monitor PAIR per daemon socket, drained by one asyncio task (`run`)."""
 
-    def __init__(self, metrics, warn=None):
+    def __init__(self, metrics, warn=None, max_connections: int = 0):
         """`warn(key, msg, **extra)`: a rate-limited warning (the daemon's), so a peer that reconnects and
         misbehaves in a loop costs one log line per window, not one per connection."""
         self.metrics = metrics
@@ -78,6 +101,14 @@ class SocketMonitors:
         self._dups: dict[tuple[str, int], int] = {}                      # (socket name, libzmq fd) -> our dup
         self._failed: dict[str, str] = {}                                # socket name -> handshake failure seen
         self._watched: dict[int, tuple] = {}                             # dup -> (loop, timer, socket, event)
+        self._live: set = set()                                          # (socket name, libzmq fd) connected
+        self.max_connections = max_connections or self.default_max_connections()
+        self.max_tracked = MAX_TRACKED
+
+    @staticmethod
+    def default_max_connections() -> int:
+        """Half of the descriptors the process has left now (call at start-up, after the warm-up)."""
+        return max(8, (descriptor_limit() - descriptors_open()) // 2)
 
     def watch(self, name: str, sock: zmq.Socket) -> None:
         """Monitor `sock` (call after bind, before peers can connect in earnest)."""
@@ -89,8 +120,16 @@ class SocketMonitors:
         event_name = _EVENT_NAMES.get(kind, str(int(kind)))
         if name == "ingest":
             self.metrics.ingest_connections.labels(event_name).inc()
+        if kind == zmq.EVENT_ACCEPT_FAILED:      # EMFILE/ENFILE in libzmq's accept (value: errno)
+            self._warn(("monitor", name, "accept_failed"), "a connection could not be accepted", socket=name,
+                       errno=int(value), error=os.strerror(int(value)))
+            return
         if kind == zmq.EVENT_ACCEPTED:
-            if len(self._dups) < MAX_TRACKED:
+            self._live.add((name, value))
+            if len(self._live) > self.max_connections:
+                self._shed(name, value)
+                return
+            if len(self._dups) < self.max_tracked:
                 try:
                     self._dups[(name, value)] = os.dup(value)
                 except OSError:
@@ -105,6 +144,7 @@ class SocketMonitors:
             return
         if kind != zmq.EVENT_DISCONNECTED:
             return
+        self._live.discard((name, value))
         dup = self._dups.pop((name, value), None)
         failed = self._failed.pop(name, None)
         if failed is not None:
@@ -119,10 +159,26 @@ class SocketMonitors:
             os.close(dup)
         self._count(name, cause, event_name)
 
+    def _shed(self, name: str, fd: int) -> None:
+        """Close a connection beyond max_connections: shut its socket down (libzmq then closes it)."""
+        try:
+            sock = socket.socket(fileno=fd)
+        except OSError:
+            return
+        try:
+            sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        finally:
+            sock.detach()                 # the descriptor stays libzmq's
+        self.metrics.connections_shed.labels(name).inc()
+        self._warn(("monitor", name, "shed"), "a connection beyond max_connections was closed", socket=name,
+                   max_connections=self.max_connections)
+
     def _watch_silent(self, dup: int, name: str, event_name: str) -> bool:
         """Decide the cause of an open, silent connection later (module docstring); False without a running
         event loop (then it is 'dropped' now)."""
-        if len(self._watched) >= MAX_TRACKED:        # a flood of silent disconnects: hold no more descriptors
+        if len(self._watched) >= self.max_tracked:        # a flood of silent disconnects: hold no more descriptors
             return False
         try:
             loop = asyncio.get_running_loop()

@@ -13,6 +13,7 @@ logged (rate-limited) and never reaches an engine; a stream's refused or failing
 from __future__ import annotations
 
 import asyncio
+import errno
 import logging
 import time
 from collections import deque
@@ -22,6 +23,7 @@ import zmq
 from actseg.protocol import (INGEST, Ack, Close, Closed, ErrorCode, Frames, Heartbeat, Open, Opened, ProtocolError,
                              Update, encode)
 from actseg.protocol.codec import decode, encode_update, peek_reference
+from actseg.service.daemon.admission import Admission, AdmissionError, engine_budget, peer_of
 from actseg.service.daemon.calibration_driver import CalibrationDriver
 from actseg.service.daemon.calibration_workers import CalibrationWorkers
 from actseg.service.daemon.engine_pool import EnginePool, spread
@@ -29,8 +31,8 @@ from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import SessionRecorder
 from actseg.service.daemon.replies import Replier
-from actseg.service.stream.session import (FramesOutcome, SessionError, StreamSession, resolve_settings,
-                                           same_settings)
+from actseg.service.stream.session import (FramesOutcome, SessionError, StreamSession, engine_bytes,
+                                           resolve_settings, same_settings)
 from actseg.service.online.lane import LaneBatch, LaneRegistry
 
 log = logging.getLogger("actseg.daemon")
@@ -40,6 +42,21 @@ DRAIN_SECONDS = 0.020         # ... or this much time
 BATCH_MAX = 64                # messages read before their frames run (on the engine threads) and are published
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
+
+
+def _recv_with_part(raw):
+    """One message as bytes, and its last part as a zmq.Frame: its properties name the peer (admission.py)."""
+    parts = [raw.recv(zmq.NOBLOCK)]
+    last = None
+    while raw.get(zmq.RCVMORE):
+        last = raw.recv(0, copy=False)
+        parts.append(last.bytes)
+    return parts, last
+
+
+def _recv_bytes(raw):
+    """A socket-like object of the in-process tests: no properties, no peer."""
+    return raw.recv_multipart(zmq.NOBLOCK), None
 
 
 def _run_lane(batch: LaneBatch) -> None:
@@ -68,6 +85,12 @@ class Pipeline:
         self.calibration = CalibrationDriver(self, calibrations or CalibrationWorkers(config.calibration.workers),
                                              config, self.metrics)
         self.sessions: dict[str, StreamSession] = {}
+        self.admission = Admission(config.limits, engine_budget(config.limits.max_engine_bytes))
+        self.metrics.engine_budget.set(self.admission.budget)
+        self.left_on_disk: dict[str, int] = {}   # stream -> engine bytes: checkpoints not restored (no room)
+        self.membership = 0                      # counts opens and closes (control's list_streams cache)
+        self._curve = bool(config.curve.server_secret_key)
+        self._ipc = config.ingest.startswith("ipc://")
         self.activity: dict[str, float] = {}     # stream -> when its rig was last heard from (monotonic)
         self.frames_in = 0
         self.pool = EnginePool(1)                # the daemon replaces it with the configured engine threads
@@ -138,9 +161,13 @@ class Pipeline:
     def live(self, session: StreamSession) -> bool:
         return not session.closed and self.sessions.get(session.stream) is session
 
-    def add(self, session: StreamSession) -> None:
+    def add(self, session: StreamSession, peer: str | None = None) -> None:
+        """A stream joins the daemon, holding its engine memory (admission.py) until end_stream."""
         self.sessions[session.stream] = session
         self.activity[session.stream] = time.monotonic()
+        self.admission.charge(session.stream, peer, engine_bytes(session.settings))
+        self.membership += 1
+        self.metrics.engine_bytes.set(self.admission.used)
         self.metrics.streams_opened.inc()
         self.metrics.streams_active.set(len(self.sessions))
 
@@ -181,13 +208,15 @@ class Pipeline:
         (engine_pool.py), then its updates are published before the next batch is read."""
         acks: dict = {}
         handled = 0
+        recv = _recv_with_part if isinstance(raw, zmq.Socket) else _recv_bytes
         stop_at = time.perf_counter() + DRAIN_SECONDS
         empty = False
         while handled < DRAIN_BUDGET and not empty:
             batch = []
             while len(batch) < BATCH_MAX and handled + len(batch) < DRAIN_BUDGET:
                 try:
-                    batch.append((raw.recv_multipart(zmq.NOBLOCK), time.perf_counter()))
+                    frames, part = recv(raw)
+                    batch.append((frames, time.perf_counter(), part))
                 except zmq.Again:      # the queue is empty: this batch is the drain's last
                     empty = True
                     break
@@ -196,12 +225,12 @@ class Pipeline:
             handled += len(batch)
             self.metrics.ingest_batch.observe(len(batch))
             pending: list = []
-            for frames, t_received in batch:
+            for frames, t_received, part in batch:
                 if len(frames) != 2:
                     self._run_pending(raw, pending, acks)
                     self._multipart(raw, frames)
                     continue
-                self._intake(raw, frames[:1], frames[1], t_received, acks, pending)
+                self._intake(raw, frames[:1], frames[1], t_received, acks, pending, part)
             self._run_pending(raw, pending, acks)
             self.flush_outbox()
             if time.perf_counter() > stop_at or (deadline is not None and time.monotonic() > deadline):
@@ -231,7 +260,8 @@ class Pipeline:
         self.replier.error(raw, frames[:1], ErrorCode.MALFORMED,
                            f"a message is one ZeroMQ frame, got {len(frames) - 1}")
 
-    def _intake(self, raw, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list) -> None:
+    def _intake(self, raw, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list,
+                part=None) -> None:
         """Decode one message. Frames for an open stream join `pending`; anything else is handled at once, after
         the pending frames (so that every peer sees its replies in the order of its messages)."""
         self.metrics.bytes_in.inc(len(payload))
@@ -262,21 +292,25 @@ class Pipeline:
             return
         self._run_pending(raw, pending, acks)
         if isinstance(msg, Open):
-            self._on_open(raw, envelope, msg)
+            self._on_open(raw, envelope, msg, None if part is None else peer_of(part, self._curve, self._ipc))
         elif isinstance(msg, Close):
             self._on_close(raw, envelope, msg)
         elif isinstance(msg, Heartbeat):
             self._on_heartbeat(raw, envelope, msg)
 
-    def _on_open(self, raw, envelope, msg: Open) -> None:
+    def _on_open(self, raw, envelope, msg: Open, peer: str | None = None) -> None:
         reply = self.replier.reply
+        recorder = None
         try:
             settings = resolve_settings(msg, self.cfg.model, self.cfg.limits)
             existing = self.sessions.get(msg.stream)
+            if existing is None and msg.stream in self.left_on_disk:
+                existing = self._restore_left(msg.stream, peer)
             if existing is not None:
                 if not same_settings(existing.settings, settings):
                     raise SessionError(ErrorCode.STREAM_EXISTS,
                                        f"stream {msg.stream} is open with different settings")
+                self.admission.claim(msg.stream, peer)
                 self.activity[msg.stream] = time.monotonic()
                 existing.awaiting_resume = False     # the rig knows where the stream stands now
                 reply(raw, envelope, Opened(msg.stream, True, existing.next_counter, max(existing.seq, 0),
@@ -287,20 +321,22 @@ class Pipeline:
             if len(self.sessions) >= self.cfg.limits.max_streams:
                 raise SessionError(ErrorCode.TOO_MANY_STREAMS,
                                    f"this daemon serves at most {self.cfg.limits.max_streams} streams")
+            self.admission.check(peer, engine_bytes(settings), msg.stream)
             recorder = SessionRecorder(self.cfg.record_dir, msg.stream, settings) if self.cfg.record_dir else None
             try:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
                                         self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
             except (ValueError, TypeError) as exc:
-                if recorder is not None:
-                    recorder.finish()
                 raise SessionError(ErrorCode.BAD_SETTINGS, f"the engine refused the settings: {exc}") from None
-        except SessionError as exc:
-            self.ratelog.warning(("open", exc.code), "refused an open", stream=msg.stream, code=exc.code.name,
-                                 error=exc.message)
-            self.replier.error(raw, envelope, exc.code, exc.message, "open", msg.stream)
+        except (SessionError, AdmissionError, OSError) as exc:
+            if recorder is not None:
+                try:
+                    recorder.finish()
+                except OSError:
+                    pass
+            self._refuse_open(raw, envelope, msg.stream, exc, peer)
             return
-        self.add(session)
+        self.add(session, peer)
         if session.schedule is not None:
             self.calibration.workers.ensure_started()   # worker processes start with the first such stream
         opened = session.open_messages()
@@ -308,7 +344,38 @@ class Pipeline:
         reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
         reply(raw, envelope, opened[-1])
         log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
-                                         "recording": recorder.base if recorder else None})
+                                         "recording": recorder.base if recorder else None, "peer": peer})
+
+    def _refuse_open(self, raw, envelope, stream: str, exc: Exception, peer: str | None) -> None:
+        """Answer a refused open: a SessionError, an AdmissionError (counted by reason) or an OSError (out of
+        file descriptors, a record directory that takes no file: OVERLOADED, the daemon goes on)."""
+        if isinstance(exc, OSError):
+            code, message = ErrorCode.OVERLOADED, f"the daemon cannot open the stream now: {exc.strerror or exc}"
+            self.metrics.refused.labels("descriptors" if exc.errno in (errno.EMFILE, errno.ENFILE)
+                                        else "os_error").inc()
+        else:
+            code, message = exc.code, exc.message
+            if isinstance(exc, AdmissionError):
+                self.metrics.refused.labels(exc.reason).inc()
+        self.ratelog.warning(("open", code), "refused an open", stream=stream, code=code.name, error=message,
+                             peer=peer)
+        self.replier.error(raw, envelope, code, message, "open", stream)
+
+    def _restore_left(self, stream: str, peer: str | None) -> StreamSession | None:
+        """An open of a stream whose checkpoint was left on disk for want of memory: restore it now if there is
+        room (AdmissionError if not); None if the checkpoint is gone or unreadable (the open starts afresh)."""
+        if len(self.sessions) >= self.cfg.limits.max_streams:
+            raise SessionError(ErrorCode.TOO_MANY_STREAMS,
+                               f"this daemon serves at most {self.cfg.limits.max_streams} streams")
+        self.admission.check(peer, self.left_on_disk[stream], stream)
+        session = self.checkpointer.restore_one(stream) if self.checkpointer is not None else None
+        self.left_on_disk.pop(stream, None)
+        self.metrics.left_on_disk.set(len(self.left_on_disk))
+        if session is None:
+            return None
+        self.add(session, peer)
+        self.calibration.advance(session)
+        return session
 
     def _frames_for_unknown_stream(self, raw, envelope, msg: Frames) -> None:
         self.metrics.frames_dropped.labels("unknown_stream").inc(msg.x.shape[0])
@@ -448,6 +515,9 @@ class Pipeline:
         if session is None:
             return
         self.lanes.release(session.seg)
+        self.admission.release(stream)
+        self.membership += 1
+        self.metrics.engine_bytes.set(self.admission.used)
         try:
             msgs = session.close(reason)
             if session.retired is not None:

@@ -20,6 +20,12 @@ class Replier:
         except (zmq.Again, zmq.ZMQError):
             self.metrics.frames_dropped.labels("reply_undeliverable").inc()
 
+    def send_encoded(self, raw: zmq.Socket, envelope: list, data: bytes) -> None:
+        try:
+            raw.send_multipart([*envelope, data], flags=zmq.NOBLOCK)
+        except (zmq.Again, zmq.ZMQError):
+            self.metrics.frames_dropped.labels("reply_undeliverable").inc()
+
     def error(self, raw, envelope, code: ErrorCode, message: str, ref_type=None, stream=None, counter=None) -> None:
         self.errors_sent += 1
         self.metrics.errors_sent.labels(ErrorCode(code).name).inc()

@@ -15,6 +15,7 @@ import asyncio
 import gc
 import logging
 import os
+import resource
 import signal
 import time
 
@@ -22,7 +23,9 @@ import numpy as np
 import zmq
 import zmq.asyncio
 
+from actseg.protocol import ErrorCode
 from actseg.service.daemon.addresses import StartupError, bind_error, check_addresses
+from actseg.service.daemon.admission import AdmissionError
 from actseg.service.daemon.auth import curve_server_from_config
 from actseg.service.daemon.calibration_workers import CalibrationWorkers
 from actseg.service.daemon.checkpointer import Checkpointer
@@ -34,12 +37,12 @@ from actseg.service.stream.event_policy import make_policy
 from actseg.service.daemon.housekeeping import Housekeeping
 from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
-from actseg.service.daemon.monitor import SocketMonitors
+from actseg.service.daemon.monitor import SocketMonitors, descriptor_limit
 from actseg.service.daemon.pipeline import Pipeline
 from actseg.service.daemon.recorder import finish_leftovers
 from actseg.service.daemon.replies import Replier
 from actseg.service.daemon.sdnotify import SystemdNotifier
-from actseg.service.stream.session import build_segmenter
+from actseg.service.stream.session import build_segmenter, engine_bytes
 from actseg.service.online.lane import LaneBatch
 
 log = logging.getLogger("actseg.daemon")
@@ -50,6 +53,18 @@ lifecycle.setLevel(logging.INFO)
 
 VERSION = "actseg 0.1.0 protocol 1"
 LINGER_MS = 1000              # pending replies/publications get this long to leave at close
+
+
+def raise_descriptor_limit() -> None:
+    """Take the hard limit of open files as the soft one (a shell's or a unit's 1,024 is low for a daemon with
+    hundreds of connections, recordings and checkpoints)."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = hard if hard != resource.RLIM_INFINITY else 1 << 20
+    if soft != resource.RLIM_INFINITY and soft < want:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+        except (ValueError, OSError):
+            pass
 
 
 class Daemon:
@@ -88,6 +103,7 @@ class Daemon:
     def _socket(self, kind: int, endpoint: str, name: str, **options) -> zmq.asyncio.Socket:
         sock = self.ctx.socket(kind)
         sock.setsockopt(zmq.LINGER, LINGER_MS)
+        sock.setsockopt(zmq.HANDSHAKE_IVL, int(self.cfg.limits.handshake_timeout * 1000))
         for opt, value in options.items():
             sock.setsockopt(getattr(zmq, opt), value)
         if self.curve is not None:
@@ -134,10 +150,42 @@ class Daemon:
             policy.flush(Q.shape[0] - 1, Q[-1])    # the first stream to close would compile it otherwise
 
     def _restore(self) -> None:
+        """The checkpointed streams, the most recently written first, as many as max_streams and the engine
+        budget admit (admission.py). The rest stay on disk, untouched: named in a log line each, counted in
+        `status` and actseg_streams_left_on_disk, and restored when their rig re-opens them and there is room
+        (or by a daemon with more memory)."""
         if self.checkpointer is None:
             return
-        for session in self.checkpointer.restore():
-            self.pipeline.add(session)
+        pipeline, admission = self.pipeline, self.pipeline.admission
+        reserved: set = set()
+
+        def admit(stream: str, settings: dict) -> bool:
+            need = engine_bytes(settings)
+            try:
+                if len(reserved) >= self.cfg.limits.max_streams:
+                    raise AdmissionError(ErrorCode.TOO_MANY_STREAMS, "max_streams",
+                                         f"this daemon serves at most {self.cfg.limits.max_streams} streams")
+                admission.check(None, need, stream)
+            except AdmissionError as exc:
+                pipeline.left_on_disk[stream] = need
+                log.warning("stream left on disk: not restored", extra={"stream": stream, "reason": exc.reason,
+                                                                        "engine_bytes": need, "error": exc.message})
+                return False
+            admission.charge(stream, None, need)       # held while the next checkpoints are read
+            reserved.add(stream)
+            return True
+
+        restored = self.checkpointer.restore(admit)
+        for session in restored:
+            pipeline.add(session)
+        for stream in reserved - {s.stream for s in restored}:
+            admission.release(stream)                  # admitted, then unreadable
+        self.metrics.left_on_disk.set(len(pipeline.left_on_disk))
+        if pipeline.left_on_disk:
+            log.warning("streams left on disk for want of engine memory or stream slots; their checkpoints stay "
+                        "and they resume when re-opened with room to spare",
+                        extra={"left_on_disk": len(pipeline.left_on_disk), "restored": len(restored),
+                               "engine_bytes": admission.used, "engine_budget": admission.budget})
 
     # ------------------------------------------------------------------------------------------ serve
     async def serve(self) -> int:
@@ -157,6 +205,7 @@ class Daemon:
         if self.cfg.record_dir:
             finish_leftovers(self.cfg.record_dir)
         self._warm_up()
+        raise_descriptor_limit()
         self.pipeline.pool.close()
         self.pipeline.pool = EnginePool(resolve_workers(self.cfg.engine.workers))
         self.metrics.engine_threads.set(self.pool.workers)
@@ -170,6 +219,9 @@ class Daemon:
         # the cyclic collector's reach, so that a full collection scans only what the streams allocate.
         gc.collect()
         gc.freeze()
+        self.monitors.max_connections = (self.cfg.limits.max_connections
+                                         or self.monitors.default_max_connections())
+        self.monitors.max_tracked = max(16, min(4096, descriptor_limit() // 16))
         try:
             self._bind()
             if self.cfg.metrics_port:
@@ -190,7 +242,10 @@ class Daemon:
         lifecycle.info("ready", extra={**self.endpoints, "metrics_port": self.metrics_port, "pid": os.getpid(),
                                        "state_dir": self.cfg.state_dir, "record_dir": self.cfg.record_dir,
                                        "restored_streams": sorted(self.sessions),
-                                       "engine_threads": self.pool.workers})
+                                       "left_on_disk": sorted(self.pipeline.left_on_disk)[:100],
+                                       "engine_budget": self.pipeline.admission.budget,
+                                       "engine_threads": self.pool.workers,
+                                       "max_connections": self.monitors.max_connections})
         self.notifier.ready(f"serving on {self.endpoints['ingest']}")
         stop = asyncio.create_task(self._stop_requested.wait())
         done, _ = await asyncio.wait([stop, *tasks], return_when=asyncio.FIRST_COMPLETED)
