@@ -20,7 +20,7 @@ from actseg.protocol import ListStreamsRequest, Update, encode
 DT = 1 / 120
 CFG = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 5,
                  "analysis_fps": 0.0, "calibrate": "never", "max_hypotheses": 16},
-       "limits": {"stream_idle_timeout": 0.0, "control_rate": 0.0}, "heartbeat": {"interval": 0.2}}
+       "limits": {"stream_idle_timeout": 0.0}, "heartbeat": {"interval": 0.2}}
 
 
 def _latencies(rig, sub, start: int, n: int) -> np.ndarray:
@@ -85,5 +85,4 @@ def test_a_client_looping_list_streams_does_not_move_an_honest_streams_latency()
         assert n_base == 200 and n_loaded == 300
         assert counts[0] > 100, "the list_streams loop was not served"
         p99_base, p99 = np.percentile(base, 99), np.percentile(loaded, 99)
-        print(f"p99 base {p99_base*1e3:.1f} loaded {p99*1e3:.1f} ms, lists {counts[0]}")
         assert p99 < 0.150, f"p99 {p99 * 1e3:.0f} ms while list_streams loops (alone: {p99_base * 1e3:.0f} ms)"

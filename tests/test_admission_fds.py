@@ -35,7 +35,7 @@ def test_half_open_connections_do_not_exhaust_descriptors(tmp_path):
     cfg = {"record_dir": str(tmp_path / "rec"),
            "model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 10,
                      "analysis_fps": 0.0, "calibrate": "never"},
-           "limits": {"handshake_timeout": 30.0, "stream_idle_timeout": 0.0}}
+           "limits": {"stream_idle_timeout": 0.0}}
     conns = []
     with DaemonProcess(cfg, preexec_fn=_limit_descriptors) as d, RigPublisher(d.ingest, timeout=20) as rig:
         host, port = d.ingest[len("tcp://"):].rsplit(":", 1)
