@@ -76,6 +76,14 @@ data:
     max_hypotheses = 4096              # largest max_hypotheses a rig may ask for (memory and CPU per stream)
     publish_hwm = 10000                # PUB send high-water mark: a slow subscriber loses messages, not ingest
     stream_idle_timeout = 60.0         # seconds without frames or heartbeats before a stream is closed
+    # max_engine_bytes = 0               # engine memory of all streams together; 0: half the memory the daemon may use
+                                       # (the cgroup/container limit, else physical memory); also bounds the restore
+    peer_share = 0.5                   # one peer (Curve key, else source IP) holds at most this share of the
+                                       # streams and of max_engine_bytes
+    # quota_local_peers = false          # peer_share also for loopback/ipc peers without Curve (all one host)
+    control_rate = 200.0               # control requests per second per peer (beyond: OVERLOADED); 0: no limit
+    # max_connections = 0                # connections held at once; 0: half the file descriptors left at start-up
+    handshake_timeout = 10.0           # seconds a connection may take to finish its ZMTP/Curve handshake
 
     # --- Boundary events --------------------------------------------------------------------------------------
     # "detector" (default): events open early, are revised under one id and settle at the stream's lag;
