@@ -42,9 +42,9 @@ import numpy as np
 from numba import njit
 from scipy.special import gammaln, multigammaln
 
-from ..online import lane_jobs as job   # the lane job table's columns (job.SLOT, ...)
-from ..online.lane_jobs import lane_job_start
-from ..online.recursion import lag_step, prune, reweight
+from ..kernels import lane_jobs as job   # the lane job table's columns (job.SLOT, ...)
+from ..kernels.lane_jobs import lane_job_start
+from ..kernels.recursion import lag_step, prune, reweight
 from .base import ObservationModel, Stats
 from .packed import diag_offset, pack_lower, unpack_lower
 
@@ -64,7 +64,7 @@ def _slot_rows(prior: np.ndarray, H: int) -> np.ndarray:
     """The prior repeated over H slots (last axis), in memory that starts on a 64-byte boundary. With H a
     multiple of 4 every row of slots then starts on a 32-byte boundary, so the kernel's 256-bit loads never
     straddle two cache lines (measured: docs/decisions/daemon-threads-and-hot-path.md). The numbers are the same
-    bits (tests/test_gw_kernel_speed_equivalence.py)."""
+    bits (tests/service/models/test_gw_kernel_speed_equivalence.py)."""
     shape = prior.shape[:-1] + (H,)
     size = int(np.prod(shape))
     buf = np.empty(size + 8)
@@ -223,8 +223,8 @@ def gw_core(W, logdetW, Bc, Y, nobs, own_B, n, xs, w, rel, dt, nu, lgamma_table,
     gain table (see GaussWishartPoly.__init__).
 
     Each hypothesis goes through exactly the same floating-point operations in the same order as the plain
-    column-by-column loops (tests/test_gw_kernel_speed_equivalence.py holds the two to the same bits); only
-    the order in which the hypotheses' (independent) work is interleaved was chosen for speed.
+    column-by-column loops (tests/service/models/test_gw_kernel_speed_equivalence.py holds the two to the same
+    bits); only the order in which the hypotheses' (independent) work is interleaved was chosen for speed.
     """
     S = Y.shape[0]
     L = Y.shape[1]
@@ -527,7 +527,7 @@ def gw_filter_block(X, W, logdetW, Bc, Y, nobs, own_B, W0, logdetW0, B0, Y0, dt,
 
 @njit(cache=True, nogil=True)
 def gw_filter_lane(handles, jobs, Xflat, Qflat, totals):
-    """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: online/lane_jobs.py).
+    """gw_filter_block for many streams' frames in one call, without the GIL (the inputs: kernels/lane_jobs.py).
 
     Job j runs stream handles[jobs[j, job.SLOT]] (a lane_handle tuple) over its frames in Xflat (rows of L values)
     and writes its q rows (D+1 values) into Qflat.
