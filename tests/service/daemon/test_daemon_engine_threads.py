@@ -150,8 +150,8 @@ def _fail_engine_of(stream: str, on_call: int):
     def prepare(d):
         original = d._on_open
 
-        def on_open(raw, envelope, msg):
-            original(raw, envelope, msg)
+        def on_open(raw, envelope, msg, *peer):
+            original(raw, envelope, msg, *peer)
             session = d.sessions.get(msg.stream)
             if msg.stream == stream and session is not None:
                 calls = [0]
