@@ -37,7 +37,7 @@ def test_half_open_connections_do_not_exhaust_descriptors(tmp_path):
                      "analysis_fps": 0.0, "calibrate": "never"},
            "limits": {"stream_idle_timeout": 0.0}}
     conns = []
-    with DaemonProcess(cfg, preexec_fn=_limit_descriptors) as d, RigPublisher(d.ingest, timeout=20) as rig:
+    with DaemonProcess(cfg, preexec=_limit_descriptors) as d, RigPublisher(d.ingest, timeout=20) as rig:
         host, port = d.ingest[len("tcp://"):].rsplit(":", 1)
         try:
             for _ in range(HALF_OPEN):

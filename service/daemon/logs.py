@@ -6,6 +6,7 @@ nothing but JSON ever reaches stderr from the daemon.
 """
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import sys
@@ -50,36 +51,69 @@ def setup_logging(level: str = "info", stream=None) -> logging.Logger:
 
 
 class RateLimitedLog:
-    """At most `burst` log lines per key per `window` seconds; the rest are counted and reported once.
+    """At most `burst` log lines per event kind per `window` seconds; the rest are counted and reported in one
+    "similar messages suppressed" line when the window ends (``report_expired``, called by housekeeping, or the
+    kind's next line).
 
-    Keys hold peer-chosen names (stream ids), so the table is bounded: beyond `max_keys` the oldest windows
-    are reported and forgotten (a flood of fresh names cannot grow the daemon's memory)."""
+    The key is the event kind (what happened: "frames for a stream that is not open", "stream opened", a disk
+    error of the checkpoints), never a name a peer chooses: a flood of ever-new stream names is one kind, so
+    the log grows by at most burst lines per window and kind however many names it uses. Keys are tuples of
+    fixed words and error codes; their number is bounded by the code, and `max_keys` bounds it regardless."""
 
-    def __init__(self, burst: int = 10, window: float = 10.0, max_keys: int = 1024,
-                 logger: logging.Logger | None = None):
+    def __init__(self, burst: int = 10, window: float = 10.0, max_keys: int = 256, logger=None):
         self.burst, self.window, self.max_keys = burst, window, max_keys
         self.log = logger or logging.getLogger("actseg.daemon")
-        self._state: dict = {}
+        self._state: dict = {}           # key -> [window start, lines logged, suppressed]
+        self.suppressed_total = 0
 
-    def _evict(self) -> None:
-        for old in list(self._state)[:max(1, len(self._state) // 4)]:   # dicts keep insertion order
-            _start, _count, suppressed = self._state.pop(old)
-            if suppressed:
-                self.log.warning("similar messages suppressed",
-                                 extra={"key": str(old)[:200], "suppressed": suppressed})
+    def _report(self, key, suppressed: int) -> None:
+        if suppressed:
+            self.log.warning("similar messages suppressed", extra={"key": "/".join(map(str, key))[:200],
+                                                                   "suppressed": suppressed,
+                                                                   "window_s": self.window})
 
-    def warning(self, key, msg: str, **extra) -> None:
+    def emit(self, level: int, key, msg: str, **extra) -> bool:
+        """Log `msg` unless its kind has had `burst` lines in this window; True if it was logged."""
+        key = key if isinstance(key, tuple) else (key,)
         now = time.monotonic()
-        if key not in self._state and len(self._state) >= self.max_keys:
-            self._evict()
-        start, count, suppressed = self._state.get(key, (now, 0, 0))
-        if now - start > self.window:
-            if suppressed:
-                self.log.warning("similar messages suppressed", extra={"key": str(key), "suppressed": suppressed})
-            start, count, suppressed = now, 0, 0
-        if count < self.burst:
-            self.log.warning(msg, extra=extra)
-            count += 1
-        else:
-            suppressed += 1
-        self._state[key] = (start, count, suppressed)
+        state = self._state.get(key)
+        if state is None:
+            if len(self._state) >= self.max_keys:
+                self.report_expired(now, force=True)
+            state = self._state[key] = [now, 0, 0]
+        elif now - state[0] > self.window:
+            self._report(key, state[2])
+            state[:] = [now, 0, 0]
+        if state[1] < self.burst:
+            state[1] += 1
+            self.log.log(level, msg, extra=extra)
+            return True
+        state[2] += 1
+        self.suppressed_total += 1
+        return False
+
+    def warning(self, key, msg: str, **extra) -> bool:
+        return self.emit(logging.WARNING, key, msg, **extra)
+
+    def info(self, key, msg: str, **extra) -> bool:
+        return self.emit(logging.INFO, key, msg, **extra)
+
+    def error(self, key, msg: str, **extra) -> bool:
+        return self.emit(logging.ERROR, key, msg, **extra)
+
+    def report_expired(self, now: float | None = None, force: bool = False) -> None:
+        """Report and forget the kinds whose window has ended (all of them with `force`)."""
+        now = time.monotonic() if now is None else now
+        for key, (start, _count, suppressed) in list(self._state.items()):
+            if force or now - start > self.window:
+                self._report(key, suppressed)
+                del self._state[key]
+
+
+def disk_error(metrics, ratelog, what: str, exc: BaseException, stream: str | None = None) -> None:
+    """A checkpoint or recording the disk refused: counted by kind and errno, logged rate-limited per kind and
+    errno; the daemon and the other streams go on."""
+    name = errno.errorcode.get(getattr(exc, "errno", None) or 0, type(exc).__name__)
+    metrics.disk_errors.labels(what, name).inc()
+    ratelog.error(("disk", what, name), f"{what} failed: {name}", stream=stream, errno=name,
+                  error=f"{type(exc).__name__}: {exc}")

@@ -29,7 +29,7 @@ from actseg.service.daemon.calibration_workers import CalibrationWorkers
 from actseg.service.daemon.engine_pool import EnginePool, spread
 from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
-from actseg.service.daemon.recorder import SessionRecorder
+from actseg.service.daemon.recorder import RecordDir
 from actseg.service.daemon.replies import Replier
 from actseg.service.stream.session import (FramesOutcome, SessionError, StreamSession, engine_bytes,
                                            resolve_settings, same_settings)
@@ -67,6 +67,14 @@ def _run_lane(batch: LaneBatch) -> None:
     batch.seconds = time.perf_counter() - started
 
 
+def cannot_resume_text(lost) -> str:
+    """The CANNOT_RESUME message for a checkpoints.Refusal: what was lost and how the stream starts afresh."""
+    where = (f"open it afresh with first_counter >= {lost.next_counter}" if lost.next_counter is not None
+             else "open it afresh")
+    return (f"stream {lost.stream} cannot be resumed: its checkpoint was refused ({lost.reason}); frames it "
+            f"acknowledged as durable are lost: {where}")
+
+
 class Pipeline:
     """The daemon's open streams and the task that feeds them.
 
@@ -75,10 +83,12 @@ class Pipeline:
 
     def __init__(self, config, metrics: Metrics | None = None, ratelog: RateLimitedLog | None = None,
                  replier: Replier | None = None, calibrations: CalibrationWorkers | None = None,
-                 checkpointer=None):
+                 checkpointer=None, record_dir: RecordDir | None = None):
         self.cfg = config
         self.metrics = metrics or Metrics()
         self.ratelog = ratelog or RateLimitedLog()
+        self.record_dir = record_dir
+        self.unresumable: dict = {}              # stream -> checkpoints.Refusal: its acknowledged frames are gone
         self.replier = replier or Replier(self.metrics)
         self.checkpointer = checkpointer
         self.durable = checkpointer is not None
@@ -322,7 +332,10 @@ class Pipeline:
                 raise SessionError(ErrorCode.TOO_MANY_STREAMS,
                                    f"this daemon serves at most {self.cfg.limits.max_streams} streams")
             self.admission.check(peer, engine_bytes(settings), msg.stream)
-            recorder = SessionRecorder(self.cfg.record_dir, msg.stream, settings) if self.cfg.record_dir else None
+            lost = self.unresumable.get(msg.stream)
+            if lost is not None and (lost.next_counter is None or settings["first_counter"] < lost.next_counter):
+                raise SessionError(ErrorCode.CANNOT_RESUME, cannot_resume_text(lost), lost.next_counter)
+            recorder = self.record_dir.recorder(msg.stream, settings) if self.record_dir is not None else None
             try:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
                                         self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
@@ -337,14 +350,17 @@ class Pipeline:
             self._refuse_open(raw, envelope, msg.stream, exc, peer)
             return
         self.add(session, peer)
+        if self.unresumable.pop(msg.stream, None) is not None and self.checkpointer is not None:
+            self.checkpointer.store.forget(msg.stream)      # started afresh past its loss
         if session.schedule is not None:
             self.calibration.workers.ensure_started()   # worker processes start with the first such stream
         opened = session.open_messages()
         self.publish(opened, None)
         reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
         reply(raw, envelope, opened[-1])
-        log.info("stream opened", extra={"stream": msg.stream, "dims": settings["dims"], "lag": settings["lag"],
-                                         "recording": recorder.base if recorder else None, "peer": peer})
+        self.ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings["dims"],
+                          lag=settings["lag"], recording=recorder.base if recorder else None,
+                          peer=peer)
 
     def _refuse_open(self, raw, envelope, stream: str, exc: Exception, peer: str | None) -> None:
         """Answer a refused open: a SessionError, an AdmissionError (counted by reason) or an OSError (out of
@@ -359,7 +375,7 @@ class Pipeline:
                 self.metrics.refused.labels(exc.reason).inc()
         self.ratelog.warning(("open", code), "refused an open", stream=stream, code=code.name, error=message,
                              peer=peer)
-        self.replier.error(raw, envelope, code, message, "open", stream)
+        self.replier.error(raw, envelope, code, message, "open", stream, getattr(exc, "counter", None))
 
     def _restore_left(self, stream: str, peer: str | None) -> StreamSession | None:
         """An open of a stream whose checkpoint was left on disk for want of memory: restore it now if there is
@@ -372,14 +388,30 @@ class Pipeline:
         self.left_on_disk.pop(stream, None)
         self.metrics.left_on_disk.set(len(self.left_on_disk))
         if session is None:
+            for refusal in self.checkpointer.store.refused if self.checkpointer is not None else ():
+                if refusal.stream == stream:           # answered CANNOT_RESUME, as at start-up
+                    self.unresumable[stream] = refusal
             return None
         self.add(session, peer)
         self.calibration.advance(session)
         return session
 
+    def _unresumable(self, raw, envelope, ref_type: str, stream: str) -> bool:
+        """Answer CANNOT_RESUME for a stream whose checkpoint was refused (True), instead of UNKNOWN_STREAM."""
+        lost = self.unresumable.get(stream)
+        if lost is None:
+            return False
+        self.ratelog.warning(("cannot_resume", ref_type), "refused a message of a stream that cannot be resumed",
+                             stream=stream, code=ErrorCode.CANNOT_RESUME.name, reason=lost.reason)
+        self.replier.error(raw, envelope, ErrorCode.CANNOT_RESUME, cannot_resume_text(lost), ref_type, stream,
+                           lost.next_counter)
+        return True
+
     def _frames_for_unknown_stream(self, raw, envelope, msg: Frames) -> None:
         self.metrics.frames_dropped.labels("unknown_stream").inc(msg.x.shape[0])
-        self.ratelog.warning(("frames", msg.stream), "frames for a stream that is not open",
+        if self._unresumable(raw, envelope, "frames", msg.stream):
+            return
+        self.ratelog.warning(("frames", "unknown_stream"), "frames for a stream that is not open",
                              stream=msg.stream, counter=msg.counter, code=ErrorCode.UNKNOWN_STREAM.name)
         self.replier.error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open", "frames",
                            msg.stream, msg.counter)
@@ -435,11 +467,12 @@ class Pipeline:
         if isinstance(out, SessionError):
             exc = out
             self.metrics.frames_dropped.labels(exc.code.name.lower()).inc(n)
-            self.ratelog.warning(("frames", msg.stream, exc.code), "refused frames", stream=msg.stream,
+            self.ratelog.warning(("frames", exc.code), "refused frames", stream=msg.stream,
                                  code=exc.code.name, error=exc.message, counter=msg.counter)
             self.replier.error(raw, envelope, exc.code, exc.message, "frames", msg.stream, exc.counter)
             if exc.fatal:
-                log.error("stream failed and is closed", extra={"stream": msg.stream, "error": exc.message})
+                self.ratelog.error(("stream", "failed"), "stream failed and is closed", stream=msg.stream,
+                                   error=exc.message)
                 self.end_stream(msg.stream, "error")
             return
         m = self.metrics
@@ -459,7 +492,7 @@ class Pipeline:
             m.frames_dropped.labels("late").inc(out.late)
         if out.warning is not None:
             w = out.warning
-            self.ratelog.warning(("frames", msg.stream, w.code), "dropped frames already seen", stream=msg.stream,
+            self.ratelog.warning(("frames", w.code), "dropped frames already seen", stream=msg.stream,
                                  code=w.code.name, error=w.message, counter=w.counter)
             self.replier.error(raw, envelope, w.code, w.message, "frames", msg.stream, w.counter)
         self.publish(out.published, t_received)
@@ -467,8 +500,10 @@ class Pipeline:
 
     def _on_close(self, raw, envelope, msg: Close) -> None:
         session = self.sessions.get(msg.stream)
+        if session is None and self._unresumable(raw, envelope, "close", msg.stream):
+            return
         if session is None:
-            self.ratelog.warning(("close", msg.stream), "close of a stream that is not open", stream=msg.stream,
+            self.ratelog.warning(("close", "unknown_stream"), "close of a stream that is not open", stream=msg.stream,
                                  code=ErrorCode.UNKNOWN_STREAM.name)
             self.replier.error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
                                "close", msg.stream)
@@ -484,8 +519,10 @@ class Pipeline:
         if msg.stream is None:
             return
         session = self.sessions.get(msg.stream)
+        if session is None and self._unresumable(raw, envelope, "heartbeat", msg.stream):
+            return
         if session is None:
-            self.ratelog.warning(("heartbeat", msg.stream), "heartbeat for a stream that is not open",
+            self.ratelog.warning(("heartbeat", "unknown_stream"), "heartbeat for a stream that is not open",
                                  stream=msg.stream, code=ErrorCode.UNKNOWN_STREAM.name)
             self.replier.error(raw, envelope, ErrorCode.UNKNOWN_STREAM, f"stream {msg.stream} is not open",
                                "heartbeat", msg.stream)
@@ -529,4 +566,4 @@ class Pipeline:
             self.checkpointer.remove(stream)
         self.metrics.streams_closed.labels(reason).inc()
         self.metrics.streams_active.set(len(self.sessions))
-        log.info("stream closed", extra={"stream": stream, "reason": reason, "frames": session.frames})
+        self.ratelog.info(("stream", "closed"), "stream closed", stream=stream, reason=reason, frames=session.frames)
