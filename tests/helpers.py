@@ -46,3 +46,10 @@ def finish(proc: subprocess.Popen, timeout: float = 60) -> str:
 
 def read_jsonl(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def without_incarnation(rows: list[dict]) -> list[dict]:
+    """JSON lines but for their incarnation, the one field in which two openings of a stream differ; every line
+    of one file has the same one."""
+    assert len({r["incarnation"] for r in rows}) == 1
+    return [{k: v for k, v in r.items() if k != "incarnation"} for r in rows]

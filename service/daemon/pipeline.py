@@ -126,7 +126,7 @@ class Pipeline:
         other tasks, when the pipeline task wakes)."""
         for msg in msgs:
             if type(msg) is Update:
-                data = encode_update(msg.stream, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
+                data = encode_update(msg.stream, msg.incarnation, msg.seq, msg.frame, msg.lag, msg.p, msg.ts, msg.step)
             else:
                 data = encode(msg, validate=False)
             self._outbox.append((msg.stream.encode(), data, msg.TYPE, t_received))
@@ -323,8 +323,8 @@ class Pipeline:
                 self.admission.claim(msg.stream, peer)
                 self.activity[msg.stream] = time.monotonic()
                 existing.awaiting_resume = False     # the rig knows where the stream stands now
-                reply(raw, envelope, Opened(msg.stream, True, existing.next_counter, max(existing.seq, 0),
-                                            self.durable))
+                reply(raw, envelope, Opened(msg.stream, existing.incarnation, True, existing.next_counter,
+                                            max(existing.seq, 0), self.durable))
                 if existing.durable_counter >= existing.first_counter:
                     reply(raw, envelope, Ack(msg.stream, existing.durable_counter, True))
                 return
@@ -356,7 +356,8 @@ class Pipeline:
             self.calibration.workers.ensure_started()   # worker processes start with the first such stream
         opened = session.open_messages()
         self.publish(opened, None)
-        reply(raw, envelope, Opened(msg.stream, False, session.next_counter, session.seq, self.durable))
+        reply(raw, envelope, Opened(msg.stream, session.incarnation, False, session.next_counter, session.seq,
+                                    self.durable))
         reply(raw, envelope, opened[-1])
         self.ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings["dims"],
                           lag=settings["lag"], recording=recorder.base if recorder else None,

@@ -8,7 +8,7 @@ from actseg.client.jsonl import lines
 from actseg.client.local_replay import replay_local
 from actseg.client.cli.replay_input import load_replay_input
 from actseg.protocol import Boundary, StreamClosed, StreamOpened, Update
-from tests.helpers import DATA
+from tests.helpers import DATA, without_incarnation
 
 AMC = DATA / "cmu" / "86_01_excerpt.amc"
 
@@ -25,7 +25,8 @@ def test_jsonl_lines_carry_every_field_and_standing_works_on_them(tmp_path):
     assert [r["type"] for r in (rows[0], rows[-1])] == ["stream_opened", "stream_closed"]
     assert set(rows[0]) == field_names(StreamOpened) and rows[0]["dt"] == 1 / 120 and rows[0]["lag"] == 120
     assert rows[1]["type"] == "stream_profile" and rows[1]["status"] == "fixed" and rows[1]["order"] == 3
-    assert rows[-1] == {"type": "stream_closed", "stream": "amc", "seq": 382, "frames": 360, "reason": "close"}
+    assert rows[-1] == {"type": "stream_closed", "stream": "amc", "incarnation": rows[0]["incarnation"], "seq": 382,
+                        "frames": 360, "reason": "close"}
     updates = [r for r in rows if r["type"] == "update"]
     # one line per analysis frame, at its input frame: the message's step is spelled out in the frames
     assert len(updates) == 360 and all(set(r) == field_names(Update) - {"step"} for r in updates)
@@ -46,7 +47,7 @@ def test_jsonl_lines_carry_every_field_and_standing_works_on_them(tmp_path):
     # the same events from the messages themselves
     inp = load_replay_input(AMC, channels="arms")
     messages = list(replay_local(inp, "amc", {"lag": 120, "order": 3, "decimation": 1}))
-    assert [r for m in messages for r in lines(m)] == rows
+    assert without_incarnation([r for m in messages for r in lines(m)]) == without_incarnation(rows)
     assert [(m.id, m.frame, m.revision) for m in standing(m for m in messages if isinstance(m, Boundary))] == \
         [(r["id"], r["frame"], r["revision"]) for r in kept]
     assert isinstance(messages[-1], StreamClosed)
