@@ -4,8 +4,8 @@
 400 TCP connections to the ingest port each send 10 of the 64 greeting bytes and stay silent. Each one held by
 libzmq costs a descriptor (two if the socket monitor kept a duplicate of every connection); past the limit libzmq's
 accept loop spins on EMFILE and the next file the daemon opens (a recording, at `open` with a record dir) fails.
-The daemon must cap its connections, answer the rig's `open`, take its frames and not burn a core while the
-half-open connections sit there.
+The daemon must cap its connections, answer the `open` of a rig connected before the flood, take its frames and
+not burn a core while the half-open connections sit there (new connections are shed while the cap is full).
 """
 import os
 import resource
@@ -39,6 +39,7 @@ def test_half_open_connections_do_not_exhaust_descriptors(tmp_path):
     conns = []
     with DaemonProcess(cfg, preexec=_limit_descriptors) as d, RigPublisher(d.ingest, timeout=20) as rig:
         host, port = d.ingest[len("tcp://"):].rsplit(":", 1)
+        rig.open("before", 3, 1 / 120)     # the rig's connection is up (and handshaken) before the flood
         try:
             for _ in range(HALF_OPEN):
                 c = socket.create_connection((host, int(port)), timeout=5)
@@ -62,5 +63,5 @@ def test_half_open_connections_do_not_exhaust_descriptors(tmp_path):
             for c in conns:
                 c.close()
         with ControlClient(d.control, timeout=20) as ctl:     # a new connection is served again
-            assert ctl.status().streams == 1
+            assert ctl.status().streams == 2
         assert d.proc.poll() is None
