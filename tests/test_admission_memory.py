@@ -18,10 +18,11 @@ from actseg.client.rig import RigPublisher
 from actseg.protocol import REPLY, ErrorCode, ErrorMessage, Open, Opened, encode
 from actseg.protocol.codec import decode
 from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
-from actseg.service.stream.session import engine_bytes, resolve_settings
+from actseg.protocol.settings import StreamSettings
+from actseg.service.stream.settings import engine_bytes, resolve_settings
 
 DIMS, DT, LAG, R = 16, 1 / 120, 60, 1024
-NEED = engine_bytes(resolve_settings(Open("s", DIMS, DT, lag=LAG, max_hypotheses=R), PAPER_DEFAULTS, Limits()))
+NEED = engine_bytes(resolve_settings(StreamSettings(DIMS, DT, lag=LAG, max_hypotheses=R), PAPER_DEFAULTS, Limits()))
 MODEL = {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": 30, "analysis_fps": 0.0,
          "calibrate": "never"}
 

@@ -31,9 +31,9 @@ from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.recorder import RecordDir
 from actseg.service.daemon.replies import Replier
-from actseg.service.stream.session import (FramesOutcome, SessionError, StreamSession, engine_bytes,
-                                           resolve_settings, same_settings)
+from actseg.service.stream.session import FramesOutcome, SessionError, StreamSession
 from actseg.service.online.lane import LaneBatch, LaneRegistry
+from actseg.service.stream.settings import engine_bytes, resolve_settings, same_settings
 
 log = logging.getLogger("actseg.daemon")
 
@@ -312,7 +312,7 @@ class Pipeline:
         reply = self.replier.reply
         recorder = None
         try:
-            settings = resolve_settings(msg, self.cfg.model, self.cfg.limits)
+            settings = resolve_settings(msg.settings(), self.cfg.model, self.cfg.limits)
             existing = self.sessions.get(msg.stream)
             if existing is None and msg.stream in self.left_on_disk:
                 existing = self._restore_left(msg.stream, peer)
@@ -333,9 +333,10 @@ class Pipeline:
                                    f"this daemon serves at most {self.cfg.limits.max_streams} streams")
             self.admission.check(peer, engine_bytes(settings), msg.stream)
             lost = self.unresumable.get(msg.stream)
-            if lost is not None and (lost.next_counter is None or settings["first_counter"] < lost.next_counter):
+            if lost is not None and (lost.next_counter is None or settings.first_counter < lost.next_counter):
                 raise SessionError(ErrorCode.CANNOT_RESUME, cannot_resume_text(lost), lost.next_counter)
-            recorder = self.record_dir.recorder(msg.stream, settings) if self.record_dir is not None else None
+            recorder = (self.record_dir.recorder(msg.stream, settings.to_json()) if self.record_dir is not None
+                        else None)
             try:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
                                         self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
@@ -359,8 +360,8 @@ class Pipeline:
         reply(raw, envelope, Opened(msg.stream, session.incarnation, False, session.next_counter, session.seq,
                                     self.durable))
         reply(raw, envelope, opened[-1])
-        self.ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings["dims"],
-                          lag=settings["lag"], recording=recorder.base if recorder else None,
+        self.ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings.dims,
+                          lag=settings.lag, recording=recorder.base if recorder else None,
                           peer=peer)
 
     def _refuse_open(self, raw, envelope, stream: str, exc: Exception, peer: str | None) -> None:

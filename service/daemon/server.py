@@ -43,8 +43,10 @@ from actseg.service.daemon.logs import disk_error
 from actseg.service.daemon.recorder import RecordDir
 from actseg.service.daemon.replies import Replier
 from actseg.service.daemon.sdnotify import SystemdNotifier
-from actseg.service.stream.session import build_segmenter, engine_bytes
+from actseg.service.stream.session import build_segmenter, checkpoint_settings
+from actseg.service.stream.settings import engine_bytes
 from actseg.service.online.lane import LaneBatch
+from actseg.service.stream.settings import ResolvedSettings
 
 log = logging.getLogger("actseg.daemon")
 # "ready" (with the bound endpoints) and "stopped" are logged whatever the configured level: supervisors and
@@ -138,9 +140,9 @@ class Daemon:
 
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
-        seg = build_segmenter({"dims": 2, "dt": 0.01, "channels": [], "order": 3, "noise_sd": 0.05,
-                               "coef_var": 160.0, "nu": None, "hazard": 0.01, "lag": 2,
-                               "max_hypotheses": 4, "all_lags": False, "first_counter": 0})
+        seg = build_segmenter(ResolvedSettings(dims=2, dt=0.01, order=3, noise_sd=0.05, coef_var=160.0, hazard=0.01,
+                                               lag=2, max_hypotheses=4, granularity="movements", decimation=1,
+                                               calibrate=False))
         Q = seg.run(np.zeros((3, 2)))
         # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for
         # its item type in every process: about a second, which the first batch would otherwise stall on)
@@ -167,7 +169,7 @@ class Daemon:
         reserved: set = set()
 
         def admit(stream: str, settings: dict) -> bool:
-            need = engine_bytes(settings)
+            need = engine_bytes(checkpoint_settings(settings))
             try:
                 if len(reserved) >= self.cfg.limits.max_streams:
                     raise AdmissionError(ErrorCode.TOO_MANY_STREAMS, "max_streams",

@@ -15,6 +15,7 @@ from actseg.protocol import Boundary, SnapshotReply, StreamClosed, StreamOpened,
 from actseg.protocol.incarnation import legacy_incarnation, new_incarnation, opened_at
 from actseg.service.daemon.config import Limits
 from actseg.service.stream.session import StreamSession
+from actseg.service.stream.settings import ResolvedSettings
 
 SETTINGS = {"dims": 2, "dt": 0.01, "channels": [], "order": 1, "noise_sd": 0.1, "coef_var": 10.0, "nu": None,
             "hazard": 0.05, "lag": 3, "max_hypotheses": 16, "all_lags": False, "first_counter": 0, "profile": None,
@@ -43,18 +44,18 @@ def _frames(stream, counter, X):
 
 
 def test_every_publication_of_a_session_carries_its_incarnation_and_a_checkpoint_keeps_it():
-    s = StreamSession("s", dict(SETTINGS), Limits())
+    s = StreamSession("s", ResolvedSettings(**SETTINGS), Limits())
     msgs = s.open_messages() + feed(s, 30)
     assert {m.incarnation for m in msgs} == {s.incarnation}
     assert s.snapshot().incarnation == s.incarnation and s.summary()["incarnation"] == s.incarnation
     restored = StreamSession.from_state(s.get_state(), Limits())
     assert restored.incarnation == s.incarnation
     assert {m.incarnation for m in feed(restored, 10, 30)} == {s.incarnation}
-    assert StreamSession("s", dict(SETTINGS), Limits()).incarnation > s.incarnation    # re-opened: a new one
+    assert StreamSession("s", ResolvedSettings(**SETTINGS), Limits()).incarnation > s.incarnation    # re-opened: a new one
 
 
 def test_a_checkpoint_without_an_incarnation_gets_the_same_old_one_at_every_restore():
-    s = StreamSession("s", dict(SETTINGS), Limits())
+    s = StreamSession("s", ResolvedSettings(**SETTINGS), Limits())
     feed(s, 20)
     state = {k: v for k, v in s.get_state().items() if k != "incarnation"}
     a, b = StreamSession.from_state(dict(state), Limits()), StreamSession.from_state(dict(state), Limits())

@@ -48,7 +48,7 @@ def _fail(message: str) -> int:
 
 def run(args) -> int:
     from actseg.client.cli.model_options import model_settings
-    from actseg.client.cli.replay_input import default_stream_name, load_replay_input
+    from actseg.client.replay_input import default_stream_name, load_replay_input
 
     if (args.to is None) == (not args.local):
         return _fail("give either --to ENDPOINT or --local")
@@ -106,10 +106,10 @@ def _apply_profile(args, inp, settings):
     if profile.velocity_prec != 1.0 and not args.quiet:
         print("actseg replay: warning: the protocol has no velocity_prec setting yet; the profile's zero-velocity "
               "prior is not applied", file=sys.stderr)
-    from_profile = profile.settings(inp.dims, inp.dt * settings["decimation"])
+    from_profile = profile.stream_settings(inp.dims, inp.dt * settings["decimation"])
     for key in settings:
-        if settings[key] is None and from_profile.get(key) is not None:
-            settings[key] = from_profile[key]
+        if settings[key] is None and getattr(from_profile, key) is not None:
+            settings[key] = getattr(from_profile, key)
     return inp, settings
 
 
@@ -192,7 +192,7 @@ def _run_remote(args, inp, stream, settings) -> int:
 
 def _replay_remote(args, inp, stream, settings) -> int:
     from actseg.client.errors import DaemonError, DaemonTimeout
-    from actseg.client.cli.replay_input import batches
+    from actseg.client.replay_input import batches
     from actseg.client.curve import context_from_args
     from actseg.client.rig import RigPublisher
     from actseg.protocol import ErrorCode
