@@ -24,8 +24,8 @@ def pytest_configure(config):
 ''',
     "broken_engine": '''
 def pytest_configure(config):
-    import actseg.service as service
-    del service.OnlineSegmenter          # `from actseg.service import OnlineSegmenter` raises ImportError
+    import actseg.service.online as online
+    del online.OnlineSegmenter           # `from actseg.service.online import OnlineSegmenter` raises ImportError
 ''',
 }
 

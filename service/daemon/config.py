@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from actseg.protocol import limits as wire
-from actseg.service.online.segmenter import DEFAULT_MAX_HYPOTHESES
+from actseg.service.stream.defaults import ModelDefaults, StreamLimits
+from actseg.service.stream.event_policy import DEFAULT_POLICY, DEFAULT_THRESHOLD
 
 
 class ConfigError(ValueError):
@@ -21,40 +22,16 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True)
-class ModelDefaults:
-    """Settings a rig's `open` leaves nil (the same names and meanings as `actseg segment`'s options).
-
-    With the model settings (order .. hazard) all unset, a stream that names none of them starts on its
-    granularity's preset at its analysis rate and calibrates itself (service/stream/self_calibration.py); set any
-    of them here and such streams use fixed settings instead: the given ones, the paper's priors for the rest
-    (order 3, noise_sd 0.05 rad, coef_var 160, a mean segment of 1 s)."""
-    order: int | None = None
-    noise_sd: float | None = None    # radians (data units)
-    coef_var: float | None = None
-    nu: float | None = None          # None: the model's own default (dims + 2)
-    hazard: float | None = None      # per analysis frame; None: dt_analysis / 1 s
-    lag: int | None = None           # analysis frames; None: lag_s of them
-    max_hypotheses: int = DEFAULT_MAX_HYPOTHESES   # 192 (why: segmenter.py); 0: exact (no pruning)
-    analysis_fps: float = 30.0       # streams are analysed at about this rate (block means); 0: as they arrive
-    lag_s: float = 1.5               # seconds of analysis time the published q looks back (the event policy's lag)
-    granularity: str = "movements"   # what a stream that names no granularity is segmented into
-    calibrate: str = "auto"          # "auto": streams without model settings calibrate themselves; "never"
-
-
-@dataclass(frozen=True)
-class Limits:
+class Limits(StreamLimits):
+    """[limits]: the per-stream limits (StreamLimits: max_dims, max_lag, max_hypotheses, max_stream_bytes,
+    max_gap_frames) and the daemon's own."""
     max_streams: int = 256
-    max_dims: int = wire.MAX_DIMS
     max_batch_frames: int = wire.MAX_BATCH_FRAMES
     max_message_bytes: int = wire.MAX_MESSAGE_BYTES
-    max_lag: int = wire.MAX_LAG
-    max_hypotheses: int = 4096
     publish_hwm: int = 10_000        # PUB send high-water mark per subscriber: a slow subscriber loses messages
     stream_idle_timeout: float = 60.0  # seconds without frames or heartbeats before a stream is closed (0: never)
-    max_gap_frames: int = 1200       # a counter jump up to this many frames is filled with missing frames
     ingest_hwm: int = 10_000         # ROUTER receive high-water mark (beyond it TCP pushes back on the rig)
     ack_interval: float = 0.05       # seconds between acks of one stream (a heartbeat asks for one at once)
-    max_stream_bytes: int = 128 * 2**20  # engine memory one stream may ask for (dims, order, max_hypotheses, lag)
     max_engine_bytes: int = 0        # engine memory all streams together may hold; 0: half of the memory this
                                      # process may use (cgroup limit or physical memory; admission.py)
     peer_share: float = 0.5          # fraction of max_streams and of max_engine_bytes one peer may hold (1: no cap)
@@ -92,8 +69,8 @@ class Log:
 
 @dataclass(frozen=True)
 class Events:
-    policy: str = "detector"         # "detector" (actseg.service.online.boundary_detector) or "threshold" (q_t(D) alone)
-    threshold: float = 0.5           # detector: open/confirm at this window mass; threshold: q_t(D) at least this
+    policy: str = DEFAULT_POLICY     # "detector" (actseg.service.online.boundary_detector) or "threshold" (q_t(D) alone)
+    threshold: float = DEFAULT_THRESHOLD          # detector: open/confirm at this window mass; threshold: q_t(D) at least this
     keep_recent: int = 256           # boundary events kept per stream for snapshots
 
 

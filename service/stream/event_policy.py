@@ -22,6 +22,9 @@ import numpy as np
 
 from actseg.service.online.boundary_detector import BoundaryEventDetector, EventSettings
 
+DEFAULT_POLICY = "detector"    # the daemon's [events] policy: BoundaryEventDetector; "threshold": q_t(D) alone
+DEFAULT_THRESHOLD = 0.5        # detector: open/confirm at this window mass; threshold: q_t(D) at least this
+
 
 @dataclass(frozen=True, slots=True)
 class BoundaryEvent:
@@ -131,7 +134,7 @@ class DetectorPolicy:
 POLICIES = ("detector", "threshold")
 
 
-def make_policy(lag: int, threshold: float = 0.5, dt: float = 1 / 120, kind: str = "detector"):
+def make_policy(lag: int, threshold: float = DEFAULT_THRESHOLD, dt: float = 1 / 120, kind: str = DEFAULT_POLICY):
     if kind == "threshold":
         return ThresholdAtLag(lag, threshold)
     if kind == "detector":

@@ -32,7 +32,7 @@ from actseg.protocol import (Boundary, ErrorCode, Frames, SnapshotReply, StreamC
                              Update)
 from actseg.protocol.incarnation import legacy_incarnation, new_incarnation
 from actseg.protocol.limits import MAX_COUNTER
-from actseg.service.daemon.config import Limits
+from actseg.service.stream.defaults import StreamLimits
 from actseg.service.calibration.evidence import make_model
 from actseg.service.models import GaussWishartPoly
 from actseg.service.online import OnlineSegmenter
@@ -180,7 +180,7 @@ def checkpoint_settings(raw: dict) -> ResolvedSettings:
 
 
 class StreamSession:
-    def __init__(self, stream: str, settings: ResolvedSettings, limits: Limits, threshold: float = 0.5,
+    def __init__(self, stream: str, settings: ResolvedSettings, limits: StreamLimits, threshold: float = 0.5,
                  keep_recent: int = 256, recorder=None, segmenter=None, policy: str = "detector",
                  incarnation: int | None = None):
         self.stream = stream
@@ -667,7 +667,7 @@ class StreamSession:
         return state
 
     @classmethod
-    def from_state(cls, state: dict, limits: Limits, threshold: float = 0.5, keep_recent: int = 256,
+    def from_state(cls, state: dict, limits: StreamLimits, threshold: float = 0.5, keep_recent: int = 256,
                    recorder=None, policy: str = "detector") -> "StreamSession":
         settings = checkpoint_settings(json.loads(str(state["settings"])))
         model = json.loads(str(state["model_settings"])) if "model_settings" in state else None

@@ -18,10 +18,10 @@ from actseg.protocol.settings import FIELDS, MODEL_NAMES, NEEDED_NAMES, StreamSe
 from actseg.service.calibration.granularity import preset
 from actseg.service.calibration.lookup import find_profile
 from actseg.service.calibration.profile import ProfileError
-from actseg.service.daemon.config import Limits, ModelDefaults
 from actseg.service.models.gauss_wishart_poly import slot_capacity
 from actseg.service.online.decimation import decimation_for
 from actseg.service.stream import self_calibration as selfcal
+from actseg.service.stream.defaults import ModelDefaults, StreamLimits
 from actseg.service.stream.errors import SessionError
 
 #: The model settings an open may fix (order .. hazard): naming any of them fixes the stream's model.
@@ -54,7 +54,7 @@ def _profile_error(msg: str) -> SessionError:
     return SessionError(ErrorCode.BAD_SETTINGS, msg)
 
 
-def resolve_settings(requested: StreamSettings, defaults: ModelDefaults, limits: Limits) -> ResolvedSettings:
+def resolve_settings(requested: StreamSettings, defaults: ModelDefaults, limits: StreamLimits) -> ResolvedSettings:
     """The settings a stream will run with: `open`'s values, then a named profile's, then (no model setting
     given anywhere) the granularity's preset, then the daemon's [model] defaults and the paper's priors.
     Refusals are SessionErrors (BAD_SETTINGS, LIMIT_EXCEEDED).

@@ -26,7 +26,10 @@ IDLE_HINT = "the daemon's idle timeout ([limits] stream_idle_timeout, 60 s unles
 CLOSE_WAIT_S = 5.0      # on Ctrl-C / SIGTERM: how long to wait for the daemon's `closed`
 
 
-class _Interrupted(Exception):
+class _Interrupted(BaseException):
+    """Raised by the signal handler wherever the replay is. A BaseException, as KeyboardInterrupt is, so that
+    no `except Exception` on the way (a decoder turning any failure into MALFORMED) can swallow it."""
+
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
