@@ -241,38 +241,73 @@ class CheckpointStore:
                          "acknowledged_next_counter": refusal.next_counter})
         return refusal
 
-    def load_all(self) -> list[tuple[str, dict]]:
-        """The checkpoints to restore; those refused (see the class) are in ``self.refused`` afterwards."""
-        out, refused, seen = [], [], set()
-        for path in sorted(self.directory.glob(f"*{SUFFIX}")):
+    def load_all(self, admit=None):
+        """The checkpoints to restore as (stream, state), the most recently written first; those refused (see
+        the class) are in ``self.refused`` once the iteration is done. `admit(stream, z)`, given the still unread
+        file (np.load's lazy NpzFile), decides before its arrays are read: a checkpoint it refuses stays on disk,
+        unread (admission.py)."""
+        refused, seen = [], set()
+        self.refused = refused
+        paths = []
+        for path in self.directory.glob(f"*{SUFFIX}"):
+            try:
+                paths.append((-path.stat().st_mtime, path.name, path))
+            except OSError:
+                continue
+        for _, _, path in sorted(paths):
             stream = path.name[:-len(SUFFIX)]
             if not STREAM_ID_RE.fullmatch(stream):
                 continue
             seen.add(stream)
             try:
-                with np.load(path, allow_pickle=False) as z:
-                    state = {k: z[k] for k in z.files}
-            except Exception as exc:   # torn by a disk error, or not ours: keep it for inspection, start without
-                aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
-                os.replace(path, aside)
-                log.error("unreadable checkpoint moved aside", extra={"stream": stream, "path": str(aside),
-                                                                      "error": f"{type(exc).__name__}: {exc}"})
-                if stream in self.journal and not self.journal[stream]["closed"]:
-                    refused.append(self._refuse(None, stream, "its checkpoint is unreadable"))
+                state = self._load(stream, path, refused, admit)
+            except OSError as exc:        # out of descriptors or memory: the file is fine, leave it
+                log.error("checkpoint not read", extra={"stream": stream, "error": f"{type(exc).__name__}: {exc}"})
                 continue
-            reason = self._identity_problem(stream, state)
-            if reason is not None:
-                refused.append(self._refuse(path, stream, reason))
-                continue
-            state.pop("checkpoint.stream", None)
-            state.pop("checkpoint.generation", None)
-            out.append((stream, state))
+            if state is not None:
+                yield stream, state
         for stream, entry in sorted(self.journal.items()):
             if not entry["closed"] and stream not in seen:
                 refused.append(self._refuse(None, stream, f"its checkpoint (generation {entry['generation']}) is "
                                                           f"missing"))
-        self.refused = refused
-        return out
+
+    def load(self, stream: str) -> dict | None:
+        """One stream's checkpoint (a stream left on disk at start-up, opened again); None if there is none or
+        it was refused (then in ``self.refused``). OSError if the daemon cannot read it now (EMFILE)."""
+        path = self.path(stream)
+        if not path.exists():
+            return None
+        return self._load(stream, path, self.refused)
+
+    def _load(self, stream: str, path: Path, refused: list, admit=None) -> dict | None:
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if admit is not None and not admit(stream, z):
+                    return None
+                state = {k: z[k] for k in z.files}
+        except OSError as exc:
+            if exc.errno in (errno.EMFILE, errno.ENFILE, errno.ENOMEM):
+                raise
+            self._unreadable(stream, path, exc, refused)
+            return None
+        except Exception as exc:   # torn by a disk error, or not ours: keep it for inspection, start without
+            self._unreadable(stream, path, exc, refused)
+            return None
+        reason = self._identity_problem(stream, state)
+        if reason is not None:
+            refused.append(self._refuse(path, stream, reason))
+            return None
+        state.pop("checkpoint.stream", None)
+        state.pop("checkpoint.generation", None)
+        return state
+
+    def _unreadable(self, stream: str, path: Path, exc: Exception, refused: list) -> None:
+        aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
+        os.replace(path, aside)
+        log.error("unreadable checkpoint moved aside", extra={"stream": stream, "path": str(aside),
+                                                              "error": f"{type(exc).__name__}: {exc}"})
+        if stream in self.journal and not self.journal[stream]["closed"]:
+            refused.append(self._refuse(None, stream, "its checkpoint is unreadable"))
 
     def _identity_problem(self, stream: str, state: dict) -> str | None:
         named = str(state.get("checkpoint.stream", state.get("stream", "")))

@@ -21,6 +21,7 @@ is lowered so that the largest message an open stream can publish, times the mar
 from __future__ import annotations
 
 import asyncio
+import errno
 import logging
 import time
 from collections import deque
@@ -30,6 +31,7 @@ import zmq
 from actseg.protocol import (INGEST, Ack, Close, Closed, ErrorCode, Frames, Heartbeat, Open, Opened, ProtocolError,
                              Update, encode)
 from actseg.protocol.codec import decode, encode_update, peek_reference
+from actseg.service.daemon.admission import Admission, AdmissionError, engine_budget, peer_of
 from actseg.service.daemon.calibration_driver import CalibrationDriver
 from actseg.service.daemon.calibration_workers import CalibrationWorkers
 from actseg.service.daemon.engine_pool import EnginePool, spread
@@ -40,7 +42,7 @@ from actseg.service.daemon.replies import Replier
 from actseg.service.stream import work_bounds
 from actseg.service.stream.session import FramesOutcome, SessionError, StreamSession
 from actseg.service.online.lane import LaneBatch, LaneRegistry
-from actseg.service.stream.settings import resolve_settings, same_settings
+from actseg.service.stream.settings import engine_bytes, resolve_settings, same_settings
 
 log = logging.getLogger("actseg.daemon")
 
@@ -53,6 +55,21 @@ CARRY_BYTES = 64 * 2**20      # frames held in carries, all streams together; be
 MIN_LARGEST = 4096            # the largest publication assumed with no stream open (heartbeats)
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
+
+
+def _recv_with_part(raw):
+    """One message as bytes, and its last part as a zmq.Frame: its properties name the peer (admission.py)."""
+    parts = [raw.recv(zmq.NOBLOCK)]
+    last = None
+    while raw.get(zmq.RCVMORE):
+        last = raw.recv(0, copy=False)
+        parts.append(last.bytes)
+    return parts, last
+
+
+def _recv_bytes(raw):
+    """A socket-like object of the in-process tests: no properties, no peer."""
+    return raw.recv_multipart(zmq.NOBLOCK), None
 
 
 def _run_lane(batch: LaneBatch) -> None:
@@ -91,6 +108,12 @@ class Pipeline:
         self.calibration = CalibrationDriver(self, calibrations or CalibrationWorkers(config.calibration.workers),
                                              config, self.metrics)
         self.sessions: dict[str, StreamSession] = {}
+        self.admission = Admission(config.limits, engine_budget(config.limits.max_engine_bytes))
+        self.metrics.engine_budget.set(self.admission.budget)
+        self.left_on_disk: dict[str, int] = {}   # stream -> engine bytes: checkpoints not restored (no room)
+        self.membership = 0                      # counts opens and closes (control's list_streams cache)
+        self._curve = bool(config.curve.server_secret_key)
+        self._ipc = config.ingest.startswith("ipc://")
         self.activity: dict[str, float] = {}     # stream -> when its rig was last heard from (monotonic)
         self.frames_in = 0
         self.pool = EnginePool(1)                # the daemon replaces it with the configured engine threads
@@ -183,9 +206,13 @@ class Pipeline:
     def live(self, session: StreamSession) -> bool:
         return not session.closed and self.sessions.get(session.stream) is session
 
-    def add(self, session: StreamSession) -> None:
+    def add(self, session: StreamSession, peer: str | None = None) -> None:
+        """A stream joins the daemon, holding its engine memory (admission.py) until end_stream."""
         self.sessions[session.stream] = session
         self.activity[session.stream] = time.monotonic()
+        self.admission.charge(session.stream, peer, engine_bytes(session.settings))
+        self.membership += 1
+        self.metrics.engine_bytes.set(self.admission.used)
         self._largest[session.stream] = work_bounds.largest_publication(session.settings, session.slice_rows)
         self._update_hwm()
         self.metrics.streams_opened.inc()
@@ -229,6 +256,7 @@ class Pipeline:
         published before the next batch is read. The drain ends once its engine work reaches TURN_WORK."""
         acks: dict = {}
         handled = 0
+        recv = _recv_with_part if isinstance(raw, zmq.Socket) else _recv_bytes
         stop_at = time.perf_counter() + DRAIN_SECONDS
         empty = False
         if self._carry:                # the carried slices have their own budget: new messages always get a turn
@@ -239,7 +267,7 @@ class Pipeline:
             n = 0
             while n < BATCH_MAX and handled < DRAIN_BUDGET and work[0] < TURN_WORK:
                 try:
-                    frames = raw.recv_multipart(zmq.NOBLOCK)
+                    frames, part = recv(raw)
                 except zmq.Again:      # the queue is empty: this batch is the drain's last
                     empty = True
                     break
@@ -250,7 +278,7 @@ class Pipeline:
                     self._run_pending(raw, pending, acks)
                     self._multipart(raw, frames)
                     continue
-                self._intake(raw, frames[:1], frames[1], t_received, acks, pending, work)
+                self._intake(raw, frames[:1], frames[1], t_received, acks, pending, work, part)
             if not n:
                 break
             self.metrics.ingest_batch.observe(n)
@@ -284,7 +312,7 @@ class Pipeline:
                            f"a message is one ZeroMQ frame, got {len(frames) - 1}")
 
     def _intake(self, raw, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list,
-                work: list) -> None:
+                work: list, part=None) -> None:
         """Decode one message. Frames for an open stream join `pending`; anything else is handled at once, after
         the pending frames (so that every peer sees its replies in the order of its messages). A message naming
         a stream with a carry joins that carry."""
@@ -302,13 +330,15 @@ class Pipeline:
             self.replier.error(raw, envelope, exc.code, exc.message, ref_type, stream, counter)
             return
         self.metrics.messages_in_by_type(msg.TYPE).inc()
+        peer = peer_of(part, self._curve, self._ipc) if part is not None and isinstance(msg, Open) else None
         stream = getattr(msg, "stream", None)
         if stream is not None and stream in self._carry:     # behind the stream's carried slices, in order
-            self._join_carry(raw, envelope, msg, t_received, acks, pending)
+            self._join_carry(raw, envelope, msg, t_received, acks, pending, peer)
             return
-        self._dispatch(raw, envelope, msg, t_received, acks, pending, work)
+        self._dispatch(raw, envelope, msg, t_received, acks, pending, work, peer)
 
-    def _dispatch(self, raw, envelope, msg, t_received: float, acks: dict, pending: list, work: list) -> None:
+    def _dispatch(self, raw, envelope, msg, t_received: float, acks: dict, pending: list, work: list,
+                  peer: str | None = None) -> None:
         if isinstance(msg, Frames):
             session = self.sessions.get(msg.stream)
             if session is not None:
@@ -322,20 +352,22 @@ class Pipeline:
                         work[0] += out.work.X.shape[0] * session.frame_work
                     if out.rest is not None:      # the next slice goes first in the stream's carry
                         self._carry_bytes += out.rest.x.nbytes
-                        self._carry.setdefault(msg.stream, deque()).appendleft((envelope, out.rest, t_received))
+                        self._carry.setdefault(msg.stream, deque()).appendleft((envelope, out.rest, t_received,
+                                                                                None))
                 return
             self._run_pending(raw, pending, acks)
             self._frames_for_unknown_stream(raw, envelope, msg)
             return
         self._run_pending(raw, pending, acks)
         if isinstance(msg, Open):
-            self._on_open(raw, envelope, msg)
+            self._on_open(raw, envelope, msg, peer)
         elif isinstance(msg, Close):
             self._on_close(raw, envelope, msg)
         elif isinstance(msg, Heartbeat):
             self._on_heartbeat(raw, envelope, msg)
 
-    def _join_carry(self, raw, envelope, msg, t_received: float, acks: dict, pending: list) -> None:
+    def _join_carry(self, raw, envelope, msg, t_received: float, acks: dict, pending: list,
+                    peer: str | None) -> None:
         """Queue a message behind its stream's carry; frames beyond CARRY_BYTES (all carries) are refused."""
         if isinstance(msg, Frames):
             size = msg.x.nbytes
@@ -349,7 +381,7 @@ class Pipeline:
                                    f"from counter {msg.counter} later", "frames", msg.stream, msg.counter)
                 return
             self._carry_bytes += size
-        self._carry[msg.stream].append((envelope, msg, t_received))
+        self._carry[msg.stream].append((envelope, msg, t_received, peer))
 
     def _run_carry(self, raw, acks: dict, work: list) -> int:
         """The next carried message (or slice) of every carried stream, the streams in turn, until TURN_WORK;
@@ -358,31 +390,35 @@ class Pipeline:
         count = 0
         for stream in list(self._carry):
             queue = self._carry.pop(stream)
-            envelope, msg, t_received = queue.popleft()
+            envelope, msg, t_received, peer = queue.popleft()
             if queue:
                 self._carry[stream] = queue          # at the end: the next turn starts with another stream
             if isinstance(msg, Frames):
                 self._carry_bytes -= msg.x.nbytes
             count += 1
-            self._dispatch(raw, envelope, msg, t_received, acks, pending, work)
+            self._dispatch(raw, envelope, msg, t_received, acks, pending, work, peer)
             if work[0] >= TURN_WORK:
                 break
         self._run_pending(raw, pending, acks)
         self.flush_outbox()
         return count
 
-    def _on_open(self, raw, envelope, msg: Open) -> None:
+    def _on_open(self, raw, envelope, msg: Open, peer: str | None = None) -> None:
         reply = self.replier.reply
+        recorder = None
         try:
             settings = resolve_settings(msg.settings(), self.cfg.model, self.cfg.limits)
             too_costly = work_bounds.settings_fit(settings)
             if too_costly is not None:
                 raise SessionError(ErrorCode.LIMIT_EXCEEDED, too_costly)
             existing = self.sessions.get(msg.stream)
+            if existing is None and msg.stream in self.left_on_disk:
+                existing = self._restore_left(msg.stream, peer)
             if existing is not None:
                 if not same_settings(existing.settings, settings):
                     raise SessionError(ErrorCode.STREAM_EXISTS,
                                        f"stream {msg.stream} is open with different settings")
+                self.admission.claim(msg.stream, peer)
                 self.activity[msg.stream] = time.monotonic()
                 existing.awaiting_resume = False     # the rig knows where the stream stands now
                 reply(raw, envelope, Opened(msg.stream, existing.incarnation, True, existing.next_counter,
@@ -393,6 +429,7 @@ class Pipeline:
             if len(self.sessions) >= self.cfg.limits.max_streams:
                 raise SessionError(ErrorCode.TOO_MANY_STREAMS,
                                    f"this daemon serves at most {self.cfg.limits.max_streams} streams")
+            self.admission.check(peer, engine_bytes(settings), msg.stream)
             lost = self.unresumable.get(msg.stream)
             if lost is not None and (lost.next_counter is None or settings.first_counter < lost.next_counter):
                 raise SessionError(ErrorCode.CANNOT_RESUME, cannot_resume_text(lost), lost.next_counter)
@@ -402,15 +439,16 @@ class Pipeline:
                 session = StreamSession(msg.stream, settings, self.cfg.limits, self.cfg.events.threshold,
                                         self.cfg.events.keep_recent, recorder, policy=self.cfg.events.policy)
             except (ValueError, TypeError) as exc:
-                if recorder is not None:
-                    recorder.finish()
                 raise SessionError(ErrorCode.BAD_SETTINGS, f"the engine refused the settings: {exc}") from None
-        except SessionError as exc:
-            self.ratelog.warning(("open", exc.code), "refused an open", stream=msg.stream, code=exc.code.name,
-                                 error=exc.message)
-            self.replier.error(raw, envelope, exc.code, exc.message, "open", msg.stream, exc.counter)
+        except (SessionError, AdmissionError, OSError) as exc:
+            if recorder is not None:
+                try:
+                    recorder.finish()
+                except OSError:
+                    pass
+            self._refuse_open(raw, envelope, msg.stream, exc, peer)
             return
-        self.add(session)
+        self.add(session, peer)
         if self.unresumable.pop(msg.stream, None) is not None and self.checkpointer is not None:
             self.checkpointer.store.forget(msg.stream)      # started afresh past its loss
         if session.schedule is not None:
@@ -421,7 +459,42 @@ class Pipeline:
                                     self.durable))
         reply(raw, envelope, opened[-1])
         self.ratelog.info(("stream", "opened"), "stream opened", stream=msg.stream, dims=settings.dims,
-                          lag=settings.lag, recording=recorder.base if recorder else None)
+                          lag=settings.lag, recording=recorder.base if recorder else None,
+                          peer=peer)
+
+    def _refuse_open(self, raw, envelope, stream: str, exc: Exception, peer: str | None) -> None:
+        """Answer a refused open: a SessionError, an AdmissionError (counted by reason) or an OSError (out of
+        file descriptors, a record directory that takes no file: OVERLOADED, the daemon goes on)."""
+        if isinstance(exc, OSError):
+            code, message = ErrorCode.OVERLOADED, f"the daemon cannot open the stream now: {exc.strerror or exc}"
+            self.metrics.refused.labels("descriptors" if exc.errno in (errno.EMFILE, errno.ENFILE)
+                                        else "os_error").inc()
+        else:
+            code, message = exc.code, exc.message
+            if isinstance(exc, AdmissionError):
+                self.metrics.refused.labels(exc.reason).inc()
+        self.ratelog.warning(("open", code), "refused an open", stream=stream, code=code.name, error=message,
+                             peer=peer)
+        self.replier.error(raw, envelope, code, message, "open", stream, getattr(exc, "counter", None))
+
+    def _restore_left(self, stream: str, peer: str | None) -> StreamSession | None:
+        """An open of a stream whose checkpoint was left on disk for want of memory: restore it now if there is
+        room (AdmissionError if not); None if the checkpoint is gone or unreadable (the open starts afresh)."""
+        if len(self.sessions) >= self.cfg.limits.max_streams:
+            raise SessionError(ErrorCode.TOO_MANY_STREAMS,
+                               f"this daemon serves at most {self.cfg.limits.max_streams} streams")
+        self.admission.check(peer, self.left_on_disk[stream], stream)
+        session = self.checkpointer.restore_one(stream) if self.checkpointer is not None else None
+        self.left_on_disk.pop(stream, None)
+        self.metrics.left_on_disk.set(len(self.left_on_disk))
+        if session is None:
+            for refusal in self.checkpointer.store.refused if self.checkpointer is not None else ():
+                if refusal.stream == stream:           # answered CANNOT_RESUME, as at start-up
+                    self.unresumable[stream] = refusal
+            return None
+        self.add(session, peer)
+        self.calibration.advance(session)
+        return session
 
     def _unresumable(self, raw, envelope, ref_type: str, stream: str) -> bool:
         """Answer CANNOT_RESUME for a stream whose checkpoint was refused (True), instead of UNKNOWN_STREAM."""
@@ -581,6 +654,9 @@ class Pipeline:
         self._largest.pop(stream, None)
         self._update_hwm()
         self.lanes.release(session.seg)
+        self.admission.release(stream)
+        self.membership += 1
+        self.metrics.engine_bytes.set(self.admission.used)
         try:
             msgs = session.close(reason)
             if session.retired is not None:

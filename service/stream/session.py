@@ -32,7 +32,7 @@ from actseg.protocol import (Boundary, ErrorCode, Frames, SnapshotReply, StreamC
                              Update)
 from actseg.protocol.incarnation import legacy_incarnation, new_incarnation
 from actseg.protocol.limits import MAX_COUNTER
-from actseg.service.daemon.config import Limits
+from actseg.service.stream.defaults import StreamLimits
 from actseg.service.calibration.evidence import make_model
 from actseg.service.models import GaussWishartPoly
 from actseg.service.online import OnlineSegmenter
@@ -184,8 +184,17 @@ class History:
             self.append(rows)
 
 
+def checkpoint_settings(raw: dict) -> ResolvedSettings:
+    """A checkpoint's settings (its JSON), with what a stream without them ran with for those it may leave out."""
+    raw = dict(raw)
+    for name, value in (("decimation", 1), ("granularity", "movements"), ("calibrate", False)):
+        if raw.get(name) is None:
+            raw[name] = value
+    return ResolvedSettings.from_json(raw)     # a noise_sd list is per channel (noise_sd_is_array)
+
+
 class StreamSession:
-    def __init__(self, stream: str, settings: ResolvedSettings, limits: Limits, threshold: float = 0.5,
+    def __init__(self, stream: str, settings: ResolvedSettings, limits: StreamLimits, threshold: float = 0.5,
                  keep_recent: int = 256, recorder=None, segmenter=None, policy: str = "detector",
                  incarnation: int | None = None):
         self.stream = stream
@@ -701,14 +710,9 @@ class StreamSession:
         return state
 
     @classmethod
-    def from_state(cls, state: dict, limits: Limits, threshold: float = 0.5, keep_recent: int = 256,
+    def from_state(cls, state: dict, limits: StreamLimits, threshold: float = 0.5, keep_recent: int = 256,
                    recorder=None, policy: str = "detector") -> "StreamSession":
-        raw = json.loads(str(state["settings"]))
-        # settings a checkpoint may leave out (or nil), with what a stream without them ran with
-        for name, value in (("decimation", 1), ("granularity", "movements"), ("calibrate", False)):
-            if raw.get(name) is None:
-                raw[name] = value
-        settings = ResolvedSettings.from_json(raw)     # a noise_sd list is per channel (noise_sd_is_array)
+        settings = checkpoint_settings(json.loads(str(state["settings"])))
         model = json.loads(str(state["model_settings"])) if "model_settings" in state else None
         if model is not None and isinstance(model["noise_sd"], list):
             model["noise_sd"] = np.asarray(model["noise_sd"], dtype=float)
