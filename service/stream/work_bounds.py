@@ -13,12 +13,13 @@ two publish the same messages. The daemon runs one slice of a stream per loop tu
 Work is counted in units of about a nanosecond of one core of the reference machine (an x86-64 laptop core):
 per analysis frame, for each of the max_hypotheses + 1 run-length hypotheses, a fixed part plus its
 Gauss-Wishart statistics' values plus the lag (the hypothesis' share of the lag table), and the lag table's
-shift. A model that errs high is harmless (slices get smaller); tests/test_workbounds_session.py holds the
+shift. A model that errs high is harmless (slices get smaller); tests/service/stream/test_workbounds_session.py holds the
 engine's measured time per unit below a bound.
 """
 from __future__ import annotations
 
 from actseg.protocol.limits import MAX_FRAME_WORK, MAX_SLICE_WORK, MAX_UPDATE_BYTES
+from actseg.service.stream.settings import CALIBRATION_ORDER
 
 UPDATE_OVERHEAD = 512        # bytes of an update besides its rows (map keys, stream id, array headers)
 SNDHWM_OVERHEAD = 256        # bytes libzmq keeps per queued message besides the payload (msg_t, topic, malloc)
@@ -34,7 +35,6 @@ def frame_work(dims: int, order: int, max_hypotheses: int, lag: int) -> int:
 def engine_order(settings) -> int:
     """The largest order the stream's engine may run with (a self-calibrating stream may switch to the
     calibration's largest order)."""
-    from actseg.service.stream.settings import CALIBRATION_ORDER
     return max(settings.order, CALIBRATION_ORDER) if settings.calibrate else settings.order
 
 
