@@ -34,4 +34,4 @@ MAX_ARRAY_DIMS = 2                 # arrays on the wire are 1-D or 2-D
 # same slices.
 MAX_SLICE_WORK = 2_000_000
 MAX_FRAME_WORK = 8 * MAX_SLICE_WORK   # one analysis frame (a slice holds at least one): beyond, `open` is refused
-MAX_UPDATE_BYTES = 256 * 1024
+MAX_UPDATE_BYTES = 64 * 1024

@@ -75,7 +75,7 @@ data:
     max_lag = 1024                     # largest lag a rig may ask for (8.5 s at 120 Hz)
     max_hypotheses = 4096              # largest max_hypotheses a rig may ask for (memory and CPU per stream)
     publish_hwm = 10000                # PUB send high-water mark: a slow subscriber loses messages, not ingest
-    publish_buffer_bytes = 67108864     # ... and the bytes queued per subscriber: the mark is lowered to this / the largest message
+    publish_buffer_bytes = 67108864     # ... and the bytes queued per subscriber: the mark is at most this / 64 KiB (the largest message)
     stream_idle_timeout = 60.0         # seconds without frames or heartbeats before a stream is closed
     # max_engine_bytes = 0               # engine memory of all streams together; 0: half the memory the daemon may use
                                        # (the cgroup/container limit, else physical memory); also bounds the restore

@@ -30,7 +30,7 @@ class Limits(StreamLimits):
     max_message_bytes: int = wire.MAX_MESSAGE_BYTES
     publish_hwm: int = 10_000        # PUB send high-water mark per subscriber: a slow subscriber loses messages
     publish_buffer_bytes: int = 64 * 2**20   # ... and the bytes queued for one subscriber: the high-water mark is
-                                     # lowered to this / the largest message an open stream can publish
+                                     # at most this / the largest message a stream publishes (64 KiB)
     stream_idle_timeout: float = 60.0  # seconds without frames or heartbeats before a stream is closed (0: never)
     ingest_hwm: int = 10_000         # ROUTER receive high-water mark (beyond it TCP pushes back on the rig)
     ack_interval: float = 0.05       # seconds between acks of one stream (a heartbeat asks for one at once)

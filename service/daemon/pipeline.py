@@ -15,8 +15,8 @@ work reaches TURN_WORK, and a message of more than one slice runs its first slic
 each later turn first runs the next slice of the carried streams in turn (up to TURN_WORK of them), then new
 messages; a carried stream's later messages wait behind it in its carry, so its order is kept while the other
 streams, control and the watchdog go on. The PUB socket's high-water mark
-is lowered so that the largest message an open stream can publish, times the mark, stays within
-[limits] publish_buffer_bytes per subscriber.
+is lowered (publish_hwm(), set once at bind) so that the largest message any stream can publish, times the
+mark, stays within [limits] publish_buffer_bytes per subscriber.
 """
 from __future__ import annotations
 
@@ -52,7 +52,14 @@ BATCH_MAX = 64                # messages read before their frames run (on the en
 TURN_WORK = work_bounds.MAX_SLICE_WORK   # engine work units of new messages per drain before yielding, and
                                          # of carried slices (at least one of each)
 CARRY_BYTES = 64 * 2**20      # frames held in carries, all streams together; beyond: OVERLOADED
-MIN_LARGEST = 4096            # the largest publication assumed with no stream open (heartbeats)
+
+
+def publish_hwm(limits) -> int:
+    """SNDHWM counts messages: the mark that keeps a subscriber that never reads within publish_buffer_bytes,
+    whatever the streams publish (no message is larger than work_bounds.MAX_PUBLICATION). Set once at bind:
+    libzmq applies a changed mark to connected pipes too, but changing it under live connections is not safe."""
+    hwm = max(1, limits.publish_buffer_bytes // work_bounds.MAX_PUBLICATION)
+    return min(hwm, limits.publish_hwm) if limits.publish_hwm else hwm
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
 
@@ -127,30 +134,10 @@ class Pipeline:
         self._rig_messages: deque = deque()      # (envelope, message): to rigs, from outside a drain
         self._carry: dict[str, deque] = {}       # stream -> (envelope, message, t_received): taken in later turns
         self._carry_bytes = 0                    # frames' bytes in the carries
-        self._largest: dict[str, int] = {}       # stream -> bytes of the largest message it can publish
-        self.publish_hwm: int | None = None      # the PUB high-water mark in force
-        self._pub_socket = None                  # the PUB socket whose mark follows the streams (start())
 
     # ------------------------------------------------------------------------------------------ queues
     def start(self, loop, wake: asyncio.Event, ingest_raw, pub_raw) -> None:
         self.loop, self._wake, self.ingest_raw, self.pub_raw = loop, wake, ingest_raw, pub_raw
-        self._pub_socket = pub_raw
-        self._update_hwm()
-
-    def _update_hwm(self) -> None:
-        """SNDHWM counts messages: derive it from the byte budget and the largest message an open stream can
-        publish, so that a subscriber that never reads holds at most publish_buffer_bytes (libzmq applies a new
-        mark to the connected subscribers too)."""
-        lim = self.cfg.limits
-        largest = max(self._largest.values(), default=MIN_LARGEST)
-        hwm = max(1, lim.publish_buffer_bytes // max(largest, MIN_LARGEST))
-        if lim.publish_hwm:
-            hwm = min(hwm, lim.publish_hwm)
-        if hwm != self.publish_hwm and self._pub_socket is not None:
-            self._pub_socket.setsockopt(zmq.SNDHWM, hwm)
-            log.info("publish high-water mark", extra={"hwm": hwm, "largest_message_bytes": largest})
-        if self._pub_socket is not None:
-            self.publish_hwm = hwm
 
     def wake_up(self) -> None:
         if self._wake is not None:
@@ -213,8 +200,6 @@ class Pipeline:
         self.admission.charge(session.stream, peer, engine_bytes(session.settings))
         self.membership += 1
         self.metrics.engine_bytes.set(self.admission.used)
-        self._largest[session.stream] = work_bounds.largest_publication(session.settings, session.slice_rows)
-        self._update_hwm()
         self.metrics.streams_opened.inc()
         self.metrics.streams_active.set(len(self.sessions))
 
@@ -651,8 +636,6 @@ class Pipeline:
         self.activity.pop(stream, None)
         if session is None:
             return
-        self._largest.pop(stream, None)
-        self._update_hwm()
         self.lanes.release(session.seg)
         self.admission.release(stream)
         self.membership += 1

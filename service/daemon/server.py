@@ -38,7 +38,7 @@ from actseg.service.daemon.housekeeping import Housekeeping
 from actseg.service.daemon.logs import RateLimitedLog
 from actseg.service.daemon.metrics import Metrics
 from actseg.service.daemon.monitor import SocketMonitors, descriptor_limit
-from actseg.service.daemon.pipeline import Pipeline
+from actseg.service.daemon.pipeline import Pipeline, publish_hwm
 from actseg.service.daemon.logs import disk_error
 from actseg.service.daemon.recorder import RecordDir
 from actseg.service.daemon.replies import Replier
@@ -135,7 +135,7 @@ class Daemon:
             self.curve.start()
         self.ingest = self._socket(zmq.ROUTER, self.cfg.ingest, "ingest", MAXMSGSIZE=lim.max_message_bytes,
                                    RCVHWM=lim.ingest_hwm, SNDHWM=lim.ingest_hwm)
-        self.pub = self._socket(zmq.PUB, self.cfg.publish, "publish", SNDHWM=lim.publish_hwm)
+        self.pub = self._socket(zmq.PUB, self.cfg.publish, "publish", SNDHWM=publish_hwm(lim))
         self.control = self._socket(zmq.ROUTER, self.cfg.control, "control", MAXMSGSIZE=CONTROL_MAX_BYTES)
 
     def _warm_up(self) -> None:

@@ -23,6 +23,9 @@ from actseg.service.stream.settings import CALIBRATION_ORDER
 
 UPDATE_OVERHEAD = 512        # bytes of an update besides its rows (map keys, stream id, array headers)
 SNDHWM_OVERHEAD = 256        # bytes libzmq keeps per queued message besides the payload (msg_t, topic, malloc)
+# The largest message any stream publishes, as queued for a subscriber: an update (at most MAX_UPDATE_BYTES), or
+# a stream_opened (at most 512 channel names of 64 characters and a noise_sd per channel: about 40 KiB)
+MAX_PUBLICATION = MAX_UPDATE_BYTES + SNDHWM_OVERHEAD
 
 
 def frame_work(dims: int, order: int, max_hypotheses: int, lag: int) -> int:
@@ -65,11 +68,3 @@ def settings_fit(settings) -> str | None:
     return (f"one analysis frame of dims={settings.dims}, order {engine_order(settings)}, max_hypotheses="
             f"{settings.max_hypotheses}, lag {settings.lag} costs {work} work units, more than one step may "
             f"({MAX_FRAME_WORK}; protocol/SPEC.md, Work and output bounds): fewer max_hypotheses or dims")
-
-
-def largest_publication(settings, rows: int) -> int:
-    """Bytes the largest message a stream publishes can take (its update of `rows` rows, or stream_opened with
-    its channel names), with libzmq's per-message overhead: what a subscriber's queue holds per message."""
-    update = UPDATE_OVERHEAD + rows * row_bytes(settings.lag, settings.all_lags)
-    opened = 1024 + 70 * len(settings.channels) + 9 * settings.dims
-    return max(update, opened) + SNDHWM_OVERHEAD
