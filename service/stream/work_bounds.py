@@ -13,8 +13,8 @@ two publish the same messages. The daemon runs one slice of a stream per loop tu
 Work is counted in units of about a nanosecond of one core of the reference machine (an x86-64 laptop core):
 per analysis frame, for each of the max_hypotheses + 1 run-length hypotheses, a fixed part plus its
 Gauss-Wishart statistics' values plus the lag (the hypothesis' share of the lag table), and the lag table's
-shift. A model that errs high is harmless (slices get smaller); tests/service/stream/test_workbounds_session.py holds the
-engine's measured time per unit below a bound.
+shift. A model that errs high is harmless (slices get smaller); tests/service/stream/test_workbounds_session.py
+holds the engine's measured time per unit below a bound.
 """
 from __future__ import annotations
 
