@@ -35,6 +35,10 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve()
+sys.path.insert(0, str(HERE.parent))
+from process_cpu import cpu_seconds  # noqa: E402  bench/process_cpu.py
+from tables import table  # noqa: E402  bench/tables.py
+
 L, ORDER, FPS = 30, 3, 120.0
 WARMUP_FRAMES = 60          # latencies of each stream's first 0.5 s are not counted (frames are, for drops)
 
@@ -179,11 +183,6 @@ def role_subscriber(publish: str, streams: int, first: int, out: str) -> None:
 
 
 # ----------------------------------------------------------------------------------------------- measurements
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def codec_micro() -> list[tuple[str, float]]:
     import timeit
     from actseg.protocol import INGEST, PUBLISH, decode
@@ -342,12 +341,6 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
             "p99_per_second_ms": (min(per_second), max(per_second)) if per_second else (float("nan"),) * 2,
             "daemon_cpu": cpu / wall, "rig_cpu": rig_cpu, "sub_cpu": s["cpu_s"] / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3,
             "engine_us": engine_us, "batch": batch}
-
-
-def table(headers, rows) -> str:
-    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return "\n".join(out)
 
 
 def main() -> int:
