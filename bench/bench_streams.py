@@ -21,7 +21,8 @@ subscriber's receipt of the update row for step j minus the generator's send of 
 (CLOCK_MONOTONIC, one clock on the host); each stream's first 60 frames are left out. drops: frames sent and not
 acknowledged, plus frames refused. gaps: seq numbers the subscriber never saw. CPU: each process's user +
 system time over the sending window (/proc), as % of one core; "workers": the daemons' child processes
-(calibration fits). late p99: how late the generator sent, against its schedule. A point is sustained when
+(calibration fits); CPU us/msg: CPU seconds per frame message sent. RSS: resident memory at the end of the
+sending window. late p99: how late the generator sent, against its schedule. A point is sustained when
 p99 <= --p99-target (5 ms), nothing dropped or refused, no gap, every update row arrived, and msg/s within 2 % of
 offered. Per-stage daemon time comes from the daemons' Prometheus metrics actseg_stage_seconds_total{stage} and
 actseg_stage_messages_total{stage} (n/a where a daemon does not export them).
@@ -46,9 +47,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from loadgen import FPS, step_latencies_ms  # noqa: E402  bench/loadgen.py
+from loadgen import FPS, step_latencies_ms, stream_names  # noqa: E402  bench/loadgen.py
 from machine import cpu_model  # noqa: E402  bench/machine.py
-from process_cpu import tree_cpu_seconds  # noqa: E402  bench/process_cpu.py
+from process_cpu import descendants, rss_bytes, tree_cpu_seconds  # noqa: E402  bench/process_cpu.py
 from tables import table  # noqa: E402  bench/tables.py
 
 from actseg.client.daemon_process import DaemonProcess  # noqa: E402
@@ -181,6 +182,8 @@ def run_point(streams: int, seconds: float, shards: int = 1, null_sink: bool = F
             sent_line = read_json_line(gen, "generator")
             wall = time.monotonic() - t0
             after = {k: [tree_cpu_seconds(p) for p in v] for k, v in pids.items()}
+            rss = [rss_bytes(p) for p in sinks.pids]
+            workers_rss = [sum(rss_bytes(c) for c in descendants(p)) for p in sinks.pids]
             read_json_line(gen, "generator")            # done: acknowledged and closed
             gen.wait(60)
             sub.wait(120)
@@ -198,7 +201,10 @@ def run_point(streams: int, seconds: float, shards: int = 1, null_sink: bool = F
     msg_s = g["sent"] / sent_line["send_wall_s"]
     expected_rows = streams * (g["frames_per_stream"] // g["decimation"])
     drops = g["sent"] - g["acked"] + g["refused"]
+    placed = [sinks.shards.shard_for(name) for name in stream_names(streams)]
     row = {"streams": streams, "shards": shards, "null_sink": null_sink, "seconds": seconds, "opened": opened,
+           "streams_per_shard": [placed.count(i) for i in range(shards)],
+           "daemon_rss_mb": [b / 2 ** 20 for b in rss], "workers_rss_mb": [b / 2 ** 20 for b in workers_rss],
            "offered_msg_s": offered, "msg_s": msg_s, "sent": g["sent"], "acked": g["acked"],
            "refused": g["refused"], "errors": g["errors"], "drops": drops, "gaps": s["gaps"],
            "update_rows": s["update_rows"], "expected_rows": expected_rows, "latency_samples": int(lat.size),
@@ -225,16 +231,24 @@ def pct(x: float) -> str:
     return f"{100 * x:.0f}%"
 
 
+def shards_cell(r: dict) -> str:
+    """"1", "3 (34/33/33)": the shard count and, for several, how many streams each got; "null": null sinks."""
+    text = str(r["shards"]) if r["shards"] == 1 else f"{r['shards']} ({'/'.join(map(str, r['streams_per_shard']))})"
+    return text + (" null" if r["null_sink"] else "")
+
+
 def points_table(rows: list[dict]) -> str:
     return table(["streams", "shards", "msg/s (offered)", "p50 ms", "p99 ms", "max ms", "drops", "seq gaps",
                   "update rows (expected)", "generator CPU", "subscriber CPU", "daemon CPU", "workers CPU",
-                  "CPU us/msg gen, sub, daemon", "generator late p99 ms", "sustained"],
-                 [(r["streams"], r["shards"] if not r["null_sink"] else f"{r['shards']} null",
+                  "CPU us/msg gen, sub, daemon", "daemon RSS MB (+ workers)", "generator late p99 ms",
+                  "sustained"],
+                 [(r["streams"], shards_cell(r),
                    f"{r['msg_s']:.0f} ({r['offered_msg_s']:.0f})", f"{r['p50_ms']:.2f}", f"{r['p99_ms']:.2f}",
                    f"{r['max_ms']:.1f}", r["drops"], r["gaps"], f"{r['update_rows']} ({r['expected_rows']})",
                    pct(r["cpu"]["generator"]), pct(r["cpu"]["subscriber"]), pct(r["cpu"]["daemon"]),
                    pct(r["cpu"]["daemon_workers"]),
                    ", ".join(f"{r['cpu_us_per_msg'][k]:.1f}" for k in ("generator", "subscriber", "daemon")),
+                   f"{sum(r['daemon_rss_mb']):.0f} (+ {sum(r['workers_rss_mb']):.0f})",
                    f"{r['generator_late_ms']['p99']:.2f}",
                    "yes" if r["sustained"] else "NO") for r in rows])
 

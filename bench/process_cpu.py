@@ -1,5 +1,5 @@
-"""CPU time of benchmark processes, read from /proc (Linux): a process's own and its descendants' (a daemon's
-calibration workers), so that a table can say what each process of a run cost."""
+"""CPU time and memory of benchmark processes, read from /proc (Linux): a process's own and its descendants' (a
+daemon's calibration workers), so that a table can say what each process of a run cost."""
 from __future__ import annotations
 
 import os
@@ -40,3 +40,15 @@ def descendants(pid: int) -> list[int]:
 def tree_cpu_seconds(pid: int) -> tuple[float, float]:
     """(CPU seconds of `pid` itself, of its live descendants together)."""
     return cpu_seconds(pid), sum(cpu_seconds(c) for c in descendants(pid))
+
+
+def rss_bytes(pid: int) -> int:
+    """Resident memory of process `pid` now (VmRSS); 0 once it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0

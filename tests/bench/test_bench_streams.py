@@ -17,7 +17,7 @@ sys.path.insert(0, str(BENCH))
 import bench_streams  # noqa: E402  bench/bench_streams.py
 import loadgen  # noqa: E402  bench/loadgen.py
 
-STREAMS, SECONDS = 3, 3.0
+STREAMS, SECONDS = 3, 2.0
 
 
 def test_frame_encoder_writes_the_codec_bytes():
