@@ -160,7 +160,7 @@ def read_json_line(proc: subprocess.Popen, what: str) -> dict:
 
 
 def run_point(streams: int, seconds: float, shards: int = 1, null_sink: bool = False, settings: str = "",
-              state: bool = False, p99_target: float = 5.0) -> dict:
+              state: bool = False, p99_target: float = 5.0, tick_ms: float | None = None) -> dict:
     """One run: fresh sinks, subscriber and generator; returns the row's numbers."""
     with tempfile.TemporaryDirectory(prefix="actseg-streams-") as tmp:
         tmp = Path(tmp)
@@ -172,7 +172,7 @@ def run_point(streams: int, seconds: float, shards: int = 1, null_sink: bool = F
                 raise RuntimeError("the subscriber heard no heartbeat from every daemon")
             gen = start_role("generator", "--shards", sinks.shards.to_text(), "--streams", str(streams),
                              "--seconds", str(seconds), "--settings", settings, "--out", str(tmp / "gen"),
-                             stdin=True)
+                             *(["--tick-ms", str(tick_ms)] if tick_ms is not None else []), stdin=True)
             opened = read_json_line(gen, "generator")["opened"]
             pids = {"generator": [gen.pid], "subscriber": [sub.pid], "daemon": sinks.pids}
             before = {k: [tree_cpu_seconds(p) for p in v] for k, v in pids.items()}
@@ -302,6 +302,7 @@ def main() -> int:
     ap.add_argument("--state-dir", action="store_true", help="give every daemon its own state directory")
     ap.add_argument("--settings", default="", help='JSON settings every open names, e.g. \'{"order": 3}\'')
     ap.add_argument("--p99-target", type=float, default=5.0, help="ms (default 5)")
+    ap.add_argument("--tick-ms", type=float, default=None, help="the generator's shortest sleep (default 0.25)")
     ap.add_argument("--out", default=None, help="also write OUT.md and OUT.json")
     ap.add_argument("--title", default=None)
     args = ap.parse_args()
@@ -316,7 +317,8 @@ def main() -> int:
     for k in counts:
         for run in range(args.repeats):
             r = run_point(k, args.seconds, args.shards, args.null_sink, args.settings, args.state_dir,
-                          args.p99_target)
+                          args.p99_target, args.tick_ms)
+            r["tick_ms"] = args.tick_ms
             r["run"] = run + 1
             rows.append(r)
             print(f"  ... {k} streams, run {run + 1}: p99 {r['p99_ms']:.2f} ms, drops {r['drops']}, "

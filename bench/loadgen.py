@@ -116,7 +116,7 @@ class Generator:
 
     def __init__(self, shards: ShardSet, streams: list[str], seconds: float, fps: float = FPS,
                  settings: dict | None = None, max_unacked: int = 100_000, sndhwm: int = 10_000,
-                 overload_pause: float = 0.05):
+                 overload_pause: float = 0.05, tick_ns: int = TICK_NS):
         loop, channels = cmu_loop()
         self.names = streams
         self.S = len(streams)
@@ -125,6 +125,7 @@ class Generator:
         self.m = int((settings or {}).get("decimation") or default_decimation(fps))
         self.max_unacked = max_unacked
         self.overload_pause_ns = int(overload_pause * 1e9)
+        self.tick_ns = tick_ns
         rows = [r.tobytes() for r in loop]
         self.cycle = len(rows)
         self.encoders = [FrameEncoder(name, rows, loop.shape[1]) for name in streams]
@@ -249,7 +250,7 @@ class Generator:
 
     def run(self, start_ns: int) -> dict:
         """Send every stream's frames on schedule: slot i (stream i mod S, frame i div S) is due at
-        start + i · period / S. Sleeps to the next due slot (at least TICK_NS); sends whatever is due when it
+        start + i · period / S. Sleeps to the next due slot (at least tick_ns); sends whatever is due when it
         wakes."""
         S, total = self.S, self.S * self.frames
         gap_ns = 1e9 / self.fps / S
@@ -264,7 +265,7 @@ class Generator:
                 next_drain = now + 1_000_000
             due = start_ns + int(i * gap_ns)
             if due > now:
-                time.sleep(max(due - now, TICK_NS) * 1e-9)
+                time.sleep(max(due - now, self.tick_ns) * 1e-9)
                 continue
             while i < total:
                 due = start_ns + int(i * gap_ns)
@@ -319,7 +320,7 @@ def stream_names(count: int, prefix: str = "load") -> list[str]:
 def role_generator(args) -> None:
     settings = json.loads(args.settings) if args.settings else None
     gen = Generator(ShardSet.parse(args.shards), stream_names(args.streams), args.seconds, args.fps, settings,
-                    max_unacked=args.max_unacked)
+                    max_unacked=args.max_unacked, tick_ns=int(args.tick_ms * 1e6))
     opened = gen.open_all()
     print(json.dumps({"ready": True, "opened": opened}), flush=True)
     sys.stdin.readline()
@@ -538,6 +539,7 @@ def main() -> int:
     g.add_argument("--fps", type=float, default=FPS)
     g.add_argument("--settings", default="", help="JSON: settings the `open` names (default: none)")
     g.add_argument("--max-unacked", type=int, default=100_000)
+    g.add_argument("--tick-ms", type=float, default=TICK_NS / 1e6, help="shortest sleep of the timer loop")
     g.add_argument("--out", required=True)
     s = sub.add_parser("subscriber")
     s.add_argument("--publish", required=True, help="publish endpoints, comma-separated")
