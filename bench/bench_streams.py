@@ -302,7 +302,7 @@ def main() -> int:
     ap.add_argument("--state-dir", action="store_true", help="give every daemon its own state directory")
     ap.add_argument("--settings", default="", help='JSON settings every open names, e.g. \'{"order": 3}\'')
     ap.add_argument("--p99-target", type=float, default=5.0, help="ms (default 5)")
-    ap.add_argument("--tick-ms", type=float, default=None, help="the generator's shortest sleep (default 0.25)")
+    ap.add_argument("--tick-ms", type=float, default=None, help="the generator's shortest sleep (default 0.5)")
     ap.add_argument("--out", default=None, help="also write OUT.md and OUT.json")
     ap.add_argument("--title", default=None)
     args = ap.parse_args()

@@ -57,7 +57,7 @@ ANALYSIS_HZ = 30.0                 # the daemon's default analysis rate (SPEC, `
 OFFSET_STRIDE = 97                 # frames between the starting points of consecutive streams in the loop
 # The loop sleeps at least this long: every wake-up costs a system call, and frames due within one tick go out
 # together (far below the 5 ms latency target, and the daemon's own loop turns take longer).
-TICK_NS = 250_000
+TICK_NS = 500_000
 MONOTONIC = time.CLOCK_MONOTONIC
 clock_ns = time.clock_gettime_ns   # clock_ns(MONOTONIC): system-wide on Linux, so comparable across processes
 _unpackb = msgpack.unpackb
@@ -154,8 +154,8 @@ class Generator:
         self.errors: dict[str, int] = {}
         self.refused = 0
         self.resent = 0
-        self.blocked = 0
-        self.held = 0                                # sends deferred because max_unacked frames were in flight
+        self.blocked = 0                             # send attempts the socket refused (EAGAIN: its HWM is full)
+        self.held = 0                                # send attempts deferred: max_unacked frames were in flight
         self.acks = 0
         self.profiles = 0
         self.lateness_ns: list[int] = []
