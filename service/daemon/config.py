@@ -102,6 +102,22 @@ class Curve:
     allowed_clients_dir: str | None = None   # directory of the allowed clients' public NAME.key files
 
 
+#: The most shards `actseg serve --shards N` runs on one host. Each shard is a whole daemon process (its own
+#: interpreter, numba code, engine threads and calibration worker: deploy/README.md gives its idle size), so past
+#: the host's core count more shards add memory and context switches, not throughput; 32 also keeps the port span
+#: (10 per shard) and the metrics ports (one per shard) small. More shards belong on more hosts (shard sets
+#: name any endpoints: protocol/SPEC.md, "Shards").
+MAX_SHARDS_ON_HOST = 32
+
+
+@dataclass(frozen=True)
+class Shards:
+    """[shards]: `actseg serve` as a supervisor of `count` daemons on one host (shard_supervisor.py)."""
+    count: int = 1                   # 1: one daemon, no supervisor
+    max_restarts: int = 5            # restarts of one shard within restart_window; its next crash in the window
+    restart_window: float = 60.0     # ends the supervisor (exit 1): a shard that keeps failing needs a person
+
+
 @dataclass(frozen=True)
 class DaemonConfig:
     ingest: str = "tcp://127.0.0.1:5555"
@@ -122,13 +138,14 @@ class DaemonConfig:
     heartbeat: Heartbeat = field(default_factory=Heartbeat)
     calibration: Calibration = field(default_factory=Calibration)
     curve: Curve = field(default_factory=Curve)
+    shards: Shards = field(default_factory=Shards)
 
 
 _TABLES = {"checkpoint": Checkpoint, "recording": Recording, "model": ModelDefaults, "limits": Limits, "shutdown": Shutdown, "log": Log,
            "events": Events, "engine": Engine, "heartbeat": Heartbeat, "calibration": Calibration,
-           "curve": Curve}
+           "curve": Curve, "shards": Shards}
 _CLI_KEYS = ("ingest", "publish", "control", "state_dir", "metrics_port", "record_dir", "metrics_bind",
-             "curve.server_secret_key", "curve.allowed_clients_dir")   # "table.key": a key of that table
+             "curve.server_secret_key", "curve.allowed_clients_dir", "shards.count")   # "table.key": a key of that table
 
 
 def _coerce(owner: str, name: str, value: Any, annotation: str):
@@ -213,6 +230,9 @@ def _validate(cfg: DaemonConfig) -> DaemonConfig:
         (1 <= cfg.calibration.workers <= 64 and cfg.calibration.timeout_s > 0 and cfg.calibration.max_hold_s >= 0,
          "calibration.workers in 1..64, calibration.timeout_s > 0 and calibration.max_hold_s >= 0"),
         (0 <= cfg.metrics_port <= 65535, "metrics_port in 0..65535"),
+        (1 <= cfg.shards.count <= MAX_SHARDS_ON_HOST, f"shards.count in 1..{MAX_SHARDS_ON_HOST}"),
+        (cfg.shards.max_restarts >= 1 and cfg.shards.restart_window > 0,
+         "shards.max_restarts >= 1 and shards.restart_window > 0"),
     ]
     for ok, what in checks:
         if not ok:

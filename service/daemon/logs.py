@@ -17,12 +17,20 @@ _STANDARD = set(vars(logging.LogRecord("x", 0, "x", 0, "x", None, None))) | {"me
 
 
 class JsonFormatter(logging.Formatter):
+    """`fields`: keys every line carries (a shard's "shard": its index, so that the lines of several daemons on
+    one stderr can be told apart)."""
+
+    def __init__(self, fields: dict | None = None):
+        super().__init__()
+        self.fields = dict(fields or {})
+
     def format(self, record: logging.LogRecord) -> str:
         out = {
             "ts": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created)) + f".{int(record.msecs):03d}Z",
             "level": record.levelname.lower(),
             "logger": record.name,
             "msg": record.getMessage(),
+            **self.fields,
         }
         for key, value in record.__dict__.items():
             if key not in _STANDARD and not key.startswith("_"):
@@ -32,10 +40,11 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(out, default=str, ensure_ascii=False)
 
 
-def setup_logging(level: str = "info", stream=None) -> logging.Logger:
-    """Route the root logger, warnings and uncaught exceptions to JSON lines on `stream` (default stderr)."""
+def setup_logging(level: str = "info", stream=None, fields: dict | None = None) -> logging.Logger:
+    """Route the root logger, warnings and uncaught exceptions to JSON lines on `stream` (default stderr), each
+    with `fields` (JsonFormatter)."""
     handler = logging.StreamHandler(stream or sys.stderr)
-    handler.setFormatter(JsonFormatter())
+    handler.setFormatter(JsonFormatter(fields))
     root = logging.getLogger()
     for old in list(root.handlers):
         root.removeHandler(old)
