@@ -1,7 +1,7 @@
-# The actseg daemon as a StatefulSet: each pod keeps its streams' checkpoints on its own PersistentVolume, so a
-# rescheduled pod comes back with the same name, the same DNS entry (via the headless Service "actseg") and the
-# same state. One replica serves every stream; more replicas are independent daemons (actseg-0, actseg-1, ...)
-# among which the rigs must be partitioned by name.
+# The actseg daemons as a StatefulSet: one shard per pod. Each pod keeps its streams' checkpoints on its own
+# PersistentVolume, so a rescheduled pod comes back with the same name, the same DNS entry (via the headless
+# Service "actseg") and the same state. The pods are the shard set of the rigs and subscribers, in order:
+#   tcp://actseg-{0..2}.actseg.NAMESPACE.svc.cluster.local:5555        (replicas: 3; deploy/README.md, "Scaling")
 apiVersion: apps/v1
 kind: StatefulSet
 metadata:
@@ -11,8 +11,17 @@ metadata:
     app.kubernetes.io/component: daemon
 spec:
   serviceName: actseg
-  replicas: 1
-  podManagementPolicy: OrderedReady
+  # The number of shards; the clients' shard set names as many pods (scaling moves streams: deploy/README.md).
+  replicas: 3
+  # The shards are independent daemons: start and stop them together, not one after the other (a rig whose
+  # stream hashes to actseg-2 should not wait for actseg-0 and actseg-1). Immutable: changing it on a running
+  # StatefulSet needs `kubectl delete statefulset actseg --cascade=orphan` first (the pods and volumes stay).
+  podManagementPolicy: Parallel
+  # A shard's volume outlives its pod, also when the set scales down: its checkpoints come back with the pod
+  # when it scales up again (the defaults, stated because the scaling procedure relies on them).
+  persistentVolumeClaimRetentionPolicy:
+    whenDeleted: Retain
+    whenScaled: Retain
   updateStrategy:
     type: RollingUpdate
   selector:

@@ -32,11 +32,15 @@ import kubernetes_validate
 import pytest
 import yaml
 
-from actseg.service.daemon.config import ModelDefaults
+from actseg.protocol.shards import Shard, ShardSet
+from actseg.service.daemon.config import ModelDefaults, load_config
+from actseg.service.daemon.shard_layout import shard_config
 from tests.helpers import REPO
 
 DEPLOY = REPO / "deploy"
 UNIT_FILE = DEPLOY / "systemd" / "actseg.service"
+TEMPLATE_FILE = DEPLOY / "systemd" / "actseg@.service"     # one instance per shard on a host
+DEPLOY_README = DEPLOY / "README.md"
 EXAMPLE_CONFIG = DEPLOY / "config" / "actseg.toml"
 CONTAINER_CONFIG = DEPLOY / "docker" / "actseg.toml"
 DOCKERFILE = DEPLOY / "docker" / "Dockerfile"
@@ -287,6 +291,70 @@ def test_systemd_analyze_security_exposure_is_low(tmp_path):
     # 0 = fully locked down, 10 = unprotected. What is left is inherent to a network daemon with a JIT
     # (sockets, W+X memory, the host's network); 1.4 when written.
     assert float(match.group(1)) <= 2.0, result.stdout
+
+
+# The template unit actseg@I.service: shard I of a set on one host. Everything but the instance is actseg.service.
+
+# the keys in which an instance differs from the single unit, and why
+TEMPLATE_ONLY = {("Unit", "Description"), ("Unit", "Conflicts"), ("Service", "ExecStart"), ("Service", "User"),
+                 ("Service", "StateDirectory"), ("Service", "RuntimeDirectory")}
+
+
+@pytest.fixture(scope="module")
+def template():
+    return parse_unit(TEMPLATE_FILE)
+
+
+def test_template_unit_is_the_unit_but_for_the_instance(unit, template):
+    for section in set(unit) | set(template):
+        ours = [(k, v) for k, v in template.get(section, []) if (section, k) not in TEMPLATE_ONLY]
+        theirs = [(k, v) for k, v in unit.get(section, []) if (section, k) not in TEMPLATE_ONLY]
+        assert ours == theirs, section
+    assert "%i" in unit_value(template, "Unit", "Description")
+    assert unit_value(template, "Unit", "Conflicts") == UNIT_FILE.name     # shard 0 has the single daemon's ports
+
+
+def test_template_unit_runs_shard_i_in_the_directories_the_layout_gives_it(template, example_config):
+    argv = shlex.split(unit_value(template, "Service", "ExecStart"))
+    assert argv[0] == shlex.split(unit_value(parse_unit(UNIT_FILE), "Service", "ExecStart"))[0] and argv[1] == "serve"
+    options = dict(zip(argv[2::2], argv[3::2]))
+    assert options == {"--config": CONFIG_PATH, "--state-dir": STATE_DIR, "--shard-index": "%i"}
+    # systemd creates /var/lib/actseg/shard-I for instance I, which is where shard I keeps its checkpoints
+    state = unit_value(template, "Service", "StateDirectory")
+    assert state == "actseg/shard-%i" and unit_value(template, "Service", "RuntimeDirectory") == "actseg/shard-%i"
+    config = load_config(EXAMPLE_CONFIG, {"state_dir": STATE_DIR, "shards.count": 4})
+    for i in range(4):
+        shard = shard_config(config, i, 4)
+        assert shard.state_dir == "/var/lib/" + state.replace("%i", str(i))
+        assert endpoint_port(shard.ingest) == DEFAULT_PORTS["ingest"] + 10 * i
+        assert shard.metrics_port == METRICS_PORT + i
+    # one dynamic user for every instance, so that they share the numba cache (CacheDirectory=actseg)
+    assert unit_value(template, "Service", "User") == "actseg"
+    assert unit_value(template, "Service", "DynamicUser") == "yes"
+    assert unit_value(template, "Service", "CacheDirectory") == "actseg"
+
+
+def _instance_copy(tmp_path: Path) -> Path:
+    """Instance 0 of the template, ExecStart pointing at an executable that exists here."""
+    executable = venv_tool("actseg") or "/bin/true"
+    copy = tmp_path / "actseg@0.service"
+    copy.write_text(TEMPLATE_FILE.read_text().replace("/opt/actseg/bin/actseg", executable))
+    return copy
+
+
+def test_systemd_analyze_verify_and_security_of_a_template_instance(tmp_path):
+    if not shutil.which("systemd-analyze"):
+        pytest.skip("systemd-analyze (an external tool, part of systemd) is not installed")
+    copy = _instance_copy(tmp_path)
+    result = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True, timeout=60)
+    ours = [line for line in result.stderr.splitlines() if "actseg@" in line]
+    assert result.returncode == 0 and not ours, result.stderr
+    result = subprocess.run(["systemd-analyze", "security", "--offline=yes", "--no-pager", str(copy)],
+                            capture_output=True, text=True, timeout=60)
+    if "--offline" in result.stderr and result.returncode != 0:
+        pytest.skip(f"this systemd-analyze has no offline security review: {result.stderr.strip()}")
+    match = re.search(r"Overall exposure level for \S+: ([\d.]+)", result.stdout)
+    assert match and float(match.group(1)) <= 2.0, result.stdout + result.stderr
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -580,6 +648,43 @@ def test_security_context_resources_and_grace_period(statefulset, container, uni
     grace = pod["terminationGracePeriodSeconds"]
     assert grace >= configmap_config["shutdown"]["drain_timeout"] + 10
     assert grace == systemd_seconds(unit_value(unit, "Service", "TimeoutStopSec"))
+
+
+# the shard set the pods form, as deploy/README.md ("Scaling") and the StatefulSet's header write it
+SHARD_SET_TEXT = re.compile(r"tcp://actseg-\{0\.\.(\d+)\}\.actseg\.NAMESPACE\.svc\.cluster\.local:(\d+)")
+
+
+def test_statefulset_scales_to_n_shards_each_with_its_own_volume(statefulset, container, configmap_config):
+    spec = statefulset["spec"]
+    n = spec["replicas"]
+    assert n >= 2
+    # the shards start and stop together, and a shard's volume outlives its pod when the set scales down
+    assert spec["podManagementPolicy"] == "Parallel"
+    assert spec["persistentVolumeClaimRetentionPolicy"] == {"whenDeleted": "Retain", "whenScaled": "Retain"}
+    (claim,) = spec["volumeClaimTemplates"]
+    mount = next(m for m in container["volumeMounts"] if m["name"] == claim["metadata"]["name"])
+    assert mount["mountPath"] == configmap_config["state_dir"]
+    assert claim["spec"]["accessModes"] == ["ReadWriteOnce"]
+    # each pod is one daemon, not a supervisor of several: the ConfigMap leaves [shards] count at 1
+    assert configmap_config.get("shards", {}).get("count", 1) == 1
+    assert "--shards" not in container["args"] and "--shard-index" not in container["args"]
+
+
+def test_the_documented_shard_set_names_every_pod_of_the_statefulset(statefulset, container):
+    n = statefulset["spec"]["replicas"]
+    texts = {"deploy/README.md": DEPLOY_README.read_text(), "statefulset.yaml": (K8S / "statefulset.yaml").read_text()}
+    ingest = _container_ports(container)["ingest"]
+    for where, text in texts.items():
+        found = SHARD_SET_TEXT.findall(text)
+        assert found, f"{where} does not give the shard set"
+        assert {(int(hi), int(port)) for hi, port in found} == {(n - 1, ingest)}, where
+    (text,) = {m.group(0) for m in SHARD_SET_TEXT.finditer(texts["deploy/README.md"])}
+    shards = ShardSet.parse(text.replace("NAMESPACE", "lab"))
+    name, service = statefulset["metadata"]["name"], statefulset["spec"]["serviceName"]
+    host = [f"tcp://{name}-{i}.{service}.lab.svc.cluster.local" for i in range(n)]
+    ports = _container_ports(container)
+    assert shards == ShardSet(tuple(Shard(f"{h}:{ports['ingest']}", f"{h}:{ports['publish']}",
+                                          f"{h}:{ports['control']}") for h in host))
 
 
 def test_manifests_validate_against_the_kubernetes_schemas(k8s_docs):
