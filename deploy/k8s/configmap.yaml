@@ -117,3 +117,7 @@ data:
     # One JSON object per line on stderr (journald and container runtimes collect it from there).
     [log]
     level = "info"                     # debug, info, warning, error
+
+    # --- Shards -----------------------------------------------------------------------------------------------
+    # One daemon per container or pod: [shards] count stays 1 here; more shards are more replicas
+    # (deploy/README.md, "Scaling").

@@ -103,10 +103,10 @@ class Curve:
 
 
 #: The most shards `actseg serve --shards N` runs on one host. Each shard is a whole daemon process (its own
-#: interpreter, numba code, engine threads and calibration worker: deploy/README.md gives its idle size), so past
-#: the host's core count more shards add memory and context switches, not throughput; 32 also keeps the port span
-#: (10 per shard) and the metrics ports (one per shard) small. More shards belong on more hosts (shard sets
-#: name any endpoints: protocol/SPEC.md, "Shards").
+#: interpreter, numba code, engine threads and calibration worker; docs/decisions/shards-on-one-host.md gives its
+#: idle size), so past the host's core count more shards add memory and context switches, not throughput; 32 also
+#: keeps the port span (10 per shard) and the metrics ports (one per shard) small. More shards belong on more
+#: hosts (shard sets name any endpoints: protocol/SPEC.md, "Shards").
 MAX_SHARDS_ON_HOST = 32
 
 
