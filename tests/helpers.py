@@ -1,8 +1,11 @@
 """What several test modules share that is not a fixture: the repository's paths, the CLI as a subprocess, the
-synthetic motion the daemon tests stream, and `actseg watch` started as a recorder of one stream."""
+synthetic motion the daemon tests stream, `actseg watch` started as a recorder of one stream, and free ports laid
+out as `serve --shards` lays its shards out."""
 from __future__ import annotations
 
 import json
+import random
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -53,3 +56,26 @@ def without_incarnation(rows: list[dict]) -> list[dict]:
     of one file has the same one."""
     assert len({r["incarnation"] for r in rows}) == 1
     return [{k: v for k, v in r.items() if k != "incarnation"} for r in rows]
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_layout(count: int, metrics: bool) -> tuple[int, int]:
+    """A base port whose shard ports (base + 10·i + 0..2) are all free, and a metrics base (0: off) whose
+    count ports are."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 50000, 10)
+        ports = [base + 10 * i + k for i in range(count) for k in range(3)]
+        metrics_base = base + 10 * count + 5 if metrics else 0
+        ports += [metrics_base + i for i in range(count)] if metrics else []
+        if all(_port_free(p) for p in ports):
+            return base, metrics_base
+    raise RuntimeError("no free block of ports")

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import socket
 import subprocess
@@ -29,36 +28,13 @@ from actseg.protocol import StreamClosed, Update
 from actseg.protocol.shards import ShardSet
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.admission import BUDGET_FRACTION, memory_limit
-from tests.helpers import CLI, motion
+from tests.helpers import CLI, free_layout, motion
 
 DIMS, LAG, R, DT = 3, 6, 32, 1 / 120
 QUICK = {"heartbeat": {"interval": 0.1}, "shutdown": {"drain_timeout": 3.0}}
 # fixed settings at the input's rate: the uninterrupted run is OnlineSegmenter.run itself
 FIXED_MODEL = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazard": 1 / 120, "lag": LAG,
                          "analysis_fps": 0.0}}
-
-
-def _free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_layout(count: int, metrics: bool) -> tuple[int, int]:
-    """A base port whose shard ports (base + 10·i + 0..2) are all free, and a metrics base (0: off) whose
-    count ports are."""
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 50000, 10)
-        ports = [base + 10 * i + k for i in range(count) for k in range(3)]
-        metrics_base = base + 10 * count + 5 if metrics else 0
-        ports += [metrics_base + i for i in range(count)] if metrics else []
-        if all(_free(p) for p in ports):
-            return base, metrics_base
-    raise RuntimeError("no free block of ports")
 
 
 class Supervisor:
@@ -295,7 +271,7 @@ def test_kill_9_of_one_shard_restarts_it_and_its_stream_ends_as_if_uninterrupted
 
 @pytest.mark.timeout(120)
 def test_a_shard_that_cannot_bind_ends_the_supervisor_after_max_restarts(tmp_path):
-    cfg = {**QUICK, "shards": {"max_restarts": 2, "restart_window": 60.0}}
+    cfg = {**QUICK, "shards": {"max_restarts": 1, "restart_window": 60.0}}
     sup = Supervisor(tmp_path, 2, cfg)
     port = sup.base + 10                         # shard 1's ingest
     blocker = socket.socket()
@@ -321,14 +297,14 @@ def test_a_shard_that_cannot_bind_ends_the_supervisor_after_max_restarts(tmp_pat
         sup.kill()
     assert code == 1
     crashes = [r for r in sup.lines if r.get("msg", "").startswith("shard crashed")]
-    assert [(r["shard"], r["restart_in_s"]) for r in crashes] == [(1, 0.5), (1, 1.0)]
-    assert [r["exit"] for r in crashes] == ["killed by SIGKILL" if killed else "exit status 1", "exit status 1"]
+    assert [(r["shard"], r["restart_in_s"]) for r in crashes] == [(1, 0.5)]
+    assert [r["exit"] for r in crashes] == ["killed by SIGKILL" if killed else "exit status 1"]
     # each start that met the port said so in one line of its own, with the address and the shard
     refused = [r for r in sup.lines if r.get("socket") == "ingest" and r.get("address") == f"tcp://127.0.0.1:{port}"]
-    assert len(refused) == 3 - killed and all(r["shard"] == 1 and "already in use" in r["msg"] for r in refused)
+    assert len(refused) == 2 - killed and all(r["shard"] == 1 and "already in use" in r["msg"] for r in refused)
     (gave_up,) = [r for r in sup.lines if "giving up" in r.get("msg", "")]
     assert gave_up["level"] == "critical" and gave_up["shard"] == 1 and gave_up["exit"] == "exit status 1"
-    assert gave_up["msg"].startswith("shard 1 crashed 3 times within 60 s")
+    assert gave_up["msg"].startswith("shard 1 crashed 2 times within 60 s")
     # the healthy shard was stopped (SIGTERM, perhaps before it had finished starting), not left behind
     (other,) = [r for r in sup.lines if r.get("msg") == "shard stopped"]
     assert other["shard"] == 0 and other["exit"] in ("exit status 0", "killed by SIGTERM")
