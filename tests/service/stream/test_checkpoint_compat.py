@@ -35,5 +35,11 @@ def test_a_checkpoint_of_the_earlier_format_continues_the_stream(tmp_path, strea
     got = make.published(make.feed(restored, X, restored.first_counter, n, total) + restored.close())
     with np.load(DATA / "expected.npz", allow_pickle=False) as want:
         assert list(got["types"]) == list(want[f"{stream}.types"])
-        np.testing.assert_array_equal(got["p"], want[f"{stream}.p"])
-        np.testing.assert_array_equal(got["events"], want[f"{stream}.events"])
+        # The expected numbers were written on another CPU: the compiled kernels' vector width and fused
+        # multiply-adds change the last bits of a probability from one CPU to the next (never the messages, the
+        # frames an event names, its revisions or its finality), so probabilities agree to 1e-9, not bit for bit.
+        np.testing.assert_allclose(got["p"], want[f"{stream}.p"], rtol=0, atol=1e-9)
+        events, want_events = got["events"], want[f"{stream}.events"]
+        assert events.shape == want_events.shape
+        np.testing.assert_array_equal(events[:, [0, 2, 3]], want_events[:, [0, 2, 3]])
+        np.testing.assert_allclose(events[:, 1], want_events[:, 1], rtol=0, atol=1e-9)
