@@ -11,15 +11,17 @@ own ports and state directory (shard_layout.py), under one supervisor.
             the unit's own restart policy takes over.
     hang    under a systemd watchdog (WATCHDOG_USEC) every child gets the same watchdog from the supervisor; a
             ready child that stays silent for a whole period is killed and restarted as a crash.
-    stop    SIGTERM or SIGINT goes to every child: each drains, writes its final checkpoint and exits. The
+    stop    SIGTERM or SIGINT: every child gets SIGTERM, drains, writes its final checkpoint and exits. The
             supervisor exits 0 when all exited 0; 1 when one did not, or had to be killed after
             [shutdown] drain_timeout + STOP_MARGIN. SIGHUP (re-read the Curve allow-list) goes to every child.
 
 A child speaks sd_notify to the supervisor as it would to systemd: its NOTIFY_SOCKET is a datagram socket of its
 own in the abstract namespace, so the supervisor knows which child said what without asking the kernel for the
 sender. The children write to the supervisor's stderr; every line of theirs carries its "shard", and the
-supervisor's own lines about one shard do too. A child dies with the supervisor (PR_SET_PDEATHSIG: SIGTERM, so it
-still writes its final checkpoint) even when the supervisor is killed with SIGKILL.
+supervisor's own lines about one shard do too. Each child has a process group of its own, so that a terminal's
+Ctrl-C reaches the supervisor alone and every stop goes through it (a child still importing when it gets SIGINT
+would die of a traceback; SIGTERM ends it quietly). A child dies with the supervisor (PR_SET_PDEATHSIG: SIGTERM,
+so it still writes its final checkpoint) even when the supervisor is killed with SIGKILL.
 """
 from __future__ import annotations
 
@@ -168,7 +170,8 @@ class ShardSupervisor:
         child.starts += 1
         argv = self.command(child.index)
         try:
-            child.proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+            child.proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, process_group=0,
+                                          preexec_fn=_die_with_parent)
         except OSError as exc:
             log.error("shard could not be started", extra={"shard": child.index, "argv": argv,
                                                            "error": f"{type(exc).__name__}: {exc}"})
@@ -345,7 +348,8 @@ class ShardSupervisor:
 
     # ------------------------------------------------------------------------------------------ stop
     def stop(self, sig: signal.Signals | None) -> None:
-        """Pass SIGTERM (or the SIGINT received) to every running child; restarts due are cancelled."""
+        """SIGTERM to every running child (for the SIGTERM or SIGINT received, or `sig` None: giving up);
+        restarts due are cancelled."""
         first = not self.stopping
         if first:
             self.stopping = True
@@ -356,7 +360,7 @@ class ShardSupervisor:
             child.restart_at = None
             if child.proc is not None:
                 try:
-                    child.proc.send_signal(sig or signal.SIGTERM)
+                    child.proc.send_signal(signal.SIGTERM)
                 except OSError as exc:           # exited in between: reaped next
                     if exc.errno != errno.ESRCH:
                         raise

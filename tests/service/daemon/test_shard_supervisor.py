@@ -18,7 +18,7 @@ from actseg.service.daemon.shard_supervisor import ShardSupervisor
 from tests.helpers import free_layout
 
 # argv: MODE LOG. Writes its watchdog environment to LOG, says READY=1, then pings (MODE "ping") or stays silent
-# ("silent"); SIGTERM ends it with exit status 0, or 3 in MODE "fail-stop".
+# ("silent"); SIGTERM ends it with exit status 0, or 3 in MODE "fail-stop" (SIGINT would end it by a traceback).
 CHILD = r"""
 import os, signal, socket, sys, time
 mode, log = sys.argv[1], sys.argv[2]
@@ -94,9 +94,10 @@ def test_a_ready_shard_that_stops_pinging_is_killed_restarted_and_then_given_up_
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("second, want", [("ping", 0), ("fail-stop", 1)])
-def test_sigterm_is_passed_to_every_shard_and_the_exit_status_says_whether_all_stopped_cleanly(tmp_path, second,
-                                                                                             want):
+@pytest.mark.parametrize("sig, second, want", [(signal.SIGTERM, "ping", 0), (signal.SIGINT, "ping", 0),
+                                               (signal.SIGTERM, "fail-stop", 1)])
+def test_sigterm_or_sigint_stops_every_shard_and_the_exit_status_says_whether_all_stopped_cleanly(tmp_path, sig,
+                                                                                                second, want):
     log = tmp_path / "children.log"
     modes = {0: "ping", 1: second}
     environ = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC")}
@@ -106,12 +107,12 @@ def test_sigterm_is_passed_to_every_shard_and_the_exit_status_says_whether_all_s
         deadline = time.monotonic() + 30
         while not sup.all_ready and time.monotonic() < deadline:
             time.sleep(0.02)
-        os.kill(os.getpid(), signal.SIGTERM)        # the supervisor's handler is in place while it runs
+        os.kill(os.getpid(), sig)                   # the supervisor's handlers are in place while it runs
 
     threading.Thread(target=terminate_when_ready, daemon=True).start()
-    previous = signal.getsignal(signal.SIGTERM)
+    previous = signal.getsignal(sig)
     assert sup.run() == want
-    assert signal.getsignal(signal.SIGTERM) is previous          # put back
+    assert signal.getsignal(sig) is previous                     # put back
     assert [c.exit_codes for c in sup.children] == [[0], [0 if second == "ping" else 3]]
     pids = [int(line.split()[0]) for line in log.read_text().splitlines()]
     assert len(pids) == 2
