@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from actseg.service.daemon.addresses import check_addresses
+from actseg.service.daemon.addresses import StartupError, check_addresses
 from actseg.service.daemon.checkpoints import SUFFIX, check_directory_free
 from actseg.service.daemon.config import DaemonConfig
 from actseg.service.daemon.sdnotify import SystemdNotifier
@@ -149,9 +149,13 @@ class ShardSupervisor:
         """Before any child starts: every shard's state directory free and every address bindable, or a
         StartupError naming the one that is not (a port in use is said at once, not after a crash loop)."""
         for child in self.children:
-            if child.config.state_dir:
-                check_directory_free(child.config.state_dir)
-            check_addresses(child.config)
+            try:
+                if child.config.state_dir:
+                    check_directory_free(child.config.state_dir)
+                check_addresses(child.config)
+            except StartupError as exc:
+                exc.fields["shard"] = child.index
+                raise
         root = self.config.state_dir
         if root and any(Path(root).glob(f"*{SUFFIX}")):
             log.warning("the state directory holds a single daemon's checkpoints, which no shard restores (each "

@@ -323,6 +323,7 @@ def test_a_port_in_use_at_start_is_said_at_once_before_any_shard_starts(tmp_path
     assert code == 1
     (line,) = sup.lines
     assert line["address"] == f"tcp://127.0.0.1:{sup.base + 21}" and line["socket"] == "publish"
+    assert line["shard"] == 2
     assert "already in use" in line["msg"]
 
 
