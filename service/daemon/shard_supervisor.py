@@ -187,7 +187,11 @@ class ShardSupervisor:
 
     # ------------------------------------------------------------------------------------------ serve
     def run(self) -> int:
-        self.preflight()
+        try:
+            self.preflight()
+        except BaseException:
+            self.close()
+            raise
         wake_r, wake_w = socket.socketpair()
         wake_r.setblocking(False)
         wake_w.setblocking(False)
@@ -216,9 +220,15 @@ class ShardSupervisor:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             selector.close()
-            for sock in (wake_r, wake_w, *(c.notify for c in self.children)):
-                sock.close()
-            self.notifier.close()
+            wake_r.close()
+            wake_w.close()
+            self.close()
+
+    def close(self) -> None:
+        """The children's notify sockets and the one to systemd (run() closes them when it returns)."""
+        for child in self.children:
+            child.notify.close()
+        self.notifier.close()
 
     def _loop(self, selector, wake_r) -> int:
         while True:

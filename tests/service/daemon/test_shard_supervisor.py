@@ -119,3 +119,15 @@ def test_sigterm_or_sigint_stops_every_shard_and_the_exit_status_says_whether_al
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+def test_a_single_daemons_checkpoints_in_the_state_dir_are_named_before_the_shards_start(tmp_path, caplog):
+    (tmp_path / "rig-1.ckpt.npz").write_bytes(b"")
+    cfg = replace(two_shards(), state_dir=str(tmp_path))
+    sup = ShardSupervisor(cfg, lambda i: ["true"])
+    with caplog.at_level(logging.WARNING, logger="actseg.shards"):
+        sup.preflight()
+    (warning,) = caplog.records
+    assert "no shard restores" in warning.msg and warning.state_dir == str(tmp_path)
+    assert [c.config.state_dir for c in sup.children] == [str(tmp_path / "shard-0"), str(tmp_path / "shard-1")]
+    sup.close()
