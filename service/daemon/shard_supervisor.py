@@ -165,7 +165,7 @@ class ShardSupervisor:
     def _start(self, child: Child, now: float) -> None:
         self._drain_notify(child)              # what an earlier run of it said is not about this one
         env = dict(self.environ, NOTIFY_SOCKET=child.address)
-        env.pop("WATCHDOG_PID", None)          # the child's pid is not known before it starts; it is the only one
+        env.pop("WATCHDOG_PID", None)          # systemd's names the supervisor; a child watches itself
         if self.child_watchdog:
             env["WATCHDOG_USEC"] = str(int(self.child_watchdog * 1e6))
         else:
@@ -212,10 +212,7 @@ class ShardSupervisor:
                 self._start(child, now)
             return self._loop(selector, wake_r)
         finally:
-            for child in self.children:         # only reached with children left on an unforeseen error
-                if child.proc is not None and child.proc.poll() is None:
-                    child.proc.kill()
-                    child.proc.wait()
+            self._end_children()              # only finds any after an unforeseen error
             signal.set_wakeup_fd(old_wakeup)
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -223,6 +220,20 @@ class ShardSupervisor:
             wake_r.close()
             wake_w.close()
             self.close()
+
+    def _end_children(self) -> None:
+        """SIGTERM to every child still running (their final checkpoints), SIGKILL to those still there after
+        drain_timeout + STOP_MARGIN."""
+        running = [c.proc for c in self.children if c.proc is not None and c.proc.poll() is None]
+        for proc in running:
+            proc.terminate()
+        deadline = time.monotonic() + self.config.shutdown.drain_timeout + STOP_MARGIN
+        for proc in running:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
 
     def close(self) -> None:
         """The children's notify sockets and the one to systemd (run() closes them when it returns)."""
