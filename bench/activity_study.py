@@ -86,6 +86,7 @@ class Recipe:
     speed_features: bool = False          # append smoothed |velocity| per channel
     speed_smooth_s: float = 0.5           # the exponential moving average's time constant
     speed_only: bool = False              # the speed features instead of the angles
+    delay_s: float = 0.0                  # > 0: append x_{t - delay} (a delay embedding: dynamics, causally)
     axis_angle: bool = False              # shoulders as rotation vectors instead of Euler angles
     events: str = "map"                   # map | peaks (local maxima of P(boundary) >= peak_p) | snap | candidates |
                                           # flanks | spread | random (controls: see with_spread, with_random)
@@ -141,10 +142,17 @@ def speed_features(X: np.ndarray, dt: float, smooth_s: float) -> np.ndarray:
     return out
 
 
+def delayed(X: np.ndarray, k: int) -> np.ndarray:
+    """x_{t-k} for every t (the first k frames repeat frame 0): what a live stream has k frames back."""
+    return np.vstack([np.repeat(X[:1], k, axis=0), X[:-k]])[:X.shape[0]]
+
+
 def analysis_frames(trial: Trial, r: Recipe) -> tuple[np.ndarray, float]:
     m = max(1, int(round(1.0 / (trial.dt * r.analysis_fps))))
     X = block_means(trial.X["arms-aa" if r.axis_angle else r.channels], m)
     dt = trial.dt * m
+    if r.delay_s > 0:
+        X = np.hstack([X, delayed(X, max(1, int(round(r.delay_s / dt))))])
     if r.speed_features:
         S = speed_features(X, dt, r.speed_smooth_s)
         X = S if r.speed_only else np.hstack([X, S])
@@ -347,12 +355,35 @@ def offsets_study(study: Study) -> tuple[list[str], dict]:
         b = np.asarray(base["boundaries"][tr.name]) - s
         rows.append({"trial": tr.name, **score(b, tr.labels, tr.duration)})
     p = pooled(rows)
+    # where the movement level's boundaries are: does every change have one near it, and could one per activity
+    # boundary be chosen? (the oracle knows the labels: an upper bound for choosing, not a method)
+    mv_rows, oracle_rows, counts = [], [], []
+    for tr in study.trials:
+        mv = movement_boundaries(tr, BASE.analysis_fps)
+        mv_rows.append(score(mv, tr.labels, tr.duration))
+        pick = []
+        for t in base["boundaries"][tr.name]:
+            near = mv[np.abs(mv - t) <= 1.0]
+            counts.append(near.size)
+            if near.size:
+                pick.append(float(near[np.argmin(np.min(np.abs(near[:, None] - tr.labels[None, :]), axis=1))]))
+            else:
+                pick.append(float(t))
+        oracle_rows.append(score(np.unique(pick), tr.labels, tr.duration))
+    pm, po = pooled(mv_rows), pooled(oracle_rows)
+    lines += [f"The movement level's preset (MAP, 30 Hz) has a boundary within ±0.25 s of {pm['hit_rate']:.2f} of the "
+              f"changes (at {pm['fp_per_s']:.2f} FP/s). Replacing each activity boundary by the movement boundary "
+              f"within 1 s that lies nearest to a labelled change (an oracle: it reads the labels) would hit "
+              f"{po['hit_rate']:.2f} at {po['fp_per_s']:.3f} FP/s: the place is among the movement boundaries, the "
+              f"choice among the {np.mean(counts):.1f} of them (on average) within 1 s of an activity boundary is what "
+              "the posture model does not make.", ""]
     lines += ["A constant shift fitted leave-one-trial-out (the median offset of the other four trials, subtracted "
               "from the held-out trial's boundaries):", "",
               "| trial | shift, s | hit |", "|---|---:|---:|"]
     lines += [f"| {r['trial']} | {shifts[r['trial']]:+.2f} | {r['hit_rate']:.2f} |" for r in rows]
     lines += [f"| **all** | | **{p['hit_rate']:.2f}** (FP/s {p['fp_per_s']:.3f}) |", ""]
-    return lines, {"offsets": per_trial, "loo_shift": shifts, "loo_shift_score": p}
+    return lines, {"offsets": per_trial, "loo_shift": shifts, "loo_shift_score": p, "movement_level": pm,
+                   "oracle_choice_among_movement_boundaries": po}
 
 
 def channels_study(study: Study) -> tuple[list[str], list[dict]]:
@@ -388,6 +419,9 @@ def variants_study(study: Study) -> tuple[list[str], list[dict]]:
         R.append(study.run(Recipe(f"noise factor {f}", noise_factor=f)))
     for m in (2.0, 3.0, 8.0):
         R.append(study.run(Recipe(f"mean segment {m} s", mean_segment_s=m)))
+    for d in (0.1, 0.2, 0.33, 0.5):
+        for f in (0.7, 1.0):
+            R.append(study.run(Recipe(f"+ x(t − {d} s) (delay embedding), factor {f}", delay_s=d, noise_factor=f)))
     for nu in (16.0, 32.0, 64.0):
         R.append(study.run(Recipe(f"Wishart dof {nu:.0f} (today 10)", nu=nu)))
     R.append(study.run(Recipe("order 1", order=1)))
@@ -464,7 +498,7 @@ def main(argv=None) -> int:
     if len(kept) == 2:
         text += "\n" + CONCLUSIONS_MARK + kept[1]
     path.write_text(text)
-    (args.out / f"activity_study_{args.date}.json").write_text(json.dumps(js, indent=1, default=float))
+    (args.out / f"activity_study_{args.date}.json").write_text(json.dumps(js, default=float))
     print("\n".join(md))
     return 0
 
