@@ -22,6 +22,10 @@ Studies:
              |x_t - x_{t-1}| / dt at the analysis rate, smoothed by a causal exponential moving average, so a live
              stream can compute them); the negative-binomial hazard (a minimum duration); the analysis rate (10 Hz).
   window     the baseline scored at wider windows (how near the misses are).
+  live       the live path: the daemon's per-stream pipeline run in-process (client/local_replay.py, what
+             `actseg replay --local` runs: a stream opened with granularity="activities" that starts on the preset
+             and calibrates itself), its standing events scored at +-0.25, 0.5 and 1 s; today's schedule and
+             earlier first calibrations (Schedule.for_stream's at_s); longer lags.
 
 Choosing: by the five trials pooled (hits over all 25 changes, false positives over the total duration), never per
 file. Five trials of two subjects are a small development set: a variant that wins by one or two hits out of 25
@@ -44,7 +48,11 @@ from pathlib import Path
 
 import numpy as np
 
+from actseg.client.boundary_events import standing
+from actseg.client.local_replay import local_session
 from actseg.client.readers import load_recording
+from actseg.client.replay_input import batches, load_replay_input
+from actseg.protocol import Boundary, Frames
 from actseg.service.calibration.evidence import make_model
 from actseg.service.calibration.granularity import (ACTIVITY_COEF_VAR, ACTIVITY_MAX_SEGMENT_S,
                                                     ACTIVITY_MEAN_SEGMENT_S, ACTIVITY_NOISE_FACTOR, data_scale)
@@ -53,6 +61,7 @@ from actseg.service.hazards import ConstantHazard, NegativeBinomialHazard
 from actseg.service.offline import RenewalSmoother
 from actseg.service.offline.band import budget_band, prior_band
 from actseg.service.online.decimation import block_means
+from actseg.service.stream.self_calibration import Schedule
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import cpu_model  # noqa: E402  (bench/machine.py, beside this file)
@@ -63,7 +72,15 @@ OUT = Path(__file__).resolve().parent / "results"
 TRIALS = ("13_29", "13_30", "13_31", "14_14", "14_20")
 WINDOW_S = 0.25
 CONCLUSIONS_MARK = "<!-- conclusions: written by hand, kept by reruns -->"
-STUDIES = ("offsets", "channels", "variants", "window")
+STUDIES = ("offsets", "channels", "variants", "window", "live")
+LIVE_BATCH = 12              # frames per batch in the in-process replay (the events do not depend on it)
+# name -> (calibration schedule in s of analysis time or None for the built-in one, extra `open` settings)
+LIVE_VARIANTS = {"today (lag 1.5 s)": (None, {}),
+                 "calibrations from 3 s: 3, 6, 12, 24, 60, 180, 540": ((3.0, 6.0, 12.0, 24.0, 60.0, 180.0, 540.0), {}),
+                 "calibrations from 5 s: 5, 10, 20, 60, 180, 540": ((5.0, 10.0, 20.0, 60.0, 180.0, 540.0), {}),
+                 "calibrations from 10 s: 10, 20, 60, 180, 540": ((10.0, 20.0, 60.0, 180.0, 540.0), {}),
+                 "lag 2 s (60 frames)": (None, {"lag": 60}),
+                 "lag 3 s (90 frames; confirmation then takes over 3 s)": (None, {"lag": 90})}
 # channel sets: a selection spec for load_recording, or "body" (every rotation channel that moves)
 CHANNEL_SETS = {"arms": "arms", "arms+legs": "arms,legs", "body": "body", "arms-aa": "arms"}
 # the movement level's preset (service/calibration/granularity.py MOVEMENT_PRESET) at 30 Hz: where movements start
@@ -86,6 +103,8 @@ class Recipe:
     speed_features: bool = False          # append smoothed |velocity| per channel
     speed_smooth_s: float = 0.5           # the exponential moving average's time constant
     speed_only: bool = False              # the speed features instead of the angles
+    sd_first_s: float = 0.0               # > 0: noise scales from the first this many seconds only (what a stream
+                                          # that calibrated then has), not the whole recording
     delay_s: float = 0.0                  # > 0: append x_{t - delay} (a delay embedding: dynamics, causally)
     axis_angle: bool = False              # shoulders as rotation vectors instead of Euler angles
     events: str = "map"                   # map | peaks (local maxima of P(boundary) >= peak_p) | snap | candidates |
@@ -98,6 +117,7 @@ class Recipe:
 @dataclass
 class Trial:
     name: str
+    path: Path
     X: dict = field(repr=False)          # channel set -> (T, L) at 120 Hz
     dt: float
     labels: np.ndarray                   # labelled change times, s
@@ -124,7 +144,7 @@ def load_trial(data: Path, name: str, sets) -> Trial:
     T = next(iter(X.values())).shape[0]
     ann = read_label_file(data / "labels" / "subjects13-14" / f"{name}.txt")
     labels = np.asarray([t for t in ann.boundary_times if round(t / dt) < T])
-    return Trial(name, X, dt, labels, T * dt)
+    return Trial(name, path, X, dt, labels, T * dt)
 
 
 def speed_features(X: np.ndarray, dt: float, smooth_s: float) -> np.ndarray:
@@ -163,7 +183,7 @@ def segment(trial: Trial, r: Recipe) -> tuple[np.ndarray, dict]:
     """MAP boundary times (s) of the recipe on one trial, and what it ran with."""
     X, dt = analysis_frames(trial, r)
     T, L = X.shape
-    sd = r.noise_factor * data_scale(X)
+    sd = r.noise_factor * data_scale(X[:int(round(r.sd_first_s / dt))] if r.sd_first_s > 0 else X)
     if r.min_segment_s > 0:
         hazard = NegativeBinomialHazard.from_seconds(r.mean_segment_s, dt, shape=r.nb_shape, min_s=r.min_segment_s)
         Lmax = min(T, int(round(2 * ACTIVITY_MAX_SEGMENT_S / dt)), budget_band(T))
@@ -422,6 +442,8 @@ def variants_study(study: Study) -> tuple[list[str], list[dict]]:
     for d in (0.1, 0.2, 0.33, 0.5):
         for f in (0.7, 1.0):
             R.append(study.run(Recipe(f"+ x(t − {d} s) (delay embedding), factor {f}", delay_s=d, noise_factor=f)))
+    for first in (10.0, 20.0):
+        R.append(study.run(Recipe(f"noise scales from the first {first:g} s only", sd_first_s=first)))
     for nu in (16.0, 32.0, 64.0):
         R.append(study.run(Recipe(f"Wishart dof {nu:.0f} (today 10)", nu=nu)))
     R.append(study.run(Recipe("order 1", order=1)))
@@ -465,6 +487,50 @@ def window_study(study: Study) -> tuple[list[str], dict]:
     return lines + [""], out
 
 
+def live_events(trial: Trial, at_s=None, settings=None) -> np.ndarray:
+    """Standing (final, confirmed) event times (s) of a live stream of the trial's arms opened with
+    granularity="activities" and nothing else, through the daemon's per-stream pipeline in-process; at_s: the
+    stream's calibration schedule (None: the built-in one); settings: further `open` settings (e.g. lag)."""
+    inp = load_replay_input(trial.path, channels="arms")          # as bench_live_labels.py's rig reads it
+    session = local_session(inp, trial.name, {"granularity": "activities", **(settings or {})})
+    if at_s is not None:
+        session.schedule = Schedule.for_stream("activities", session.dt_analysis, session.dims, at_s=at_s)
+    pubs = []
+    messages = list(session.open_messages())
+    for counter, ts, X, _start, _end in batches(inp, LIVE_BATCH):
+        messages += session.process(Frames(trial.name, counter, ts, X)).published
+    messages += session.close("close")
+    pubs = [m for m in messages if isinstance(m, Boundary)]
+    frames = [ev.frame for ev in standing(pubs) if ev.final]
+    return np.asarray(frames, dtype=float) * inp.dt
+
+
+def live_study(study: Study) -> tuple[list[str], dict]:
+    lines = ["## The live path (in-process, the daemon's pipeline)", "",
+             "Standing events of a stream opened with `granularity=\"activities\"` (preset, then self-calibration) "
+             "against the labels at three windows; the offline baseline's hit at the same windows for comparison.", "",
+             "| live variant | hit ±0.25 s | FP/s | hit ±0.5 s | hit ±1 s | per trial ±0.25 s |",
+             "|---|---:|---:|---:|---:|---|"]
+    base = study.run(BASE)
+    out = {}
+    for name, (at_s, settings) in LIVE_VARIANTS.items():
+        times = {tr.name: live_events(tr, at_s, settings) for tr in study.trials}
+        by_w = {w: pooled([score(times[tr.name], tr.labels, tr.duration, w) for tr in study.trials], w)
+                for w in (0.25, 0.5, 1.0)}
+        out[name] = {"at_s": at_s, "settings": settings, "events": {k: v.tolist() for k, v in times.items()},
+                     "scores": {str(w): p for w, p in by_w.items()}}
+        label = name
+        per = ", ".join(f"{h:.2f}" for h in by_w[0.25]["per_trial"])
+        lines.append(f"| {label} | {by_w[0.25]['hit_rate']:.2f} | {by_w[0.25]['fp_per_s']:.3f} | "
+                     f"{by_w[0.5]['hit_rate']:.2f} | {by_w[1.0]['hit_rate']:.2f} | {per} |")
+    off = {w: pooled([score(base["boundaries"][tr.name], tr.labels, tr.duration, w) for tr in study.trials], w)
+           for w in (0.25, 0.5, 1.0)}
+    lines.append(f"| offline baseline (whole-file s.d.) | {off[0.25]['hit_rate']:.2f} | {off[0.25]['fp_per_s']:.3f} | "
+                 f"{off[0.5]['hit_rate']:.2f} | {off[1.0]['hit_rate']:.2f} | "
+                 f"{', '.join(f'{h:.2f}' for h in off[0.25]['per_trial'])} |")
+    return lines + [""], out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
@@ -483,7 +549,7 @@ def main(argv=None) -> int:
           "±0.25 s; chance = 1 − exp(−FP/s · 0.5 s). Per-trial columns: hit rate · FP/s.", ""]
     js: dict = {"trials": args.trials, "window_s": WINDOW_S}
     for name, fn in (("offsets", offsets_study), ("channels", channels_study), ("variants", variants_study),
-                     ("window", window_study)):
+                     ("window", window_study), ("live", live_study)):
         if name in args.studies:
             print(f"{name}:", flush=True)
             lines, data = fn(study)
