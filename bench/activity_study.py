@@ -40,6 +40,7 @@ import argparse
 import datetime
 import json
 import math
+import subprocess
 import sys
 import time
 import zlib
@@ -531,6 +532,18 @@ def live_study(study: Study) -> tuple[list[str], dict]:
     return lines + [""], out
 
 
+def commit() -> str:
+    """The repository's HEAD (and whether the tree had changes), for the results' header."""
+    try:
+        head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + (" with uncommitted changes" if dirty else "")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
@@ -545,6 +558,8 @@ def main(argv=None) -> int:
     study = Study(trials)
     md = [f"# Activity level: where its boundaries fall and what the recipe's variants do ({args.date})", "",
           f"Machine: {cpu_model()}; command: `{' '.join(['python bench/activity_study.py', *(argv or sys.argv[1:])])}`.",
+          f"Commit {commit()}. Every number below is deterministic (nothing is timed; the run time depends on the "
+          "machine's load).",
           "Offline MAP boundaries of the exact renewal smoother, the five development trials pooled; hit within "
           "±0.25 s; chance = 1 − exp(−FP/s · 0.5 s). Per-trial columns: hit rate · FP/s.", ""]
     js: dict = {"trials": args.trials, "window_s": WINDOW_S}
