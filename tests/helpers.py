@@ -1,13 +1,20 @@
 """What several test modules share that is not a fixture: the repository's paths, the CLI as a subprocess, the
-synthetic motion the daemon tests stream, and `actseg watch` started as a recorder of one stream."""
+synthetic motion the daemon tests stream, `actseg watch` started as a recorder of one stream, free ports for a
+shard set on loopback, and a ZeroMQ context whose subscribers find a restarted daemon at once."""
 from __future__ import annotations
 
 import json
+import random
+import socket
 import subprocess
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
+import zmq
+
+from actseg.protocol.shards import ShardSet
 
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
@@ -53,3 +60,37 @@ def without_incarnation(rows: list[dict]) -> list[dict]:
     of one file has the same one."""
     assert len({r["incarnation"] for r in rows}) == 1
     return [{k: v for k, v in r.items() if k != "incarnation"} for r in rows]
+
+
+def _ephemeral_ports_start() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768                       # Linux's default
+
+
+def free_shard_set(count: int, stride: int = 10, tries: int = 100) -> ShardSet:
+    """`ShardSet.on_one_host(count)` (the layout of `actseg serve --shards N`) on ports free right now, each bound
+    once to check. The base is drawn below the ephemeral range, where neither free_port() nor the source port of
+    an outgoing connection lands, so no other test takes a port while its shard is down for a restart."""
+    top = _ephemeral_ports_start() - stride * count
+    for _ in range(tries):
+        base = random.randrange(10_000, top)
+        ports = [base + stride * i + k for i in range(count) for k in range(3)]
+        try:
+            with ExitStack() as held:
+                for port in ports:
+                    sock = held.enter_context(socket.socket())
+                    sock.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        return ShardSet.on_one_host(count, "127.0.0.1", base, stride)
+    raise RuntimeError(f"no {count} free port triples {stride} apart on 127.0.0.1 in {tries} tries")
+
+
+def quick_reconnect_context() -> zmq.Context:
+    """Subscribers reconnect every 10 ms (default 100): after a restart the subscription is back before the
+    re-sent frames are published again."""
+    ctx = zmq.Context()
+    ctx.setsockopt(zmq.RECONNECT_IVL, 10)
+    return ctx

@@ -10,7 +10,6 @@ import subprocess
 import time
 
 import numpy as np
-import zmq
 
 from actseg.client.control import ControlClient
 from actseg.client.daemon_process import DaemonProcess, free_port
@@ -18,7 +17,7 @@ from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
 from actseg.protocol import Boundary, StreamClosed, StreamProfile, Update
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from tests.helpers import CLI, motion
+from tests.helpers import CLI, motion, quick_reconnect_context
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 
@@ -27,14 +26,6 @@ def endpoints_args(state_dir):
     eps = {name: f"tcp://127.0.0.1:{free_port()}" for name in ("ingest", "publish", "control")}
     args = [a for name, ep in eps.items() for a in (f"--{name}", ep)] + ["--state-dir", str(state_dir)]
     return eps, args
-
-
-def quick_reconnect_context():
-    """Subscribers reconnect every 10 ms (default 100): after a restart the subscription is back before the
-    re-sent frames are published again."""
-    ctx = zmq.Context()
-    ctx.setsockopt(zmq.RECONNECT_IVL, 10)
-    return ctx
 
 
 def by_frame(msgs):
