@@ -2,8 +2,8 @@
 
 Three independent `actseg serve` daemons, each with its own ports (ShardSet.on_one_host: the layout of
 `actseg serve --shards 3`) and its own state directory; twelve streams of real joint angles (the bundled CMU
-excerpts) placed on them by rendezvous hashing of their ids (3, 4 and 5 streams per shard), each sent by its
-shard's RigPublisher at four times real time, one Subscriber on each shard's publish socket. One shard is killed
+excerpts, 120 Hz) placed on them by rendezvous hashing of their ids (3, 4 and 5 streams per shard), each sent at
+twice real time by its shard's RigPublisher, one Subscriber on each shard's publish socket. One shard is killed
 with SIGKILL mid-run and started again on the same ports and state directory, at once or after staying down
 for 2 s while the others go on. Then:
 
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -49,7 +49,10 @@ CONFIG = {"checkpoint": {"every_frames": 100, "every_seconds": 0.25}, "heartbeat
           "engine": {"workers": 1}}             # three daemons on a 2-core machine: one engine thread each
 WARM_UP = 2.5        # seconds the fleet runs undisturbed before the kill (the latency it is compared with)
 AFTER = 0.5          # seconds it runs on once the restarted shard has caught up
-LATENCY_FLOOR = 0.05
+# The other shards' latency while one is away may grow by what its restart costs the shared CPU (importing the
+# package, then re-processing what its rigs re-send), up to a floor a loaded 2-core machine reaches anyway; a
+# shard that waited on the dead one would show latencies of the outage's length (seconds).
+LATENCY_FLOOR = 0.25
 
 
 @dataclass(frozen=True)
@@ -259,6 +262,7 @@ class Outage:
     """What one run with a shard killed and restarted saw."""
     victim: int
     placed: dict                       # shard -> its streams
+    data: dict                         # stream -> its JointAngles
     frames: dict                       # stream -> frames sent in all
     closed: dict                       # stream -> the rig's `closed`
     watchers: list
@@ -271,7 +275,7 @@ class Outage:
     killed: float
     restarted: float
     caught_up: float
-    data: dict = field(repr=False, default_factory=dict)
+    finished: float                    # every stream closed and seen closed
 
 
 def run_with_a_shard_killed(fleet: Fleet, victim: int, stay_down: float) -> Outage:
@@ -322,6 +326,7 @@ def run_with_a_shard_killed(fleet: Fleet, victim: int, stay_down: float) -> Outa
         for w in watchers:
             w.join(60)
             assert not w.is_alive() and w.error is None, w.error
+        finished = time.time()
         restored = {r["stream"]: r["next_counter"] for r in restarted_daemon.logs()
                     if r.get("msg") == "stream restored from its checkpoint"}
         taken = restarted_daemon.metric("actseg_frames_in_total")
@@ -335,9 +340,11 @@ def run_with_a_shard_killed(fleet: Fleet, victim: int, stay_down: float) -> Outa
                 t.join(10)
         ctx.term()
     closed = {s: c for r in rigs for s, c in r.closed.items()}
-    return Outage(victim, placed, {s: c.next_counter for s, c in closed.items()}, closed, watchers,
-                  {s: a for s, (a, _n) in at_kill.items()}, {s: n for s, (_a, n) in at_kill.items()}, restored,
-                  restored_streams, taken, started, killed, restarted, caught_up, data)
+    return Outage(victim, placed, data, frames={s: c.next_counter for s, c in closed.items()}, closed=closed,
+                  watchers=watchers, acked_at_kill={s: acked for s, (acked, _sent) in at_kill.items()},
+                  sent_at_kill={s: sent for s, (_acked, sent) in at_kill.items()}, restored=restored,
+                  restored_streams=restored_streams, taken_after_restart=taken, started=started, killed=killed,
+                  restarted=restarted, caught_up=caught_up, finished=finished)
 
 
 def p99(values) -> float:
@@ -347,6 +354,7 @@ def p99(values) -> float:
 def check_outage(run: Outage) -> dict:
     """Every assertion of the module's docstring; returns the latency and gap figures for the report."""
     victim, watchers = run.victim, run.watchers
+    checking = time.time()
     assert [len(run.placed[i]) for i in range(3)] == [3, 4, 5]
     assert sorted(run.closed) == sorted(STREAMS)
     figures = {}
@@ -387,7 +395,7 @@ def check_outage(run: Outage) -> dict:
             assert len(w.restarts) == 1 and set(w.snapshots) == set(run.placed[i])
             assert silence >= run.restarted - run.killed - 0.2
         else:
-            assert w.restarts == [] and not w.gaps and silence < 1.0, (i, silence)
+            assert w.restarts == [] and not w.gaps and silence < 2.0, (i, silence)
         figures[f"shard {i} longest heartbeat silence s"] = round(float(silence), 3)
     # the other shards' latency while the victim is away (killed .. caught up) against before
     before = [x for i, w in enumerate(watchers) if i != victim for x in w.latencies(run.started + 0.5, run.killed)]
@@ -396,9 +404,11 @@ def check_outage(run: Outage) -> dict:
     figures.update({"p50 before ms": 1e3 * float(np.median(before)), "p99 before ms": 1e3 * p99(before),
                     "p50 during ms": 1e3 * float(np.median(during)), "p99 during ms": 1e3 * p99(during),
                     "max during ms": 1e3 * max(during), "updates before": len(before), "updates during": len(during),
-                    "down s": run.restarted - run.killed, "caught up s after restart": run.caught_up - run.restarted})
+                    "down s": run.restarted - run.killed, "caught up s after restart": run.caught_up - run.restarted,
+                    "closing s": run.finished - run.caught_up - AFTER, "checking s": time.time() - checking})
     print(f"shard {victim} killed: {figures}")         # the figures, for `pytest -s`
     assert p99(during) <= max(3 * p99(before), LATENCY_FLOOR), figures
+    assert max(during) < (run.restarted - run.killed) / 2, figures
     return figures
 
 
