@@ -8,17 +8,18 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
 import threading
 import time
+from contextlib import ExitStack
 from pathlib import Path
 from urllib.request import urlopen
 
 import numpy as np
 import pytest
-import zmq
 
 from actseg.client.control import ControlClient
 from actseg.client.daemon_process import write_toml
@@ -28,7 +29,7 @@ from actseg.protocol import StreamClosed, Update
 from actseg.protocol.shards import ShardSet
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.admission import BUDGET_FRACTION, memory_limit
-from tests.helpers import CLI, free_layout, motion
+from tests.helpers import CLI, free_shard_set, motion, quick_reconnect_context
 
 DIMS, LAG, R, DT = 3, 6, 32, 1 / 120
 QUICK = {"heartbeat": {"interval": 0.1}, "shutdown": {"drain_timeout": 3.0}}
@@ -37,13 +38,29 @@ FIXED_MODEL = {"model": {"order": 3, "noise_sd": 0.05, "coef_var": 160.0, "hazar
                          "analysis_fps": 0.0}}
 
 
+def free_consecutive_ports(count: int) -> int:
+    """The first of `count` consecutive loopback ports free now (metrics ports: shard i serves on first + i),
+    below the ephemeral range as free_shard_set's."""
+    for _ in range(100):
+        first = random.randrange(10_000, 30_000)
+        try:
+            with ExitStack() as held:
+                for port in range(first, first + count):
+                    held.enter_context(socket.socket()).bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        return first
+    raise RuntimeError(f"no {count} consecutive free ports")
+
+
 class Supervisor:
     """`actseg serve --shards N` as a child process; its stderr (every shard's and its own JSON lines) in
     `lines`."""
 
     def __init__(self, tmp_path: Path, count: int, config: dict, metrics: bool = False, env: dict | None = None):
         self.count = count
-        self.base, self.metrics_base = free_layout(count, metrics)
+        self.base = int(free_shard_set(count)[0].ingest.rsplit(":", 1)[1])
+        self.metrics_base = free_consecutive_ports(count) if metrics else 0
         self.state_dir = tmp_path / "state"
         cfg = tmp_path / "actseg.toml"
         write_toml(config, cfg)
@@ -199,8 +216,7 @@ def test_kill_9_of_one_shard_restarts_it_and_its_stream_ends_as_if_uninterrupted
     T, kill_at = 1200, 600
     cfg = {**QUICK, **FIXED_MODEL, "checkpoint": {"every_frames": 100, "every_seconds": 0.25}}
     sup = Supervisor(tmp_path, 2, cfg)
-    ctx = zmq.Context()
-    ctx.setsockopt(zmq.RECONNECT_IVL, 10)       # subscribers back within 10 ms of the restart
+    ctx = quick_reconnect_context()             # subscribers back within 10 ms of the restart
     rigs, subs = [], []
     try:
         sup.start()

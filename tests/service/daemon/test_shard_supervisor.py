@@ -15,7 +15,7 @@ import pytest
 
 from actseg.service.daemon.config import Shards, load_config
 from actseg.service.daemon.shard_supervisor import ShardSupervisor
-from tests.helpers import free_layout
+from tests.helpers import free_shard_set
 
 # argv: MODE LOG. Writes its watchdog environment to LOG, says READY=1, then pings (MODE "ping") or stays silent
 # ("silent"); SIGTERM ends it with exit status 0, or 3 in MODE "fail-stop" (SIGINT would end it by a traceback).
@@ -37,10 +37,9 @@ while True:
 
 
 def two_shards(max_restarts: int = 5):
-    base, _ = free_layout(2, metrics=False)
-    cfg = load_config(None, {"metrics_port": 0, "ingest": f"tcp://127.0.0.1:{base}",
-                             "publish": f"tcp://127.0.0.1:{base + 1}", "control": f"tcp://127.0.0.1:{base + 2}",
-                             "shards.count": 2})
+    first = free_shard_set(2)[0]
+    cfg = load_config(None, {"metrics_port": 0, "ingest": first.ingest, "publish": first.publish,
+                             "control": first.control, "shards.count": 2})
     return replace(cfg, shards=Shards(count=2, max_restarts=max_restarts, restart_window=60.0))
 
 
