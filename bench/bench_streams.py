@@ -36,7 +36,6 @@ import argparse
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 import tempfile
@@ -46,14 +45,14 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path[:0] = [str(HERE), str(HERE.parent)]
 from loadgen import FPS, step_latencies_ms, stream_names  # noqa: E402  bench/loadgen.py
 from machine import cpu_model  # noqa: E402  bench/machine.py
 from process_cpu import descendants, rss_bytes, tree_cpu_seconds  # noqa: E402  bench/process_cpu.py
 from tables import table  # noqa: E402  bench/tables.py
 
 from actseg.client.daemon_process import DaemonProcess  # noqa: E402
-from actseg.protocol.shards import ShardSet  # noqa: E402
+from tests.helpers import free_shard_set  # noqa: E402  the shard layout on ports free now, as the tests pick them
 
 LOADGEN = HERE / "loadgen.py"
 SWEEP = (25, 50, 100, 150, 200, 300)
@@ -61,28 +60,6 @@ QUICK_SWEEP = (10, 25)
 WARMUP_FRAMES = 60
 RATE_TOLERANCE = 0.02
 _STAGE = re.compile(r'^actseg_stage_(seconds|messages)_total\{stage="([^"]+)"\}\s+(\S+)$')
-
-
-def free_port_run(count: int, stride: int = 10, tries: int = 200) -> int:
-    """A base port such that base + stride·i .. + 2 are free for i < count (bound and released: a small race, as
-    free_port has)."""
-    rng = np.random.default_rng()
-    for _ in range(tries):
-        base = int(rng.integers(20000, 60000 - stride * count))
-        socks = []
-        try:
-            for i in range(count):
-                for j in range(3):
-                    s = socket.socket()
-                    socks.append(s)
-                    s.bind(("127.0.0.1", base + stride * i + j))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no run of free ports found")
 
 
 def stage_metrics(texts: list[str]) -> dict[str, dict[str, float]]:
@@ -111,8 +88,7 @@ class Sinks:
 
     def __init__(self, count: int, streams: int, null_sink: bool, state_dir: Path | None):
         self.count, self.null_sink = count, null_sink
-        base = free_port_run(count)
-        self.shards = ShardSet.on_one_host(count, base_port=base)
+        self.shards = free_shard_set(count)
         self.daemons: list[DaemonProcess] = []
         self.procs: list[subprocess.Popen] = []
         config = {"log": {"level": "warning"}}
