@@ -5,7 +5,7 @@
     .venv/bin/python bench/bench_streams.py --sweep --repeats 2 --out bench/results/streams_DATE
     .venv/bin/python bench/bench_streams.py --sweep --shards 2                # 2 daemons, streams placed by id
     .venv/bin/python bench/bench_streams.py --null-sink --sweep               # the load's own ceiling
-    .venv/bin/python bench/bench_streams.py --quick                           # 4 s at 10 streams
+    .venv/bin/python bench/bench_streams.py --quick                           # 4 s at 10 and 25 streams
 
 Each point starts fresh processes: the daemon(s) (`actseg serve` via client/daemon_process.py, loopback, the
 daemon's defaults but max_streams raised to the stream count when it is above 256, warnings-only logs), one
@@ -19,7 +19,7 @@ subscriber listens to every shard.
 Columns. msg/s: frames sent over the sending window (offered: streams × 120). Latency: per analysis step, the
 subscriber's receipt of the update row for step j minus the generator's send of the frame that completes step j
 (CLOCK_MONOTONIC, one clock on the host); each stream's first 60 frames are left out. drops: frames sent and not
-acknowledged, plus frames refused. gaps: seq numbers the subscriber never saw. CPU: each process's user +
+acknowledged (by an ack, or by the `closed` that answers the stream's close), plus frames refused. gaps: seq numbers the subscriber never saw. CPU: each process's user +
 system time over the sending window (/proc), as % of one core; "workers": the daemons' child processes
 (calibration fits); CPU us/msg: CPU seconds per frame message sent. RSS: resident memory at the end of the
 sending window. late p99: how late the generator sent, against its schedule. A point is sustained when

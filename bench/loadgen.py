@@ -179,7 +179,10 @@ class Generator:
         elif kind == "opened":
             self.opened[k] = True
         elif kind == "closed":
+            # the daemon handles a stream's messages in order, so its `closed` covers every frame sent before the
+            # close: the final acknowledgement when the acks asked for have not all come back in time
             self.closed[k] = True
+            self.acked[k] = max(self.acked[k], msg["next_counter"] - 1)
         elif kind == "error":
             code = msg.get("code")
             try:
