@@ -66,12 +66,20 @@ class ControlClient(_ControlBase):
         super().__init__(endpoint, context, zmq.Context, timeout)
 
     def request(self, msg, timeout: float | None = None):
-        self.sock.send_multipart([b"", encode(msg)])
+        self.send(msg)
         wait = self.timeout if timeout is None else timeout
-        deadline = time.monotonic() + wait
+        return self.receive(msg, wait, time.monotonic() + wait)
+
+    def send(self, msg) -> None:
+        """The first half of `request`: a shard set's client sends to every shard before it waits for any."""
+        self.sock.send_multipart([b"", encode(msg)])
+
+    def receive(self, msg, wait: float, deadline: float):
+        """The answer to `msg` sent by `send`, by `deadline` (DaemonTimeout after it, saying `wait` seconds);
+        an answer already queued is taken even when the deadline has passed."""
         while True:
             left = deadline - time.monotonic()
-            if left <= 0 or not self.sock.poll(timeout=max(1, int(left * 1000)), flags=zmq.POLLIN):
+            if not self.sock.poll(timeout=max(1, int(left * 1000)), flags=zmq.POLLIN):
                 why = self._no_answer(msg.TYPE, wait)
                 self._connect()    # a late answer must not be taken for the next request's
                 raise DaemonTimeout(why)

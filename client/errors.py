@@ -23,3 +23,28 @@ class DaemonError(ProtocolError):
 
 class DaemonTimeout(TimeoutError):
     """No answer from the daemon in time (not running, unreachable, or overloaded)."""
+
+
+class ShardUnavailable(DaemonTimeout):
+    """A stream's shard cannot be told: it is open on no shard that answered, and a shard it could be on
+    (see protocol/SPEC.md, "Shards") did not answer. Opening it elsewhere could make a second copy of a stream
+    still open there, so nothing is opened. `missing` maps those shards to why they did not answer."""
+
+    def __init__(self, stream: str, missing: dict):
+        self.stream, self.missing = stream, dict(missing)
+        why = "; ".join(f"shard {i}: {text}" for i, text in sorted(self.missing.items()))
+        super().__init__(f"cannot tell which shard holds stream {stream}: it is open on no shard that answered, "
+                         f"and shard{'s' if len(self.missing) > 1 else ''} "
+                         f"{', '.join(map(str, sorted(self.missing)))} where it could be did not answer ({why}); "
+                         "nothing was opened: retry when the shard is back")
+
+
+class ShardConflict(DaemonError):
+    """A stream is open on several shards at once (opened by rigs that did not look before they hashed, or an
+    operator's move): a client cannot choose; close it on all but one (`actseg streams close NAME --control` that shard's control endpoint)."""
+
+    def __init__(self, stream: str, holders):
+        self.holders = tuple(holders)
+        super().__init__(ErrorCode.STREAM_EXISTS,
+                         f"stream {stream} is open on shards {', '.join(map(str, self.holders))} at once: close "
+                         "it on all but one", "open", stream)
