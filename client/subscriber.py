@@ -16,6 +16,13 @@ pattern: subscribe first, then take a snapshot; published messages of the snapsh
 seq <= snapshot.seq are already in it, and those of older incarnations are over: both are skipped.
 The topic is the stream id; ZeroMQ filters by prefix, so frames of other streams with a longer id ("rig-10"
 for "rig-1") are dropped here by exact comparison.
+
+Many daemons. Given a shard set (a ShardSet or its text form with several shards, protocol/SPEC.md "Shards")
+instead of one publish endpoint, the subscriber has one SUB per shard, on its publish endpoint, and one view of
+every stream of every shard: sequence and incarnation tracking stays per stream (a stream is on one shard at a
+time), `shard_of[stream]` is the shard its messages came from, catch_up() snapshots a stream from that shard
+(or, for a stream not heard from yet, from the shard that lists it), and it is ready once every shard's daemon
+heartbeat has arrived. The control endpoints are the shard set's own.
 """
 from __future__ import annotations
 
@@ -26,9 +33,12 @@ from dataclasses import dataclass
 import zmq
 import zmq.asyncio
 
-from actseg.protocol import DAEMON_TOPIC, PUBLISH, DaemonHeartbeat, ProtocolError, decode
+from actseg.protocol import DAEMON_TOPIC, PUBLISH, DaemonHeartbeat, ErrorCode, ProtocolError, decode
 from actseg.client.control import AsyncControlClient, ControlClient
 from actseg.client.connection import ConnectionWatch, uses_curve
+from actseg.client.errors import DaemonError
+from actseg.client.shard_target import shard_set_or_none
+from actseg.client.sharded_control import AsyncShardedControlClient, ShardedControlClient
 
 
 @dataclass(frozen=True)
@@ -146,7 +156,42 @@ def _configure(sock, streams, rcvhwm: int) -> set[bytes] | None:
 
 
 class _Base:
-    def _accept(self, frames, pending: deque) -> None:
+    def _setup(self, endpoint, control, streams, context, context_type, rcvhwm, report_gaps, include_heartbeats):
+        """The SUB sockets (one per shard; one for a plain publish endpoint), connected, and the empty state."""
+        self.shards = shard_set_or_none(endpoint)
+        if self.shards is not None and control is not None:
+            raise ValueError("a shard set names its shards' control endpoints: leave control= out")
+        self.endpoints = [endpoint] if self.shards is None else [s.publish for s in self.shards]
+        self.endpoint = endpoint if self.shards is None else self.shards.to_text()
+        self.control_endpoint = control
+        self.report_gaps, self.include_heartbeats = report_gaps, include_heartbeats
+        self._own_ctx = context is None
+        self.ctx = context or context_type()
+        self.socks, self._watches = [], []
+        for ep in self.endpoints:
+            sock = self.ctx.socket(zmq.SUB)
+            self.topics = _configure(sock, streams, rcvhwm)
+            if context_type is zmq.Context:     # until ready: why no heartbeat comes (refused key, ...)
+                self._watches.append(ConnectionWatch(sock))
+            sock.connect(ep)
+            self.socks.append(sock)
+        self.sock = self.socks[0]
+        self.tracker = SequenceTracker()
+        self._pending: deque = deque()
+        self.bad_messages = 0
+        self.ready = False
+        self.heard: set[int] = set()             # the shards whose daemon heartbeat has arrived
+        self.shard_of: dict[str, int] = {}       # stream -> the shard its latest message came from
+        self.last_heartbeat = None
+        self._control = None
+
+    def _acceptor(self, shard: int):
+        """`_accept` for the messages of one shard's socket."""
+        if len(self.socks) == 1:
+            return self._accept
+        return lambda frames, pending: self._accept(frames, pending, shard)
+
+    def _accept(self, frames, pending: deque, shard: int = 0) -> None:
         """Decode one multipart message and queue what it delivers on `pending` (nothing to skip it)."""
         if len(frames) != 2:
             self.bad_messages += 1
@@ -159,12 +204,15 @@ class _Base:
             return
         if isinstance(msg, DaemonHeartbeat):
             self.last_heartbeat = msg
-            self.ready = True
+            self.heard.add(shard)
+            self.ready = len(self.heard) == len(self.socks)
             if self.include_heartbeats:
                 pending.append(msg)
             return
         if topic != msg.stream.encode() or (self.topics is not None and topic not in self.topics):
             return
+        if self.shards is not None:
+            self.shard_of[msg.stream] = shard
         verdict = self.tracker.check(msg.stream, msg.incarnation, msg.seq)
         if verdict == "stale":
             return
@@ -176,26 +224,37 @@ class _Base:
     def gaps(self) -> list[SequenceGap]:
         return self.tracker.gaps
 
+    def _skip_covered(self, stream: str, snap) -> None:
+        if self.tracker.covered_by(stream, snap.incarnation, snap.seq):
+            self._pending = deque(m for m in self._pending if not self.tracker.covers(m, snap))
+
+    def _missing_shards(self) -> list[int]:
+        return [i for i in range(len(self.socks)) if i not in self.heard]
+
+    def _close_sockets(self) -> None:
+        if self._control is not None:
+            self._control.close()
+        for watch in self._watches:
+            watch.close()
+        self._watches = []
+        for sock in self.socks:
+            sock.close(linger=0)
+        if self._own_ctx:
+            self.ctx.term()
+
 
 class Subscriber(_Base):
-    def __init__(self, endpoint: str, streams=None, *, control: str | None = None,
+    def __init__(self, endpoint, streams=None, *, control: str | None = None,
                  context: zmq.Context | None = None, rcvhwm: int = 100_000, report_gaps: bool = False,
                  include_heartbeats: bool = False):
-        self.endpoint, self.control_endpoint = endpoint, control
-        self.report_gaps, self.include_heartbeats = report_gaps, include_heartbeats
-        self._own_ctx = context is None
-        self.ctx = context or zmq.Context()
-        self.sock = self.ctx.socket(zmq.SUB)
-        self.topics = _configure(self.sock, streams, rcvhwm)
-        self._watch = ConnectionWatch(self.sock)     # until ready: why no heartbeat comes (refused key, ...)
-        self.sock.connect(endpoint)
-        self._pollin = [(self.sock, _POLLIN)]    # for zmq_poll: Socket.poll builds a Poller per call
-        self.tracker = SequenceTracker()
-        self._pending: deque = deque()
-        self.bad_messages = 0
-        self.ready = False
-        self.last_heartbeat = None
-        self._control = None
+        self._setup(endpoint, control, streams, context, zmq.Context, rcvhwm, report_gaps, include_heartbeats)
+        # for zmq_poll (Socket.poll builds a Poller per call): all sockets, then each one's own
+        self._pollin = [(sock, _POLLIN) for sock in self.socks]
+        self._drains = [(sock, [(sock, _POLLIN)], self._acceptor(i)) for i, sock in enumerate(self.socks)]
+
+    def _drain_all(self) -> None:
+        for sock, pollset, accept in self._drains:
+            _drain(sock, pollset, accept, self._pending)
 
     def recv(self, timeout: float | None = None):
         """The next message (Update, Boundary, StreamOpened, StreamClosed, SequenceGap), or None on timeout."""
@@ -207,7 +266,7 @@ class Subscriber(_Base):
                 left = deadline - time.monotonic()
                 if left <= 0 or not zmq.zmq_poll(self._pollin, max(1, int(left * 1000))):
                     return None
-            _drain(self.sock, self._pollin, self._accept, self._pending)
+            self._drain_all()
         return self._pending.popleft()
 
     def __iter__(self):
@@ -215,56 +274,68 @@ class Subscriber(_Base):
             yield self.recv()
 
     def wait_ready(self, timeout: float = 10.0) -> bool:
-        """Wait until a daemon heartbeat arrives: from then on nothing published is missed (slow joiner)."""
+        """Wait until a daemon heartbeat arrives (from every shard): from then on nothing published is missed
+        (slow joiner). Messages that come meanwhile are kept for recv()."""
         deadline = time.monotonic() + timeout
         while not self.ready and time.monotonic() < deadline:
-            if self.sock.poll(timeout=50, flags=zmq.POLLIN):
-                try:
-                    self._accept(recv_parts(self.sock, zmq.NOBLOCK), self._pending)
-                except zmq.Again:
-                    pass
-        if self.ready and self._watch is not None:
-            self._watch.close()
-            self._watch = None
+            if zmq.zmq_poll(self._pollin, 50):
+                self._drain_all()
+        if self.ready:
+            for watch in self._watches:
+                watch.close()
+            self._watches = []
         return self.ready
 
     def not_ready_reason(self, waited: float) -> str:
         """Why no daemon heartbeat came in `waited` seconds, from the connection's handshake events: nothing
         listens, the daemon refused this Curve key (ZAP status 400), the security mechanisms differ, the server
-        key is wrong, or the handshake worked and still nothing came (see actseg.client.connection)."""
+        key is wrong, or the handshake worked and still nothing came (see actseg.client.connection). With a
+        shard set: the same for each shard not heard from, named by its index."""
         if self.ready:
             return f"{self.endpoint} is live"
-        if self._watch is None:
-            return f"no daemon heartbeat from {self.endpoint} within {waited:g} s"
-        return self._watch.explain(self.endpoint, waited, uses_curve(self.sock), wants="publish")
+        reasons = []
+        for i in self._missing_shards():
+            ep = self.endpoints[i]
+            if not self._watches:
+                why = f"no daemon heartbeat from {ep} within {waited:g} s"
+            else:
+                why = self._watches[i].explain(ep, waited, uses_curve(self.socks[i]), wants="publish")
+            reasons.append(why if self.shards is None else f"shard {i}: {why}")
+        return "; ".join(reasons)
 
-    def _control_client(self) -> ControlClient:
-        if self.control_endpoint is None:
-            raise ValueError("catch-up needs the daemon's control endpoint (control=...)")
+    def _control_client(self):
         if self._control is None:
-            self._control = ControlClient(self.control_endpoint, context=self.ctx)
+            if self.shards is not None:
+                self._control = ShardedControlClient(self.shards, context=self.ctx)
+            elif self.control_endpoint is None:
+                raise ValueError("catch-up needs the daemon's control endpoint (control=...)")
+            else:
+                self._control = ControlClient(self.control_endpoint, context=self.ctx)
         return self._control
 
     def snapshot(self, stream: str):
-        return self._control_client().snapshot(stream)
+        """The stream's snapshot from its daemon (with a shard set: the shard its messages come from, else the
+        one that lists it)."""
+        control = self._control_client()
+        shard = self.shard_of.get(stream)
+        if self.shards is None or shard is None:
+            return control.snapshot(stream)
+        try:
+            return control.clients[shard].snapshot(stream)
+        except DaemonError as exc:
+            if exc.code != ErrorCode.UNKNOWN_STREAM:
+                raise
+            return control.snapshot(stream)     # closed there since, perhaps open on another shard now
 
     def catch_up(self, stream: str):
         """Snapshot `stream` and skip published messages it already covers (Clone pattern). A snapshot older
         than the incarnation already followed (the stream was re-opened meanwhile) changes nothing."""
         snap = self.snapshot(stream)
-        if self.tracker.covered_by(stream, snap.incarnation, snap.seq):
-            self._pending = deque(m for m in self._pending if not self.tracker.covers(m, snap))
+        self._skip_covered(stream, snap)
         return snap
 
     def close(self) -> None:
-        if self._control is not None:
-            self._control.close()
-        if self._watch is not None:
-            self._watch.close()
-            self._watch = None
-        self.sock.close(linger=0)
-        if self._own_ctx:
-            self.ctx.term()
+        self._close_sockets()
 
     def __enter__(self):
         return self
@@ -276,27 +347,29 @@ class Subscriber(_Base):
 class AsyncSubscriber(_Base):
     """`async for msg in AsyncSubscriber(...)`: the same as Subscriber for asyncio."""
 
-    def __init__(self, endpoint: str, streams=None, *, control: str | None = None,
+    def __init__(self, endpoint, streams=None, *, control: str | None = None,
                  context: zmq.asyncio.Context | None = None, rcvhwm: int = 100_000, report_gaps: bool = False,
                  include_heartbeats: bool = False):
-        self.endpoint, self.control_endpoint = endpoint, control
-        self.report_gaps, self.include_heartbeats = report_gaps, include_heartbeats
-        self._own_ctx = context is None
-        self.ctx = context or zmq.asyncio.Context()
-        self.sock = self.ctx.socket(zmq.SUB)
-        self.topics = _configure(self.sock, streams, rcvhwm)
-        self.sock.connect(endpoint)
-        self._raw = zmq.Socket.shadow(self.sock.underlying)
-        self._pollin = [(self._raw, _POLLIN)]
-        self.tracker = SequenceTracker()
-        self._pending: deque = deque()
-        self.bad_messages = 0
-        self.ready = False
-        self.last_heartbeat = None
-        self._control = None
+        self._setup(endpoint, control, streams, context, zmq.asyncio.Context, rcvhwm, report_gaps,
+                    include_heartbeats)
+        raws = [zmq.Socket.shadow(sock.underlying) for sock in self.socks]   # NOBLOCK drains without futures
+        self._drains = [(raw, [(raw, _POLLIN)], self._acceptor(i)) for i, raw in enumerate(raws)]
+        self._poller = None
+        if len(self.socks) > 1:
+            self._poller = zmq.asyncio.Poller()
+            for sock in self.socks:
+                self._poller.register(sock, zmq.POLLIN)
 
     def _drain(self) -> None:
-        _drain(self._raw, self._pollin, self._accept, self._pending)
+        for raw, pollset, accept in self._drains:
+            _drain(raw, pollset, accept, self._pending)
+
+    async def _poll(self, timeout_ms: int | None) -> None:
+        """Wait until a socket has something (or the timeout passes)."""
+        if self._poller is None:
+            await self.sock.poll(timeout=timeout_ms, flags=zmq.POLLIN)
+        else:
+            await self._poller.poll(timeout_ms)
 
     async def recv(self, timeout: float | None = None):
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -307,7 +380,7 @@ class AsyncSubscriber(_Base):
             left = None if deadline is None else deadline - time.monotonic()
             if left is not None and left <= 0:
                 return None
-            await self.sock.poll(timeout=None if left is None else max(1, int(left * 1000)), flags=zmq.POLLIN)
+            await self._poll(None if left is None else max(1, int(left * 1000)))
         return self._pending.popleft()
 
     def __aiter__(self):
@@ -321,25 +394,31 @@ class AsyncSubscriber(_Base):
         while not self.ready and time.monotonic() < deadline:
             self._drain()
             if not self.ready:
-                await self.sock.poll(timeout=50, flags=zmq.POLLIN)
+                await self._poll(50)
         return self.ready
 
     async def snapshot(self, stream: str):
-        if self.control_endpoint is None:
-            raise ValueError("catch-up needs the daemon's control endpoint (control=...)")
         if self._control is None:
-            self._control = AsyncControlClient(self.control_endpoint, context=self.ctx)
-        return await self._control.snapshot(stream)
+            if self.shards is not None:
+                self._control = AsyncShardedControlClient(self.shards, context=self.ctx)
+            elif self.control_endpoint is None:
+                raise ValueError("catch-up needs the daemon's control endpoint (control=...)")
+            else:
+                self._control = AsyncControlClient(self.control_endpoint, context=self.ctx)
+        shard = self.shard_of.get(stream)
+        if self.shards is None or shard is None:
+            return await self._control.snapshot(stream)
+        try:
+            return await self._control.clients[shard].snapshot(stream)
+        except DaemonError as exc:
+            if exc.code != ErrorCode.UNKNOWN_STREAM:
+                raise
+            return await self._control.snapshot(stream)
 
     async def catch_up(self, stream: str):
         snap = await self.snapshot(stream)
-        if self.tracker.covered_by(stream, snap.incarnation, snap.seq):
-            self._pending = deque(m for m in self._pending if not self.tracker.covers(m, snap))
+        self._skip_covered(stream, snap)
         return snap
 
     def close(self) -> None:
-        if self._control is not None:
-            self._control.close()
-        self.sock.close(linger=0)
-        if self._own_ctx:
-            self.ctx.term()
+        self._close_sockets()
