@@ -35,10 +35,10 @@ class _ControlBase:
         self._connect()
 
     def _connect(self) -> None:
+        if getattr(self, "_watch", None) is not None:      # first: it unbinds the monitor from the live socket
+            self._watch.close()
         if self.sock is not None:
             self.sock.close(linger=0)
-        if getattr(self, "_watch", None) is not None:
-            self._watch.close()
         self.sock = self.ctx.socket(zmq.DEALER)
         self.sock.setsockopt(zmq.LINGER, 0)
         self._watch = None

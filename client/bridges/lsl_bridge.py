@@ -70,8 +70,8 @@ def run_bridge(args, pylsl, settings: dict) -> int:
             sub = Subscriber(args.from_, [stream], control=args.control, report_gaps=True)
             publisher = LslResultsPublisher(pylsl, stream, args.lsl_prefix, stamps=args.lsl_stamps, log=say)
             if not sub.wait_ready(args.ready_timeout):
-                say(f"no daemon heartbeat from {args.from_} within {args.ready_timeout:g} s; still listening")
-            if args.control:
+                say(f"{sub.not_ready_reason(args.ready_timeout)}; still listening")
+            if args.control or sub.shards is not None:      # a shard set names its control endpoints
                 try:
                     snap = sub.catch_up(stream)
                     publisher.follow(snap.incarnation)
@@ -100,11 +100,11 @@ def run_bridge(args, pylsl, settings: dict) -> int:
             if answer.resumed:
                 say(f"stream {stream} was open on the daemon: resuming at counter {answer.next_counter}")
             source.open()
-            say(f"forwarding {m.lsl_name!r} -> {args.to} stream {stream} ({m.dims} channels: "
+            say(f"forwarding {m.lsl_name!r} -> {rig.endpoint} stream {stream} ({m.dims} channels: "
                 f"{', '.join(m.channels[:8])}{', ...' if m.dims > 8 else ''}); time correction "
                 f"{source.correction:+.6f} s")
         if publisher is not None:
-            say(f"publishing stream {stream} from {args.from_} to LSL outlets {publisher.q_name!r} and "
+            say(f"publishing stream {stream} from {sub.endpoint} to LSL outlets {publisher.q_name!r} and "
                 f"{publisher.events_name!r}")
 
         last_sent = time.monotonic()

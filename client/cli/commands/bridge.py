@@ -17,6 +17,9 @@ into two outlets: PREFIX-boundary-prob (1 channel, q_t(D) for frame t-D, stamped
 PREFIX-boundaries (Markers, one JSON string per boundary event, stamped at the boundary). LabRecorder then
 records them next to the capture.
 
+Many daemons (--shards TEXT, or ACTSEG_SHARDS without --to/--from/--control): the capture goes to the shard
+that holds the stream, else to its hashed shard, and the results come from every shard's publish endpoint.
+
 liblsl's configuration comes from LSLAPICFG when set (or --lsl-config FILE); keep discovery on one machine
 with a file holding `[multicast] ResolveScope = machine` (see tests/data/lsl/lsl_api.cfg).
 """
@@ -26,6 +29,9 @@ import argparse
 import sys
 
 
+DEFAULT_FROM = "tcp://127.0.0.1:5556"
+
+
 def _fail(message: str) -> int:
     print(f"actseg bridge lsl: {message}", file=sys.stderr)
     return 2
@@ -33,10 +39,19 @@ def _fail(message: str) -> int:
 
 def run_lsl(args) -> int:
     from actseg.client.bridges.lsl_setup import LslUnavailable, import_pylsl
+    from actseg.client.cli.shard_options import ShardOptionError, shards_from_args
     from actseg.protocol.limits import STREAM_ID_RE
 
     if not args.name and not args.publish_lsl:
         return _fail("give --name NAME (forward an LSL outlet) and/or --publish-lsl (results to LSL)")
+    try:
+        shards = shards_from_args(args, "to", "from_", "control")
+    except ShardOptionError as exc:
+        return _fail(str(exc))
+    if shards is not None:        # the rig and the subscriber take a ShardSet where they take an endpoint
+        args.to = args.from_ = shards
+    elif args.from_ is None:
+        args.from_ = DEFAULT_FROM
     if args.name and not args.to:
         return _fail("--name needs --to ENDPOINT (the daemon's ingest endpoint)")
     if not args.name and not args.stream:
@@ -81,8 +96,8 @@ def _add_lsl(sub) -> None:
     pub = p.add_argument_group("results -> LSL")
     pub.add_argument("--publish-lsl", action="store_true",
                      help="push the daemon's boundary probabilities and events for the stream into LSL outlets")
-    pub.add_argument("--from", dest="from_", metavar="ENDPOINT", default="tcp://127.0.0.1:5556",
-                     help="the daemon's publish endpoint (default tcp://127.0.0.1:5556)")
+    pub.add_argument("--from", dest="from_", metavar="ENDPOINT", default=None,
+                     help=f"the daemon's publish endpoint (default {DEFAULT_FROM})")
     pub.add_argument("--control", metavar="ENDPOINT", default=None,
                      help="the daemon's control endpoint: learn an already open stream's settings from a snapshot")
     pub.add_argument("--lsl-prefix", metavar="PREFIX", default=None,
@@ -95,6 +110,8 @@ def _add_lsl(sub) -> None:
     pub.add_argument("--ready-timeout", type=float, default=5.0, metavar="S",
                      help="seconds to wait for the daemon's first heartbeat (default 5)")
     p.add_argument("--stream", metavar="ID", default=None, help="actseg stream id (default: the LSL name)")
+    from actseg.client.cli.shard_options import add_shards_option
+    add_shards_option(p, "the capture goes to the stream's shard and the results come from every shard")
     p.add_argument("--lsl-config", metavar="FILE", default=None,
                    help="liblsl configuration file (sets LSLAPICFG; default: an existing LSLAPICFG or liblsl's "
                         "search path)")

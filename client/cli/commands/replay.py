@@ -14,6 +14,11 @@ its final events and `stream_closed`), says so in one line and exits 130 (SIGINT
 stands (its next counter; also after a daemon restart with --state-dir), giving the same output as a replay that
 was never interrupted. A stream that is already open on the daemon is refused without --resume; the message says
 what to do: --resume, another --stream, `actseg streams close NAME`, or wait for the daemon's idle timeout.
+
+Many daemons (--shards TEXT, or ACTSEG_SHARDS when neither --to nor --local is given): the stream goes to the
+shard that already holds it (a --resume after a shard was added), else to its shard by the hash of its id
+(protocol/SPEC.md, "Shards"); the output is the same as through one daemon. A shard that does not answer while
+the stream could be on it stops the replay before anything is sent, naming the shard.
 """
 from __future__ import annotations
 
@@ -53,8 +58,18 @@ def run(args) -> int:
     from actseg.client.cli.model_options import model_settings
     from actseg.client.replay_input import default_stream_name, load_replay_input
 
-    if (args.to is None) == (not args.local):
-        return _fail("give either --to ENDPOINT or --local")
+    from actseg.client.cli.shard_options import ShardOptionError, shards_from_args
+    one_of = "give one of --to ENDPOINT, --shards TEXT or --local"
+    if args.local and (args.to is not None or args.shards is not None):
+        return _fail(one_of)
+    try:
+        shards = None if args.local else shards_from_args(args, "to")
+    except ShardOptionError as exc:
+        return _fail(str(exc))
+    if shards is not None:
+        args.to = shards                      # RigPublisher takes a ShardSet where it takes an endpoint
+    if args.to is None and not args.local:
+        return _fail(one_of)
     if args.local and not args.jsonl:
         return _fail("--local needs --jsonl OUT (use - for stdout)")
     if args.batch < 1:
@@ -249,7 +264,7 @@ def _replay_remote(args, inp, stream, settings) -> int:
     if not args.quiet:
         elapsed = time.perf_counter() - t0
         resumed = f" (resumed at frame {skipped})" if opened.resumed else ""
-        print(f"actseg replay: {sent} frames of {inp.source} -> {args.to} stream {stream}{resumed} in "
+        print(f"actseg replay: {sent} frames of {inp.source} -> {rig.endpoint} stream {stream}{resumed} in "
               f"{elapsed:.2f} s ({sent / max(elapsed, 1e-9):.0f} frames/s); daemon absorbed {closed.frames}",
               file=sys.stderr)
     return 0
@@ -299,6 +314,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("input", metavar="INPUT", help="recorded session (.npz) or capture file")
     where = p.add_argument_group("destination")
     where.add_argument("--to", metavar="ENDPOINT", default=None, help="the daemon's ingest endpoint")
+    from actseg.client.cli.shard_options import add_shards_option
+    add_shards_option(where, "the stream goes to the shard that holds it, else to its hashed shard")
     where.add_argument("--local", action="store_true", help="run the engine in-process instead (needs --jsonl)")
     where.add_argument("--jsonl", metavar="OUT", default=None, help="with --local: write JSON lines here (- = stdout)")
     p.add_argument("--stream", metavar="NAME", default=None, help="stream id (default: the input's file name)")

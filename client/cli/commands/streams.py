@@ -12,8 +12,12 @@ reason "closed_by_control", deletes its checkpoint, and prints the frames absorb
 crashed, or `actseg replay --resume` was interrupted) is refused to a new `open` with other settings, and resumed
 by one with the same settings, until it is closed or idle for the daemon's [limits] stream_idle_timeout.
 
---json prints the daemon's reply as one JSON object instead. Exit status: 0; 1 when the stream is not open or
-the daemon does not answer within --timeout.
+Many daemons (--shards TEXT, or ACTSEG_SHARDS without --control): every shard is asked at once. `list` merges
+their streams with a shard column (--json: {"streams": [... each with "shard"], "missing": {shard: why}}), and
+names on stderr each shard that did not answer; `show` and `close` go to the shard that lists the stream.
+
+--json prints the daemon's reply as one JSON object instead. Exit status: 0; 1 when the stream is not open,
+the daemon (or, with shards, any shard) does not answer within --timeout, or the shard set does not parse.
 """
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ import json
 import sys
 
 DEFAULT_CONTROL = "tcp://127.0.0.1:5557"
+SHARDS_WHAT = "list merges every shard's streams; show and close go to the shard that holds the stream"
 
 
 def _fail(message: str) -> int:
@@ -33,25 +38,48 @@ def run(args) -> int:
     if args.action is None:
         args.parser.print_help()
         return 2
+    from actseg.client.cli.shard_options import ShardOptionError, shards_from_args
     from actseg.client.control import ControlClient
     from actseg.client.curve import context_from_args
     from actseg.client.errors import DaemonError, DaemonTimeout
+    from actseg.client.sharded_control import ShardedControlClient
     from actseg.protocol.describe import describe
 
+    try:
+        shards = shards_from_args(args, "control")
+    except ShardOptionError as exc:
+        return _fail(str(exc))
     ctx = context_from_args(args)
-    client = ControlClient(args.control, context=ctx, timeout=args.timeout)
+    if shards is None:
+        where = args.control or DEFAULT_CONTROL
+        client = ControlClient(where, context=ctx, timeout=args.timeout)
+    else:
+        where = f"any of {len(shards)} shards"
+        client = ShardedControlClient(shards, context=ctx, timeout=args.timeout)
+    code = 0
     try:
         if args.action == "list":
-            streams = client.list_streams()
-            if args.json:
-                print(json.dumps({"streams": streams}))
-            elif not streams:
-                print(f"no open streams on {args.control}")
+            if shards is None:
+                streams, missing = client.list_streams(), {}
             else:
-                print(f"{'stream':<24} {'dims':>4} {'lag':>4} {'frames':>9} {'next_counter':>12} {'seq':>8}")
+                listed = client.list_streams()
+                streams, missing = listed.streams, listed.missing
+            if args.json:
+                print(json.dumps({"streams": streams, **({"missing": missing} if shards is not None else {})}))
+            elif not streams and missing:
+                print(f"no open streams on the {len(shards) - len(missing)} of {len(shards)} shards that answered")
+            elif not streams:
+                print(f"no open streams on {where}")
+            else:
+                shard_col = f"{'shard':>5} " if shards is not None else ""
+                print(f"{shard_col}{'stream':<24} {'dims':>4} {'lag':>4} {'frames':>9} {'next_counter':>12} "
+                      f"{'seq':>8}")
                 for s in streams:
-                    print(f"{s['stream']:<24} {s['dims']:>4} {s['lag']:>4} {s['frames']:>9} "
+                    shard = f"{s['shard']:>5} " if shards is not None else ""
+                    print(f"{shard}{s['stream']:<24} {s['dims']:>4} {s['lag']:>4} {s['frames']:>9} "
                           f"{s['next_counter']:>12} {s['seq']:>8}")
+            for shard, why in missing.items():
+                code = _fail(f"shard {shard} did not answer, its streams are not listed: {why}")
         elif args.action == "show":
             snap = client.snapshot(args.name)
             if args.json:
@@ -73,7 +101,7 @@ def run(args) -> int:
         client.close()
         if ctx is not None:
             ctx.term()
-    return 0
+    return code
 
 
 def _print_snapshot(snap) -> None:
@@ -91,13 +119,15 @@ def _print_snapshot(snap) -> None:
 
 
 def add_parser(subparsers) -> None:
+    from actseg.client.cli.shard_options import add_shards_option
     from actseg.client.curve import add_curve_arguments
 
     p = subparsers.add_parser("streams", help="list, show or close the daemon's open streams",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--control", metavar="ENDPOINT", default=DEFAULT_CONTROL,
+    common.add_argument("--control", metavar="ENDPOINT", default=None,
                         help=f"the daemon's control endpoint (default {DEFAULT_CONTROL})")
+    add_shards_option(common, SHARDS_WHAT)
     common.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for an answer (default 5)")
     common.add_argument("--json", action="store_true", help="print the daemon's reply as one JSON object")
     add_curve_arguments(common)

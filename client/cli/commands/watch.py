@@ -23,6 +23,11 @@ of each named stream. "actseg watch: subscribed" on stderr means the subscriptio
 heartbeat within --ready-timeout it exits with status 1 and says why, as far as the connection's handshake tells
 (nothing listens there; the daemon refused this Curve key; it requires Curve; the server key is wrong); --wait
 keeps listening instead (a daemon still to start).
+
+Many daemons (--shards TEXT, or ACTSEG_SHARDS without --from/--control): watch subscribes to every shard's
+publish endpoint and shows all their streams as one; "subscribed" comes once every shard's heartbeat has arrived
+(without them, the message names each shard not heard from), and each named --stream is caught up from a
+snapshot of the shard that holds it.
 """
 from __future__ import annotations
 
@@ -31,17 +36,28 @@ import sys
 import time
 
 
+DEFAULT_FROM = "tcp://127.0.0.1:5556"
+
+
 def run(args) -> int:
+    from actseg.client.cli.shard_options import ShardOptionError, shards_from_args
     from actseg.client.jsonl import JsonlWriter
     from actseg.client.subscriber import SequenceGap, Subscriber
     from actseg.protocol import StreamClosed, StreamOpened, StreamProfile
 
+    try:
+        shards = shards_from_args(args, "from_", "control")
+    except ShardOptionError as exc:
+        print(f"actseg watch: {exc}", file=sys.stderr)
+        return 2
+    source = (args.from_ or DEFAULT_FROM) if shards is None else shards
     jsonl_path = args.jsonl or (None if sys.stdout.isatty() else "-")
     live = sys.stdout.isatty() and jsonl_path != "-"
     writer = JsonlWriter(jsonl_path) if jsonl_path else None
     from actseg.client.curve import context_from_args
     ctx = context_from_args(args)              # Curve keys given: an encrypted, authenticated subscription
-    sub = Subscriber(args.from_, args.stream, control=args.control, report_gaps=True, context=ctx)
+    sub = Subscriber(source, args.stream, control=args.control, report_gaps=True, context=ctx)
+    where = sub.endpoint
     open_streams = set()
     incarnations: dict = {}                    # stream -> the incarnation followed
     view = live_ctx = None
@@ -50,13 +66,13 @@ def run(args) -> int:
         from rich.live import Live
         from actseg.client.cli.live_view import LiveView
         view = LiveView()
-        live_ctx = Live(view.render(f"actseg watch {args.from_}"), console=Console(), refresh_per_second=8)
+        live_ctx = Live(view.render(f"actseg watch {where}"), console=Console(), refresh_per_second=8)
         live_ctx.start()
     last_flush = last_message = time.monotonic()
     code = 0
     try:
         if sub.wait_ready(args.ready_timeout):
-            print(f"actseg watch: subscribed to {args.from_}", file=sys.stderr, flush=True)
+            print(f"actseg watch: subscribed to {where}", file=sys.stderr, flush=True)
         elif not args.wait:
             print(f"actseg watch: {sub.not_ready_reason(args.ready_timeout)}; giving up (--wait keeps listening)",
                   file=sys.stderr, flush=True)
@@ -64,7 +80,7 @@ def run(args) -> int:
         else:
             print(f"actseg watch: {sub.not_ready_reason(args.ready_timeout)}; still listening (--wait)",
                   file=sys.stderr, flush=True)
-        if args.control and args.stream:
+        if (args.control or shards is not None) and args.stream:
             from actseg.client.errors import DaemonError, DaemonTimeout
             for stream in args.stream:
                 try:
@@ -112,12 +128,12 @@ def run(args) -> int:
                 if writer is not None:
                     writer.flush()
                 if live_ctx is not None:
-                    live_ctx.update(view.render(f"actseg watch {args.from_}"))
+                    live_ctx.update(view.render(f"actseg watch {where}"))
     except KeyboardInterrupt:
         pass
     finally:
         if live_ctx is not None:
-            live_ctx.update(view.render(f"actseg watch {args.from_}"))
+            live_ctx.update(view.render(f"actseg watch {where}"))
             live_ctx.stop()
         if writer is not None:
             writer.close()
@@ -130,8 +146,8 @@ def run(args) -> int:
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("watch", help="follow live boundary probabilities and events", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--from", dest="from_", metavar="ENDPOINT", default="tcp://127.0.0.1:5556",
-                   help="the daemon's publish endpoint (default tcp://127.0.0.1:5556)")
+    p.add_argument("--from", dest="from_", metavar="ENDPOINT", default=None,
+                   help=f"the daemon's publish endpoint (default {DEFAULT_FROM})")
     p.add_argument("--stream", metavar="NAME", action="append", default=None,
                    help="only this stream (repeatable; default: all)")
     p.add_argument("--jsonl", metavar="OUT", default=None, help="write JSON lines here (- = stdout)")
@@ -147,6 +163,9 @@ def add_parser(subparsers) -> None:
                         "still to start)")
     p.add_argument("--idle-timeout", type=float, default=None,
                    help="exit with status 1 after this many seconds without any message")
+    from actseg.client.cli.shard_options import add_shards_option
+    add_shards_option(p, "watch subscribes to every shard's publish endpoint and catches each --stream up from "
+                         "the shard that holds it")
     from actseg.client.curve import add_curve_arguments
     add_curve_arguments(p)
     p.set_defaults(func=run)
