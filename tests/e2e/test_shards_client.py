@@ -19,7 +19,7 @@ import pytest
 
 from actseg.client.control import ControlClient
 from actseg.client.daemon_process import DaemonProcess
-from actseg.client.errors import DaemonError, ShardUnavailable
+from actseg.client.errors import DaemonError, ShardConflict, ShardUnavailable
 from actseg.client.rig import AsyncRigPublisher, RigPublisher
 from actseg.client.sharded_control import ShardedControlClient, candidate_shards
 from actseg.client.subscriber import AsyncSubscriber, Subscriber
@@ -214,6 +214,25 @@ def test_a_shard_that_does_not_answer_is_named_and_nothing_is_opened(layout, dae
         assert sorted(listed.missing) == [3] and four[3].control in listed.missing[3]
         status = control.status()
         assert status.totals["shards"] == 4 and status.totals["answered"] == 3 and sorted(status.missing) == [3]
+
+
+def test_a_stream_open_on_two_shards_is_refused_naming_both(shards):
+    name = "twice"
+    direct = [RigPublisher(shards[i].ingest, timeout=10) for i in (0, 2)]   # rigs that did not look
+    try:
+        for rig in direct:
+            rig.open(name, DIMS, DT, **MODEL)
+        with RigPublisher(shards, timeout=5) as rig:
+            with pytest.raises(ShardConflict) as info:
+                rig.open(name, DIMS, DT, **MODEL)
+            assert info.value.holders == (0, 2) and 1 not in rig.socks
+        with ShardedControlClient(shards, timeout=5) as control:
+            with pytest.raises(ShardConflict):
+                control.close_stream(name)
+    finally:
+        for rig in direct:
+            rig.close_stream(name)
+            rig.close()
 
 
 def test_merged_control_snapshot_and_close_go_to_the_holder(shards):
