@@ -17,8 +17,13 @@ _EXPORTS = {
     "SequenceGap": "actseg.client.subscriber",
     "ControlClient": "actseg.client.control",
     "AsyncControlClient": "actseg.client.control",
+    "ShardedControlClient": "actseg.client.sharded_control",
+    "AsyncShardedControlClient": "actseg.client.sharded_control",
+    "ShardSet": "actseg.protocol.shards",
     "DaemonError": "actseg.client.errors",
     "DaemonTimeout": "actseg.client.errors",
+    "ShardUnavailable": "actseg.client.errors",
+    "ShardConflict": "actseg.client.errors",
     "DaemonProcess": "actseg.client.daemon_process",
     "standing": "actseg.client.boundary_events",
 }

@@ -9,6 +9,7 @@ through the shard set gives the numbers of `replay --local`.
 import asyncio
 import os
 import random
+import re
 import socket
 import subprocess
 import threading
@@ -25,7 +26,7 @@ from actseg.client.sharded_control import ShardedControlClient, candidate_shards
 from actseg.client.subscriber import AsyncSubscriber, Subscriber
 from actseg.protocol import ErrorCode, StreamClosed, Update
 from actseg.protocol.shards import ShardSet, shard_for
-from tests.helpers import CLI, DATA, finish, motion, read_jsonl, without_incarnation
+from tests.helpers import CLI, DATA, REPO, finish, motion, read_jsonl, without_incarnation
 
 SHARDS = 3
 STRIDE = 10
@@ -326,3 +327,14 @@ def test_streams_command_over_the_shards(shards):
         assert any(line.split()[:2] == ["2", name] for line in table.splitlines())
         out = run_cli(["streams", "close", name, "--shards", shards.to_text()]).stdout
         assert f"closed stream {name}: 40 frames absorbed" in out
+
+
+def test_the_readme_shard_snippet_runs_and_prints_what_the_readme_says(shards, capsys):
+    readme = (REPO / "README.md").read_text()
+    (snippet,) = [b for b in re.findall(r"^```python\n(.*?)^```", readme, re.MULTILINE | re.DOTALL)
+                  if "ShardSet.parse" in b]
+    written = re.search(r'ShardSet\.parse\("([^"]+)"\)', snippet).group(1)
+    exec(compile(snippet.replace(written, shards.to_text()), "README.md: shards", "exec"), {"__name__": "__readme__"})
+    printed = capsys.readouterr().out.splitlines()
+    assert printed == ["left-arm on shard 2", "right-arm on shard 0", "torso on shard 1"]
+    assert all(f"`{line}`" in readme for line in printed)
