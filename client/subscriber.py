@@ -23,7 +23,7 @@ every stream of every shard: sequence and incarnation tracking stays per stream 
 time), `shard_of[stream]` is the shard its messages came from, catch_up() snapshots a stream from that shard
 (or, for a stream not heard from yet, from the shard that lists it), and it is ready once every shard's daemon
 heartbeat has arrived. The control endpoints are the shard set's own. `shard_heartbeats[i]` is shard i's latest
-daemon heartbeat: its uptime starts again when that daemon restarted (its subscription is then back).
+daemon heartbeat: t - uptime, when that daemon started, moves on when it restarted (and the subscription is back).
 """
 from __future__ import annotations
 
@@ -182,7 +182,7 @@ class _Base:
         self.bad_messages = 0
         self.ready = False
         self.heard: set[int] = set()             # the shards whose daemon heartbeat has arrived
-        self.shard_heartbeats: dict = {}         # shard -> its latest daemon heartbeat (uptime: restarted?)
+        self.shard_heartbeats: dict = {}         # shard -> its latest daemon heartbeat
         self.shard_of: dict[str, int] = {}       # stream -> the shard its latest message came from
         self.last_heartbeat = None
         self._control = None

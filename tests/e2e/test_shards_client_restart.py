@@ -28,6 +28,11 @@ def wait_durable(rig, stream, counter, timeout=30.0):
         time.sleep(0.05)
 
 
+def started_at(heartbeat) -> float:
+    """When the daemon that sent this heartbeat started (wall clock)."""
+    return heartbeat.t - heartbeat.uptime
+
+
 def shard_args(shard, state_dir):
     return ["--ingest", shard.ingest, "--publish", shard.publish, "--control", shard.control,
             "--state-dir", str(state_dir)]
@@ -53,13 +58,13 @@ def test_a_shard_killed_and_restarted_keeps_its_streams_and_the_others_see_nothi
             for name in (kept, crashed):
                 wait_durable(rig, name, T // 2 - 1)
             got = {kept: [], crashed: []}
-            before = sub.shard_heartbeats[1].uptime
+            started = started_at(sub.shard_heartbeats[1])
             daemons[1].kill()
             daemons[1].stop()
             daemons[1] = DaemonProcess(CONFIG, args=args[1], metrics=False).start()
-            # the subscription is back once the restarted shard's heartbeat (its uptime starts again) arrives
+            # the subscription is back once a heartbeat of the restarted shard (a later start) arrives
             deadline = time.monotonic() + 20
-            while sub.shard_heartbeats[1].uptime >= before:
+            while started_at(sub.shard_heartbeats[1]) < started + 1.0:
                 assert time.monotonic() < deadline, "no heartbeat from the restarted shard"
                 msg = sub.recv(timeout=0.1)
                 if msg is not None and getattr(msg, "stream", None) in got:
