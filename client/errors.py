@@ -40,11 +40,13 @@ class ShardUnavailable(DaemonTimeout):
 
 
 class ShardConflict(DaemonError):
-    """A stream is open on several shards at once (opened by rigs that did not look before they hashed, or an
-    operator's move): a client cannot choose; close it on all but one (`actseg streams close NAME --control` that shard's control endpoint)."""
+    """A stream is open on several shards at once (opened by rigs that did not look before they hashed, or by
+    hand): a client cannot choose, so it opens nothing. Close it on all but one (`actseg streams close NAME
+    --control ENDPOINT` with that shard's control endpoint)."""
 
     def __init__(self, stream: str, holders):
         self.holders = tuple(holders)
         super().__init__(ErrorCode.STREAM_EXISTS,
                          f"stream {stream} is open on shards {', '.join(map(str, self.holders))} at once: close "
-                         "it on all but one", "open", stream)
+                         "it on all but one (actseg streams close NAME --control that shard's control endpoint)",
+                         "open", stream)

@@ -209,7 +209,7 @@ def _run_remote(args, inp, stream, settings) -> int:
 
 
 def _replay_remote(args, inp, stream, settings) -> int:
-    from actseg.client.errors import DaemonError, DaemonTimeout
+    from actseg.client.errors import DaemonError, DaemonTimeout, ShardConflict
     from actseg.client.replay_input import batches
     from actseg.client.curve import context_from_args
     from actseg.client.rig import RigPublisher
@@ -228,7 +228,7 @@ def _replay_remote(args, inp, stream, settings) -> int:
                 opened = rig.open(stream, inp.dims, inp.dt, inp.channels, all_lags=args.all_lags,
                                   first_counter=inp.first_counter, **settings)
             except DaemonError as exc:
-                if exc.code == ErrorCode.STREAM_EXISTS:
+                if exc.code == ErrorCode.STREAM_EXISTS and not isinstance(exc, ShardConflict):
                     return _fail(_already_open(stream, "is already open on the daemon with other settings")
                                  .replace("run the same command with --resume to continue it, ", ""))
                 raise
