@@ -8,9 +8,7 @@ through the shard set gives the numbers of `replay --local`.
 """
 import asyncio
 import os
-import random
 import re
-import socket
 import subprocess
 import threading
 import time
@@ -26,7 +24,7 @@ from actseg.client.sharded_control import ShardedControlClient, candidate_shards
 from actseg.client.subscriber import AsyncSubscriber, Subscriber
 from actseg.protocol import ErrorCode, StreamClosed, Update
 from actseg.protocol.shards import ShardSet, shard_for
-from tests.helpers import CLI, DATA, REPO, finish, motion, read_jsonl, without_incarnation
+from tests.helpers import CLI, DATA, REPO, finish, free_shard_set, motion, read_jsonl, without_incarnation
 
 SHARDS = 3
 STRIDE = 10
@@ -37,31 +35,11 @@ AMC = DATA / "cmu" / "86_01_excerpt.amc"
 REPLAY_MODEL = ["--lag", "20", "--max-hypotheses", "64"]
 
 
-def _bindable(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_base_port(count: int, extra: int = 1) -> int:
-    """A base port where `count + extra` shards of three ports each (stride STRIDE) are all free now."""
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000)
-        if all(_bindable(base + STRIDE * i + k) for i in range(count + extra) for k in range(3)):
-            return base
-    raise RuntimeError("no free run of ports for the shards")
-
-
 @pytest.fixture(scope="module")
 def layout():
     """The shard set of the three daemons, and one of four whose last shard nobody serves."""
-    base = free_base_port(SHARDS)
-    return ShardSet.on_one_host(SHARDS, base_port=base, stride=STRIDE), \
-        ShardSet.on_one_host(SHARDS + 1, base_port=base, stride=STRIDE)
+    four = free_shard_set(SHARDS + 1, stride=STRIDE)
+    return ShardSet(four.shards[:SHARDS]), four
 
 
 @pytest.fixture(scope="module")

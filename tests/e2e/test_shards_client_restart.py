@@ -4,15 +4,13 @@ its shard (the one on shard 1 resumes there from its checkpoint, the one on shar
 ends up absorbed, and a subscriber of the shard set sees no gap in the stream of the shard that stayed up."""
 import time
 
-import zmq
 
 from actseg.client.daemon_process import DaemonProcess
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import Subscriber
 from actseg.protocol import StreamClosed, Update
-from actseg.protocol.shards import ShardSet
-from tests.e2e.test_shards_client import DIMS, DT, MODEL, collect_until_closed, free_base_port, names_on
-from tests.helpers import motion
+from tests.e2e.test_shards_client import DIMS, DT, MODEL, collect_until_closed, names_on
+from tests.helpers import free_shard_set, motion, quick_reconnect_context
 
 CONFIG = {"heartbeat": {"interval": 0.1}, "checkpoint": {"every_frames": 10, "every_seconds": 0.2}}
 T, BATCH = 400, 10
@@ -39,13 +37,12 @@ def shard_args(shard, state_dir):
 
 
 def test_a_shard_killed_and_restarted_keeps_its_streams_and_the_others_see_nothing(tmp_path):
-    shards = ShardSet.on_one_host(2, base_port=free_base_port(2, extra=0), stride=10)
+    shards = free_shard_set(2)
     args = [shard_args(s, tmp_path / f"state-{i}") for i, s in enumerate(shards)]
     daemons = [DaemonProcess(CONFIG, args=a, metrics=False).start() for a in args]
     kept, crashed = names_on(2, 0, 1, "up")[0], names_on(2, 1, 1, "down")[0]
     X = motion(T, DIMS, seed=11)
-    ctx = zmq.Context()
-    ctx.setsockopt(zmq.RECONNECT_IVL, 10)      # back on the restarted shard quickly
+    ctx = quick_reconnect_context()            # back on the restarted shard at once
     try:
         with Subscriber(shards, report_gaps=True, context=ctx) as sub, \
                 RigPublisher(shards, timeout=30, context=ctx) as rig:
