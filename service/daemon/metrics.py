@@ -76,6 +76,26 @@ class TallyHistogram:
         yield family
 
 
+#: The pipeline's stages (service/daemon/pipeline.py), timed per batch of messages, not per message.
+STAGES = ("recv", "decode", "admit", "engine", "events", "encode", "publish", "ack")
+
+
+class StageClock:
+    """actseg_stage_seconds_total{stage} and actseg_stage_messages_total{stage}: the time the pipeline spends
+    in each stage and the messages that went through it. The pipeline reads time.perf_counter_ns() around a
+    stage of a whole batch and adds the span and the batch's message count here, with the label children
+    looked up once: a few calls per batch, nothing per message."""
+    __slots__ = ("seconds", "messages")
+
+    def __init__(self, seconds: Tally, messages: Tally):
+        self.seconds = {stage: seconds.labels(stage) for stage in STAGES}
+        self.messages = {stage: messages.labels(stage) for stage in STAGES}
+
+    def add(self, stage: str, nanoseconds: int, messages: int) -> None:
+        self.seconds[stage].value += nanoseconds * 1e-9
+        self.messages[stage].value += messages
+
+
 class Metrics:
     def __init__(self):
         r = self.registry = CollectorRegistry()
@@ -145,6 +165,14 @@ class Metrics:
                                       registry=r)
         self.loop_lag = Gauge("actseg_event_loop_lag_seconds", "Last measured event-loop scheduling delay",
                               registry=r)
+        self.stage_seconds = Tally("actseg_stage_seconds", "Seconds the pipeline spent per stage (recv, decode, "
+                                   "admit, engine, events, encode, publish, ack), timed per batch", ["stage"],
+                                   registry=r)
+        self.stage_messages = Tally("actseg_stage_messages", "Messages through each pipeline stage (recv and decode: "
+                                    "ingest messages; admit: frames messages admitted; engine and events: those "
+                                    "that completed analysis frames; encode and publish: published messages; "
+                                    "ack: acks sent)", ["stage"], registry=r)
+        self.stages = StageClock(self.stage_seconds, self.stage_messages)
         self._server = None
 
     def published_by_type(self, kind: str) -> Tally:

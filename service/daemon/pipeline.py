@@ -25,6 +25,7 @@ import errno
 import logging
 import time
 from collections import deque
+from time import perf_counter_ns
 
 import zmq
 
@@ -62,6 +63,8 @@ def publish_hwm(limits) -> int:
     return min(hwm, limits.publish_hwm) if limits.publish_hwm else hwm
 _SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
+_MULTIPART = object()         # a received message of more than one part (refused whole)
+_IN_BLOCK = object()          # a job's message was admitted into its stream's block (nothing to run)
 
 
 def _recv_with_part(raw):
@@ -134,6 +137,9 @@ class Pipeline:
         self._rig_messages: deque = deque()      # (envelope, message): to rigs, from outside a drain
         self._carry: dict[str, deque] = {}       # stream -> (envelope, message, t_received): taken in later turns
         self._carry_bytes = 0                    # frames' bytes in the carries
+        self._received: deque = deque()          # [frames, part, t_received, decoded message]: not yet admitted
+        self._nested_ns = 0                      # time in _run_pending, taken out of the stage that called it
+        self._admits = 0                         # frames messages admitted by StreamSession.admit
 
     # ------------------------------------------------------------------------------------------ queues
     def start(self, loop, wake: asyncio.Event, ingest_raw, pub_raw) -> None:
@@ -174,9 +180,11 @@ class Pipeline:
             envelope, msg = self._rig_messages.popleft()
             self.replier.reply(raw, list(envelope), msg)
 
-    def flush_outbox(self) -> None:
+    def flush_outbox(self) -> int:
+        """Send the queued publications; returns how many were sent."""
         raw, outbox, latency = self.pub_raw, self._outbox, self.metrics.publish_latency
         published = self.metrics.published_by_type
+        sent = 0
         while outbox:
             topic, payload, kind, t_received = outbox.popleft()
             try:
@@ -187,8 +195,10 @@ class Pipeline:
                 self.metrics.frames_dropped.labels("publish_hwm").inc()
                 continue
             published(kind).inc()
+            sent += 1
             if t_received is not None:
                 latency.observe(time.perf_counter() - t_received)
+        return sent
 
     def live(self, session: StreamSession) -> bool:
         return not session.closed and self.sessions.get(session.stream) is session
@@ -222,13 +232,13 @@ class Pipeline:
                     self.send_rig_messages(raw)
                 if self._outbox:
                     self.flush_outbox()
-                if not self._carry and not zmq.zmq_poll(pollin, 0):
+                if not self.backlog and not zmq.zmq_poll(pollin, 0):
                     await wake.wait()
                     wake.clear()
                     continue
                 self.drain(raw)
                 self.flush_outbox()
-                if self._carry or zmq.zmq_poll(pollin, 0):
+                if self.backlog or zmq.zmq_poll(pollin, 0):
                     await asyncio.sleep(0)  # more to do: give the other tasks a turn between drains
         finally:
             loop.remove_reader(fd)
@@ -237,53 +247,146 @@ class Pipeline:
         """Receive and handle every queued ingest message (up to the budget); returns how many.
 
         Carried messages come first (one slice of each carried stream), then new messages in batches of up to
-        BATCH_MAX: a batch's frames run on the engine threads together (engine_pool.py), then its updates are
-        published before the next batch is read. The drain ends once its engine work reaches TURN_WORK."""
+        BATCH_MAX, each batch in stages (timed per batch, metrics.StageClock): receive, decode, admit (in
+        arrival order; a frames message that only fills its stream's block in progress is admitted there and
+        then, StreamSession.admit_into_block), then the engine threads run the batch's analysis frames together
+        (engine_pool.py), the events follow, the updates are encoded and published before the next batch is
+        read. The drain ends once its engine work reaches TURN_WORK: messages received but not yet admitted
+        wait in `_received` and go first in the next drain."""
         acks: dict = {}
         handled = 0
-        recv = _recv_with_part if isinstance(raw, zmq.Socket) else _recv_bytes
+        stages = self.metrics.stages
         stop_at = time.perf_counter() + DRAIN_SECONDS
-        empty = False
         if self._carry:                # the carried slices have their own budget: new messages always get a turn
             handled += self._run_carry(raw, acks, [0])
-        work = [0]                     # engine work units of new messages this turn (_intake adds to it)
-        while handled < DRAIN_BUDGET and not empty and work[0] < TURN_WORK:
-            pending: list = []
-            n = 0
-            while n < BATCH_MAX and handled < DRAIN_BUDGET and work[0] < TURN_WORK:
-                try:
-                    frames, part = recv(raw)
-                except zmq.Again:      # the queue is empty: this batch is the drain's last
-                    empty = True
-                    break
-                t_received = time.perf_counter()
-                n += 1
-                handled += 1
-                if len(frames) != 2:
-                    self._run_pending(raw, pending, acks)
-                    self._multipart(raw, frames)
-                    continue
-                self._intake(raw, frames[:1], frames[1], t_received, acks, pending, work, part)
-            if not n:
+        work = [0]                     # engine work units of new messages this turn (_dispatch adds to it)
+        received = self._received
+        while handled < DRAIN_BUDGET and work[0] < TURN_WORK:
+            room = min(BATCH_MAX, DRAIN_BUDGET - handled) - len(received)
+            if room > 0:
+                self._receive(raw, room)
+            if not received:
                 break
+            n = self._admit_batch(raw, acks, work)
+            handled += n
             self.metrics.ingest_batch.observe(n)
-            self._run_pending(raw, pending, acks)
-            self.flush_outbox()
+            t0 = perf_counter_ns()
+            sent = self.flush_outbox()
+            stages.add("publish", perf_counter_ns() - t0, sent)
             if time.perf_counter() > stop_at or (deadline is not None and time.monotonic() > deadline):
                 break
-        # Acks are throttled per stream (ack_interval); a rig that needs one now (flush, close) asks with a heartbeat.
+        self._ack(raw, acks)
+        return handled
+
+    @property
+    def backlog(self) -> bool:
+        """Input taken from the socket (or carried) that a later drain still has to handle."""
+        return bool(self._received or self._carry)
+
+    def _receive(self, raw, room: int) -> None:
+        """Stage recv: up to `room` messages from the socket into `_received`; then stage decode for them."""
+        t0 = perf_counter_ns()
+        t_received = time.perf_counter()
+        recv = _recv_with_part if isinstance(raw, zmq.Socket) else _recv_bytes
+        batch = []
+        try:
+            for _ in range(room):
+                frames, part = recv(raw)
+                batch.append([frames, part, t_received, None])
+        except zmq.Again:
+            pass
+        t1 = perf_counter_ns()
+        if not batch:
+            return
+        m = self.metrics
+        nbytes = 0
+        counted: dict = {}
+        for entry in batch:
+            frames = entry[0]
+            if len(frames) != 2:
+                entry[3] = _MULTIPART
+                continue
+            payload = frames[1]
+            nbytes += len(payload)
+            try:
+                msg = decode(payload, INGEST)
+            except ProtocolError as exc:
+                # a copy never raised: the exception's traceback and context would hold this frame (the batch)
+                entry[3] = ProtocolError(exc.code, exc.message)
+                continue
+            entry[3] = msg
+            kind = msg.TYPE
+            counted[kind] = counted.get(kind, 0) + 1
+        m.bytes_in.inc(nbytes)
+        for kind, count in counted.items():
+            m.messages_in_by_type(kind).inc(count)
+        self._received.extend(batch)
+        stages = m.stages
+        stages.add("recv", t1 - t0, len(batch))
+        stages.add("decode", perf_counter_ns() - t1, len(batch))
+
+    def _admit_batch(self, raw, acks: dict, work: list) -> int:
+        """Stage admit: the received messages in arrival order until TURN_WORK; then the batch's frames run
+        (_run_pending: engine, events, encode). Returns how many messages were handled."""
+        t0 = perf_counter_ns()
+        nested0, admits0 = self._nested_ns, self._admits
+        received, sessions, carry = self._received, self.sessions, self._carry
+        pending: list = []
+        quick: set = set()             # streams with messages admitted into their block in this batch
+        busy: set = set()              # streams with messages in `pending`: their later ones are finished after
+        count = admitted = accepted = 0
+        while received and work[0] < TURN_WORK:
+            frames, part, t_received, msg = received.popleft()
+            count += 1
+            if type(msg) is Frames:
+                stream = msg.stream
+                session = sessions.get(stream)
+                if session is not None and stream not in carry and session.admit_into_block(msg):
+                    admitted += 1
+                    if stream in busy:     # finished in order after them (refused if the stream fails first)
+                        pending.append([frames[:1], msg, t_received, session, _IN_BLOCK])
+                        continue
+                    accepted += msg.x.shape[0]
+                    quick.add(stream)
+                    acks[(frames[0], stream)] = session
+                    continue
+                busy.add(stream)
+            self._intake(raw, frames, msg, t_received, acks, pending, work, part)
+        if accepted:
+            self.frames_in += accepted
+            self.metrics.frames_in.inc(accepted)
+        if quick:
+            now = time.monotonic()
+            activity = self.activity
+            for stream in quick:
+                activity[stream] = now
+        admitted += self._admits - admits0
+        self.metrics.stages.add("admit", perf_counter_ns() - t0 - (self._nested_ns - nested0), admitted)
+        self._run_pending(raw, pending, acks)
+        return count
+
+    def _ack(self, raw, acks: dict) -> None:
+        """Stage ack: one ack per (rig, stream) of the drain at most, throttled per stream (ack_interval); a
+        rig that needs one now (flush, close) asks with a heartbeat. Then the streams' checkpoints when due."""
+        if not acks:
+            return
+        t0 = perf_counter_ns()
         now = time.monotonic()
         interval = self.cfg.limits.ack_interval
-        for (envelope, stream), session in acks.items():
+        reply = self.replier.reply
+        sent = 0
+        for (identity, stream), session in acks.items():
             if session.closed:          # closed later in this same drain: its `closed` reply said it all
                 continue
+            envelope = (identity,)
             session.last_peer = envelope
             if session.next_counter > session.first_counter and now - session.last_ack >= interval:
                 session.last_ack = now
-                self.replier.reply(raw, list(envelope), Ack(stream, session.next_counter - 1, False))
+                reply(raw, envelope, Ack(stream, session.next_counter - 1, False))
+                sent += 1
             if self.checkpointer is not None:
                 self.checkpointer.maybe_checkpoint(session, now)
-        return handled
+        self.metrics.stages.add("ack", perf_counter_ns() - t0, sent)
 
     # ------------------------------------------------------------------------------------------ one message
     def _multipart(self, raw, frames) -> None:
@@ -296,15 +399,18 @@ class Pipeline:
         self.replier.error(raw, frames[:1], ErrorCode.MALFORMED,
                            f"a message is one ZeroMQ frame, got {len(frames) - 1}")
 
-    def _intake(self, raw, envelope: list, payload: bytes, t_received: float, acks: dict, pending: list,
-                work: list, part=None) -> None:
-        """Decode one message. Frames for an open stream join `pending`; anything else is handled at once, after
-        the pending frames (so that every peer sees its replies in the order of its messages). A message naming
-        a stream with a carry joins that carry."""
-        self.metrics.bytes_in.inc(len(payload))
-        try:
-            msg = decode(payload, INGEST)
-        except ProtocolError as exc:
+    def _intake(self, raw, frames: list, msg, t_received: float, acks: dict, pending: list, work: list,
+                part=None) -> None:
+        """One decoded message (or its decoding's refusal). Frames for an open stream join `pending`; anything
+        else is handled at once, after the pending frames (so that every peer sees its replies in the order of
+        its messages). A message naming a stream with a carry joins that carry."""
+        envelope = frames[:1]
+        if msg is _MULTIPART:
+            self._run_pending(raw, pending, acks)
+            self._multipart(raw, frames)
+            return
+        if isinstance(msg, ProtocolError):
+            exc, payload = msg, frames[1]
             self._run_pending(raw, pending, acks)
             self.metrics.decode_errors.labels(exc.code.name).inc()
             ref_type, stream, counter = peek_reference(payload)
@@ -314,7 +420,6 @@ class Pipeline:
                 self.metrics.frames_dropped.labels("invalid").inc()
             self.replier.error(raw, envelope, exc.code, exc.message, ref_type, stream, counter)
             return
-        self.metrics.messages_in_by_type(msg.TYPE).inc()
         peer = peer_of(part, self._curve, self._ipc) if part is not None and isinstance(msg, Open) else None
         stream = getattr(msg, "stream", None)
         if stream is not None and stream in self._carry:     # behind the stream's carried slices, in order
@@ -329,6 +434,7 @@ class Pipeline:
             if session is not None:
                 try:
                     out = session.admit(msg)
+                    self._admits += 1
                 except SessionError as exc:
                     out = exc
                 pending.append([envelope, msg, t_received, session, out])
@@ -371,6 +477,8 @@ class Pipeline:
     def _run_carry(self, raw, acks: dict, work: list) -> int:
         """The next carried message (or slice) of every carried stream, the streams in turn, until TURN_WORK;
         returns how many."""
+        t0 = perf_counter_ns()
+        nested0, admits0 = self._nested_ns, self._admits
         pending: list = []
         count = 0
         for stream in list(self._carry):
@@ -384,8 +492,12 @@ class Pipeline:
             self._dispatch(raw, envelope, msg, t_received, acks, pending, work, peer)
             if work[0] >= TURN_WORK:
                 break
+        stages = self.metrics.stages
+        stages.add("admit", perf_counter_ns() - t0 - (self._nested_ns - nested0), self._admits - admits0)
         self._run_pending(raw, pending, acks)
-        self.flush_outbox()
+        t1 = perf_counter_ns()
+        sent = self.flush_outbox()
+        stages.add("publish", perf_counter_ns() - t1, sent)
         return count
 
     def _on_open(self, raw, envelope, msg: Open, peer: str | None = None) -> None:
@@ -503,9 +615,12 @@ class Pipeline:
 
     def _run_pending(self, raw, pending: list, acks: dict) -> None:
         """Run the queued frames through their streams' engines (spread over the engine threads when more than
-        one stream has work), then finish each message in arrival order."""
+        one stream has work), then finish each message in arrival order. Stages engine (the lanes), events
+        (each message's update and boundary events, StreamSession.finish) and encode (the rest of each
+        message's outcome: its counters, replies and publications, encoded into the outbox)."""
         if not pending:
             return
+        t0 = perf_counter_ns()
         jobs = list(pending)
         pending.clear()
         groups: dict = {}
@@ -523,9 +638,13 @@ class Pipeline:
             lanes.append(batch)
         # one stream (or one engine thread) is one lane, which run_lanes runs inline: no hand-off
         self.pool.run_lanes(_run_lane, lanes)
+        ran = 0
         for batch in lanes:
             self.metrics.engine_seconds.inc(batch.seconds)
             batch.finish()
+            ran += len(batch.owners)
+        t1 = perf_counter_ns()
+        for batch in lanes:
             failed: set = set()
             for job, result in zip(batch.owners, batch.results):
                 session, out = job[3], job[4]
@@ -536,11 +655,19 @@ class Pipeline:
                     failed.add(id(session))
                 else:
                     session.finish(out, result)
+        t2 = perf_counter_ns()
+        queued = len(self._outbox)
         for job in jobs:
             self._finish_frames(raw, job, acks)
             session = job[3]
             if session.schedule is not None:
                 self.calibration.after_frames(session)
+        t3 = perf_counter_ns()
+        stages = self.metrics.stages
+        stages.add("engine", t1 - t0, ran)
+        stages.add("events", t2 - t1, ran)
+        stages.add("encode", t3 - t2, len(self._outbox) - queued)
+        self._nested_ns += t3 - t0
 
     def _finish_frames(self, raw, job: list, acks: dict) -> None:
         envelope, msg, t_received, session, out = job
@@ -549,6 +676,11 @@ class Pipeline:
             self._frames_for_unknown_stream(raw, envelope, msg)   # its stream failed earlier in this batch
             return
         self.activity[msg.stream] = time.monotonic()
+        if out is _IN_BLOCK:
+            self.frames_in += n
+            self.metrics.frames_in.inc(n)
+            acks[(envelope[0], msg.stream)] = session
+            return
         if isinstance(out, SessionError):
             exc = out
             self.metrics.frames_dropped.labels(exc.code.name.lower()).inc(n)
@@ -581,7 +713,7 @@ class Pipeline:
                                  code=w.code.name, error=w.message, counter=w.counter)
             self.replier.error(raw, envelope, w.code, w.message, "frames", msg.stream, w.counter)
         self.publish(out.published, t_received)
-        acks[(tuple(envelope), msg.stream)] = session
+        acks[(envelope[0], msg.stream)] = session
 
     def _on_close(self, raw, envelope, msg: Close) -> None:
         session = self.sessions.get(msg.stream)

@@ -107,6 +107,14 @@ class BlockMeans:
         """Input rows of the block in progress."""
         return self._k
 
+    def fill(self, X: np.ndarray, ts: np.ndarray) -> None:
+        """Add rows that do not complete the block in progress (the caller checked pending + len(X) < m)."""
+        k = self._k
+        n = k + X.shape[0]
+        self._rows[k:n] = X
+        self._ts[k:n] = ts
+        self._k = n
+
     def push(self, X: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m, k, n = self.m, self._k, X.shape[0]
         if m == 1:

@@ -300,6 +300,10 @@ class StreamSession:
     def process(self, msg: Frames) -> FramesOutcome:
         """admit, the engine, finish, then any calibration and switch that became due, all inline (`actseg
         replay --local`, the tests): the messages the daemon would publish, in its order."""
+        if self.admit_into_block(msg):     # (nothing runs, nothing becomes due)
+            out = FramesOutcome()
+            out.accepted = msg.x.shape[0]
+            return out
         out = self._process_slice(msg)
         while out.rest is not None:     # one slice at a time, as the daemon runs them (work_bounds.py)
             out.merge(self._process_slice(out.rest))
@@ -332,6 +336,34 @@ class StreamSession:
 
     def engine_failed(self, exc: Exception, counter: int) -> SessionError:
         return SessionError(ErrorCode.INTERNAL, f"engine failed: {type(exc).__name__}: {exc}", counter, fatal=True)
+
+    def admit_into_block(self, msg: Frames) -> bool:
+        """The common frames message of a decimated stream, admitted without the general machinery: finite
+        frames at the next counter, timestamps in order, that only fill the block in progress (no analysis frame
+        completes, so nothing runs and nothing is published), while no calibration is under way. True if
+        admitted, with exactly the state change ``admit`` makes; False (nothing changed) for anything else,
+        which then takes ``admit``."""
+        x, ts, counter = msg.x, msg.ts, msg.counter
+        n = x.shape[0]
+        blocks = self.blocks
+        if (counter != self.next_counter or blocks.pending + n >= self.step or x.shape[1] != self.dims
+                or ts[0] < self.last_ts or counter + n > MAX_COUNTER or self.pending_close is not None):
+            return False
+        if n > 1 and bool((ts[1:] < ts[:-1]).any()):
+            return False
+        if self.calib_window is not None or self.held_X:    # a calibration under way: its steps follow frames
+            return False
+        if not math.isfinite(_add_reduce(x, axis=None)):
+            return False
+        blocks.fill(x, ts)
+        self.frames_since_checkpoint += n
+        self.awaiting_resume = False
+        self.next_counter = counter + n
+        self.last_ts = float(ts[-1])
+        self.frames_received += n
+        if self.recorder is not None:
+            self.recorder.append(counter, ts, x)
+        return True
 
     def admit(self, msg: Frames) -> FramesOutcome:
         """Everything about a frames message but the engine: checks, counters, gaps, timestamps and the analysis

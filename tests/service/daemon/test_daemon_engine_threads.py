@@ -113,7 +113,7 @@ def _run_daemon(messages, workers: int, one_at_a_time: bool, prepare=None):
     chunks = [[m] for m in messages] if one_at_a_time else [messages]
     for chunk in chunks:
         raw.inbox.extend([list(m) for m in chunk])
-        while raw.inbox:
+        while raw.inbox or d.backlog:   # (backlog: received, not yet handled)
             assert d.drain(raw) > 0
         d.flush_outbox()
     for frames in raw.sent:
@@ -140,7 +140,7 @@ def test_batch_sizes_are_counted():
     messages = _session_messages(np.random.default_rng(3), n_streams=2, frames=40)
     d = make_daemon(2)
     d.ingest_raw.inbox.extend([list(m) for m in messages])
-    while d.ingest_raw.inbox:
+    while d.ingest_raw.inbox or d.backlog:
         d.drain(d.ingest_raw)
     d.pool.close()
     got = samples(d.metrics)

@@ -85,7 +85,7 @@ def pump(d, messages, check=True):
     """Hand `messages` ([identity, payload] lists) to the daemon's drain; check every reply and publication."""
     raw = d.ingest_raw
     raw.inbox.extend(messages)
-    while raw.inbox:
+    while raw.inbox or d.backlog:   # (backlog: received, not yet handled)
         started = time.perf_counter()
         handled = d.drain(raw)
         assert handled > 0
