@@ -37,6 +37,7 @@ import numpy as np
 HERE = Path(__file__).resolve()
 L, ORDER, FPS = 30, 3, 120.0
 WARMUP_FRAMES = 60          # latencies of each stream's first 0.5 s are not counted (frames are, for drops)
+STAGES = ("recv", "decode", "admit", "engine", "events", "encode", "publish", "ack")   # the daemon's pipeline
 
 
 def motion(T: int, seed: int) -> np.ndarray:
@@ -325,6 +326,10 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
         engine_us = d.metric("actseg_engine_seconds_total") / max(1.0, frames_in) * 1e6
         batch = d.metric("actseg_ingest_batch_messages_sum") / max(1.0, d.metric(
             "actseg_ingest_batch_messages_count"))
+        # where the daemon's time goes: each pipeline stage's seconds per frames message received
+        frames_msgs = max(1.0, d.metric("actseg_messages_in_total", 'type="frames"'))
+        stages = {stage: d.metric("actseg_stage_seconds_total", f'stage="{stage}"') / frames_msgs * 1e6
+                  for stage in STAGES}
     sent = sum(json.loads(o.read_text())["sent"] for o in outs)
     rig_cpu = sum(json.loads(o.read_text())["cpu_s"] for o in outs) / wall
     send_delay = max(json.loads(o.read_text())["max_send_delay_s"] for o in outs)
@@ -341,7 +346,7 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
             "max_ms": float(lat.max()) if lat.size else float("nan"),
             "p99_per_second_ms": (min(per_second), max(per_second)) if per_second else (float("nan"),) * 2,
             "daemon_cpu": cpu / wall, "rig_cpu": rig_cpu, "sub_cpu": s["cpu_s"] / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3,
-            "engine_us": engine_us, "batch": batch}
+            "engine_us": engine_us, "batch": batch, "stage_us": stages}
 
 
 def table(headers, rows) -> str:
@@ -447,6 +452,12 @@ def streams_tables(args, counts: list[int]) -> None:
                  "seq gaps", "p50 ms", "p99 ms", "p99 of each second, ms", "max ms", "daemon CPU", "rigs CPU",
                  "subscriber CPU", "daemon recv->publish ms (mean)", "daemon engine us/frame",
                  "messages per batch", "rig max send delay ms", "sustained"], rows))
+    print("\nDaemon pipeline stages, us per frames message received (actseg_stage_seconds_total over "
+          "actseg_messages_in_total{type=\"frames\"}; wall time of the pipeline thread, per batch):\n")
+    print(table(["streams", *(["run"] if args.repeats > 1 else []), *STAGES, "sum"],
+                [(k, *((i + 1,) if args.repeats > 1 else ()), *(f"{r['stage_us'][st]:.2f}" for st in STAGES),
+                  f"{sum(r['stage_us'].values()):.2f}")
+                 for k, rs in runs.items() for i, r in enumerate(rs)]))
     # a count is sustained when it is in at least half of its runs, and never drops a frame
     best = max([k for k, rs in runs.items() if 2 * sum(r["ok"] for r in rs) >= len(rs)
                 and all(r["dropped"] == 0 and r["processed"] == r["sent"] for r in rs)], default=0)

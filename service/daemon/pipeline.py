@@ -61,17 +61,22 @@ def publish_hwm(limits) -> int:
     libzmq applies a changed mark to connected pipes too, but changing it under live connections is not safe."""
     hwm = max(1, limits.publish_buffer_bytes // work_bounds.MAX_PUBLICATION)
     return min(hwm, limits.publish_hwm) if limits.publish_hwm else hwm
-_SNDMORE_NOBLOCK = zmq.SNDMORE | zmq.NOBLOCK
+# plain ints: pyzmq converts an enum flag on every call
+_SNDMORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
+_NOBLOCK = int(zmq.NOBLOCK)
 _SKIPPED = object()           # a job not run: its stream's engine failed on an earlier message
 _MULTIPART = object()         # a received message of more than one part (refused whole)
 _IN_BLOCK = object()          # a job's message was admitted into its stream's block (nothing to run)
 
 
 def _recv_with_part(raw):
-    """One message as bytes, and its last part as a zmq.Frame: its properties name the peer (admission.py)."""
-    parts = [raw.recv(zmq.NOBLOCK)]
-    last = None
-    while raw.get(zmq.RCVMORE):
+    """One message as bytes, and its last part as a zmq.Frame: its properties name the peer (admission.py).
+    A ROUTER's message is the peer's identity and at least one part; the parts' own `more` flags, not a
+    ZMQ_RCVMORE query per part, tell where it ends."""
+    parts = [raw.recv(_NOBLOCK)]
+    last = raw.recv(0, copy=False)
+    parts.append(last.bytes)
+    while last.more:
         last = raw.recv(0, copy=False)
         parts.append(last.bytes)
     return parts, last
@@ -190,7 +195,7 @@ class Pipeline:
             try:
                 # two sends, not send_multipart: that one asks libzmq for options per part
                 raw.send(topic, _SNDMORE_NOBLOCK)
-                raw.send(payload, zmq.NOBLOCK, copy=len(payload) < 65536)
+                raw.send(payload, _NOBLOCK, copy=len(payload) < 65536)
             except zmq.Again:      # PUB drops at the high-water mark instead; kept for safety
                 self.metrics.frames_dropped.labels("publish_hwm").inc()
                 continue

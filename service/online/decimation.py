@@ -124,6 +124,11 @@ class BlockMeans:
             self._ts[k:k + n] = ts
             self._k = k + n
             return self._none
+        if k + n == m:                 # the block completes exactly (most messages that complete one)
+            self._rows[k:] = X
+            self._ts[k:] = ts
+            self._k = 0
+            return block_means(self._rows, m), block_last(self._ts, m)     # (new arrays, not views)
         if k:
             X = np.concatenate((self._rows[:k], X))
             ts = np.concatenate((self._ts[:k], ts))
