@@ -346,7 +346,7 @@ def streams_run(streams: int, seconds: float, max_h: int, rig_procs: int, tmp: P
             "max_ms": float(lat.max()) if lat.size else float("nan"),
             "p99_per_second_ms": (min(per_second), max(per_second)) if per_second else (float("nan"),) * 2,
             "daemon_cpu": cpu / wall, "rig_cpu": rig_cpu, "sub_cpu": s["cpu_s"] / wall, "daemon_mean_publish_ms": daemon_lat * 1e3, "rig_send_delay_ms": send_delay * 1e3,
-            "engine_us": engine_us, "batch": batch, "stage_us": stages}
+            "engine_us": engine_us, "batch": batch, "stage_us": stages, "daemon_cpu_us": cpu / max(1, sent) * 1e6}
 
 
 def table(headers, rows) -> str:
@@ -446,12 +446,13 @@ def streams_tables(args, counts: list[int]) -> None:
                          r["gaps"], f"{r['p50_ms']:.2f}", f"{r['p99_ms']:.2f}", f"{lo:.1f}-{hi:.1f}",
                          f"{r['max_ms']:.2f}", f"{100 * r['daemon_cpu']:.0f}%", f"{100 * r['rig_cpu']:.0f}%",
                          f"{100 * r['sub_cpu']:.0f}%", f"{r['daemon_mean_publish_ms']:.3f}", f"{r['engine_us']:.0f}",
-                         f"{r['batch']:.1f}", f"{r['rig_send_delay_ms']:.1f}", "yes" if r["ok"] else "NO"))
+                         f"{r['batch']:.1f}", f"{r['rig_send_delay_ms']:.1f}", f"{r['daemon_cpu_us']:.1f}",
+                         "yes" if r["ok"] else "NO"))
             print(f"  ... {k} streams, run {run + 1} of {args.repeats} done", file=sys.stderr, flush=True)
     print(table(["streams", *(["run"] if args.repeats > 1 else []), "frames sent", "processed", "dropped",
                  "seq gaps", "p50 ms", "p99 ms", "p99 of each second, ms", "max ms", "daemon CPU", "rigs CPU",
                  "subscriber CPU", "daemon recv->publish ms (mean)", "daemon engine us/frame",
-                 "messages per batch", "rig max send delay ms", "sustained"], rows))
+                 "messages per batch", "rig max send delay ms", "daemon CPU us per frame", "sustained"], rows))
     print("\nDaemon pipeline stages, us per frames message received (actseg_stage_seconds_total over "
           "actseg_messages_in_total{type=\"frames\"}; wall time of the pipeline thread, per batch):\n")
     print(table(["streams", *(["run"] if args.repeats > 1 else []), *STAGES, "sum"],
