@@ -35,6 +35,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve()
+sys.path.insert(0, str(HERE.parent))
+from machine import cpu_model  # noqa: E402  (bench/machine.py)
 L, ORDER, FPS = 30, 3, 120.0
 WARMUP_FRAMES = 60          # latencies of each stream's first 0.5 s are not counted (frames are, for drops)
 STAGES = ("recv", "decode", "admit", "engine", "events", "encode", "publish", "ack")   # the daemon's pipeline
@@ -394,7 +396,7 @@ def main() -> int:
     if args.quick:
         args.seconds = min(args.seconds, 4.0)
     counts = [int(c) for c in (args.streams or ("10,50" if args.quick else "10,25,50,75,100")).split(",")]
-    print(f"# actseg service benchmark  (cpus: {os.cpu_count()}, load average before: "
+    print(f"# actseg service benchmark  ({cpu_model()}, cpus: {os.cpu_count()}, load average before: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())})\n")
 
     if not args.only_streams:

@@ -307,6 +307,20 @@ def encode_update(stream: str, incarnation: int, seq: int, frame: int, lag: int,
                      ts.tobytes(), b"\xa4step", _packb(step)))
 
 
+_ack_heads: dict[str, bytes] = {}
+_ACK_TAILS = (b"\xa7durable\xc2", b"\xa7durable\xc3")      # durable false / true
+
+
+def encode_ack(stream: str, counter: int, durable: bool) -> bytes:
+    """Canonical bytes of an `ack` message, equal to encode(Ack(...)), for the daemon's hot path (a valid stream
+    id and counter: the daemon's own)."""
+    head = _ack_heads.get(stream)
+    if head is None:
+        head = _remember(_ack_heads, stream, _packer.pack_map_header(5) + _packb("v") + _packb(_SCHEMA_VERSION)
+                         + _packb("type") + _packb("ack") + _packb("stream") + _packb(stream) + _packb("counter"))
+    return head + _packb(counter) + _ACK_TAILS[durable]
+
+
 def encode_frames(stream: str, counter: int, ts: np.ndarray, x: np.ndarray) -> bytes:
     """Canonical bytes of a `frames` message, equal to encode(Frames(...)), for the rig's hot path.
 

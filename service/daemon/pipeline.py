@@ -31,7 +31,7 @@ import zmq
 
 from actseg.protocol import (INGEST, Ack, Close, Closed, ErrorCode, Frames, Heartbeat, Open, Opened, ProtocolError,
                              Update, encode)
-from actseg.protocol.codec import decode, encode_update, peek_reference
+from actseg.protocol.codec import decode, encode_ack, encode_update, peek_reference
 from actseg.service.daemon.admission import Admission, AdmissionError, engine_budget, peer_of
 from actseg.service.daemon.calibration_driver import CalibrationDriver
 from actseg.service.daemon.calibration_workers import CalibrationWorkers
@@ -378,7 +378,7 @@ class Pipeline:
         t0 = perf_counter_ns()
         now = time.monotonic()
         interval = self.cfg.limits.ack_interval
-        reply = self.replier.reply
+        send = self.replier.send_encoded
         sent = 0
         for (identity, stream), session in acks.items():
             if session.closed:          # closed later in this same drain: its `closed` reply said it all
@@ -387,7 +387,7 @@ class Pipeline:
             session.last_peer = envelope
             if session.next_counter > session.first_counter and now - session.last_ack >= interval:
                 session.last_ack = now
-                reply(raw, envelope, Ack(stream, session.next_counter - 1, False))
+                send(raw, envelope, encode_ack(stream, session.next_counter - 1, False))
                 sent += 1
             if self.checkpointer is not None:
                 self.checkpointer.maybe_checkpoint(session, now)

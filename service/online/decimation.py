@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+_add_reduce = np.add.reduce
+
 #: The rate a live stream is analysed at unless it asks otherwise: mocap joint angles are smooth far below
 #: 30 Hz, and the movement-level preset's scales belong to it.
 DEFAULT_ANALYSIS_FPS = 30.0
@@ -125,10 +127,17 @@ class BlockMeans:
             self._k = k + n
             return self._none
         if k + n == m:                 # the block completes exactly (most messages that complete one)
-            self._rows[k:] = X
-            self._ts[k:] = ts
+            rows, times = self._rows, self._ts
+            rows[k:] = X
+            times[k:] = ts
             self._k = 0
-            return block_means(self._rows, m), block_last(self._ts, m)     # (new arrays, not views)
+            # block_means' plain path (the same sum over the block's rows), taken only when the mean is finite:
+            # then every value was, and block_means would take that path too; otherwise block_means decides
+            mean = rows.sum(axis=0) / m
+            last = times[m - 1]
+            if math.isfinite(_add_reduce(mean)) and last == last:
+                return mean[None, :], times[m - 1:].copy()
+            return block_means(rows, m), block_last(times, m)     # (new arrays, not views)
         if k:
             X = np.concatenate((self._rows[:k], X))
             ts = np.concatenate((self._ts[:k], ts))

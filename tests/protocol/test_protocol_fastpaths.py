@@ -103,3 +103,14 @@ def test_recv_parts_equals_recv_multipart():
         a.close(linger=0)
         b.close(linger=0)
         ctx.term()
+
+
+@pytest.mark.parametrize("stream", ["s", "rig-10", "x" * 64])
+def test_ack_encoder_equals_canonical(stream):
+    from actseg.protocol import REPLY, Ack
+    for counter in (0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 2, 2**63 - 1):
+        for durable in (False, True):
+            data = codec.encode_ack(stream, counter, durable)
+            assert data == encode(Ack(stream, counter, durable))
+            back = decode(data, REPLY)
+            assert (back.stream, back.counter, back.durable) == (stream, counter, durable)

@@ -182,3 +182,21 @@ def test_process_takes_the_lean_path_with_the_same_output():
             np.testing.assert_array_equal(a, b)
         else:
             assert a == b, key
+
+
+def test_one_ack_per_rig_and_stream_per_drain_names_the_highest_counter():
+    d = make_pipeline()
+    pump(d, [[b"A", encode(Open("s", 3, DT))], [b"B", encode(Open("t", 3, DT))]])
+    d.ingest_raw.sent.clear()
+    X = np.random.default_rng(4).normal(size=(10, 3))
+    msgs = []
+    for i in range(10):      # 10 frames each for two streams of two rigs, in one drain (fewer than BATCH_MAX)
+        msgs.append([b"A", encode_frames("s", i, np.array([i * DT]), X[i:i + 1])])
+        msgs.append([b"B", encode_frames("t", i, np.array([i * DT]), X[i:i + 1])])
+    d.ingest_raw.inbox.extend(msgs)
+    assert d.drain(d.ingest_raw) == 20 and not d.backlog
+    acks = [(f[0], decode(f[1], REPLY)) for f in d.ingest_raw.sent]
+    assert [(peer, a.TYPE, a.stream, a.counter, a.durable) for peer, a in acks] == [
+        (b"A", "ack", "s", 9, False), (b"B", "ack", "t", 9, False)]
+    assert stage(d, "ack") == 2
+    d.pool.close()

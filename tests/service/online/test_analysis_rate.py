@@ -1,5 +1,6 @@
 """The analysis rate: NaN-aware block means, and a decimated stream against the offline smoother at that rate."""
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from actseg.protocol import Boundary, Frames, Open, Update
@@ -8,7 +9,7 @@ from actseg.service.daemon.config import PAPER_DEFAULTS, Limits
 from actseg.service.stream.session import StreamSession
 from actseg.service.stream.settings import resolve_settings
 from actseg.service.offline import RenewalSmoother
-from actseg.service.online.decimation import BlockMeans, block_means, decimation_for
+from actseg.service.online.decimation import BlockMeans, block_last, block_means, decimation_for
 from tests.helpers import DATA
 
 
@@ -61,6 +62,32 @@ def test_streaming_block_means_equal_the_batch(m, sizes):
     np.testing.assert_array_equal(np.vstack(rows), block_means(X, m))
     expected_ts = [ts[min(j + m, T) - 1] for j in range(0, T, m)]
     np.testing.assert_array_equal(np.concatenate(stamps), expected_ts)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.parametrize("case", ["finite", "nan rows", "nan stamps", "huge"])
+def test_blocks_completed_by_one_message_equal_the_batch_bit_for_bit(case):
+    # the push that completes its block exactly has its own path (a plain sum when the mean is finite)
+    rng = np.random.default_rng(len(case))
+    m, T = 4, 4000
+    X = rng.normal(size=(T, 3)) * 10.0 ** rng.uniform(-4, 4, size=(T, 1))
+    ts = np.arange(T) * 0.01
+    if case == "nan rows":
+        X[rng.random(X.shape) < 0.1] = np.nan
+    elif case == "nan stamps":
+        ts[rng.random(T) < 0.3] = np.nan
+    elif case == "huge":
+        X[rng.random(X.shape) < 0.05] = 1e308
+    d = BlockMeans(3, m)
+    rows, stamps = [], []
+    for i in range(T):            # one frame per message, as a live rig sends
+        a, b = d.push(X[i:i + 1], ts[i:i + 1])
+        rows.append(a)
+        stamps.append(b)
+    assert sum(r.shape[0] for r in rows) == T // m
+    with np.errstate(over="ignore", invalid="ignore"):
+        np.testing.assert_array_equal(np.vstack(rows), block_means(X, m))
+    np.testing.assert_array_equal(np.concatenate(stamps), block_last(ts, m))
 
 
 def piecewise(T, dims, dt, seed=0):
