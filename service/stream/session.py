@@ -318,7 +318,8 @@ class StreamSession:
             except Exception as exc:   # the engine checked the block before touching its state, or it is corrupt
                 raise self.engine_failed(exc, work.counter) from exc
             self.finish(out, Q)
-        out.published.extend(self.advance_inline())
+        if self.schedule is not None:      # (without a schedule nothing ever becomes due)
+            out.published.extend(self.advance_inline())
         return out
 
     def advance_inline(self) -> list:
