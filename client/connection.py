@@ -15,11 +15,16 @@ public key: HANDSHAKE_FAILED_NO_DETAIL), or the handshake succeeds and still not
 """
 from __future__ import annotations
 
+import errno
+
 import zmq
 from zmq.utils.monitor import recv_monitor_message
 
 _E = zmq.Event
 _MECHANISM_MISMATCH = getattr(_E, "PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH", 0x11000002)
+
+# A peer that closes the connection mid-handshake: the client's next write or read fails with one of these.
+_HUNG_UP = {errno.EPIPE, errno.ECONNRESET}
 
 _ZAP_STATUS = {300: "a temporary error of the daemon's authenticator (ZAP status 300)",
                400: "the daemon refused this client's key (ZAP status 400: the key is not in the daemon's "
@@ -48,6 +53,7 @@ class ConnectionWatch:
         self.mechanism_mismatch = 0
         self.protocol_errors = 0
         self.no_detail = 0            # failed handshakes without a reason (Curve: the wrong server key)
+        self.hung_up = 0              # ... of them, those the peer ended by closing the connection
 
     def poll(self) -> None:
         """Take the events queued so far."""
@@ -74,6 +80,7 @@ class ConnectionWatch:
                     self.protocol_errors += 1
             elif kind == _E.HANDSHAKE_FAILED_NO_DETAIL:
                 self.no_detail += 1
+                self.hung_up += value in _HUNG_UP
 
     def explain(self, endpoint: str, waited: float, curve: bool, wants: str = "") -> str:
         """Why nothing came from `endpoint` in `waited` seconds, as far as the handshake tells (``wants``: which
@@ -92,6 +99,11 @@ class ConnectionWatch:
                         "--curve-key/--curve-server-key)")
             return (f"{head}: the daemon there requires Curve (give --curve-key CLIENT.key_secret and "
                     "--curve-server-key SERVER.key)")
+        if self.hung_up and not curve and not self.handshakes:
+            # A Curve daemon drops a plain client when it reads the client's greeting; whether the client reads the
+            # daemon's greeting (a mechanism mismatch) or finds the connection closed first is a race.
+            return (f"{head}: the daemon there closed the connection during the handshake, as a daemon that "
+                    "requires Curve does (give --curve-key CLIENT.key_secret and --curve-server-key SERVER.key)")
         if self.no_detail and curve:
             return (f"{head}: the Curve handshake failed: --curve-server-key is probably not this daemon's public "
                     f"key (or {endpoint} is not the daemon's {wants + ' ' if wants else ''}endpoint)")

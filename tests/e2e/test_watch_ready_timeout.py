@@ -72,7 +72,7 @@ def test_a_refused_curve_key_is_told_why(curve_daemon, keys):
 
 def test_a_plain_client_of_a_curve_daemon_and_a_wrong_server_key_are_told_apart(curve_daemon, keys):
     rc, err, _ = _watch("--from", curve_daemon.publish, "--ready-timeout", "2")
-    assert rc == 1 and "the daemon there requires Curve (give --curve-key" in err
+    assert rc == 1 and "requires Curve" in err and "(give --curve-key CLIENT.key_secret" in err
     rc, err, _ = _watch("--from", curve_daemon.publish, "--ready-timeout", "2",
                         "--curve-key", keys / "ok.key_secret", "--curve-server-key", keys / "ok.key")
     assert rc == 1 and "--curve-server-key is probably not this daemon's public key" in err
