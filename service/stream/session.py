@@ -613,14 +613,16 @@ class StreamSession:
         (stream_profile names it), not at its scheduled frame: the one case where a live stream's output
         depends on the daemon's speed."""
         self.hold_released, self.hold_since = True, None
-        msgs: list = []
-        chunks = list(zip(self.held_X, self.held_ts))
+        if not self.held_X:
+            return []
+        # One block, published in as few updates as a slice allows: a release is not replayed by `process` (no
+        # message grouping to match), and the many streams a loaded daemon releases at once would otherwise
+        # publish one update per held frames message together, more than a subscriber's high-water mark takes.
+        X, ts = np.vstack(self.held_X), np.concatenate(self.held_ts)
         self.held_X, self.held_ts = [], []
-        for X, ts in chunks:
-            t0 = self.finished
-            self._remember(X, t0)
-            msgs.extend(self._publish_block(t0, self.seg.run_finite(X), ts))
-        return msgs
+        t0 = self.finished
+        self._remember(X, t0)
+        return self._publish_block(t0, self.seg.run_finite(X), ts)
 
     def apply_switch(self, prepared: PreparedSwitch) -> list:
         """The switch at analysis frame S (= finished): the old policy settles its open events with the

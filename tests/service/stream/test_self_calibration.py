@@ -125,3 +125,28 @@ def test_the_activity_level_takes_its_scales_from_every_frame_seen_so_far():
     (p,) = [m for m in out if isinstance(m, StreamProfile) and m.revision == 1]
     assert p.status == "calibrated" and p.order == 0 and p.frame == 600 + 90      # at 20 s + the 3-s grace
     np.testing.assert_allclose(p.noise_sd, X[:600].std(axis=0), rtol=1e-12)     # the s.d. of frames 0..599
+
+
+def test_a_released_hold_publishes_its_frames_in_few_updates_with_the_rows_of_the_settings_in_use():
+    """A fit late at its switch frame (390): the daemon holds the later frames, then releases them after
+    max_hold_s. They run on the preset, as one block: the same rows as a stream that never calibrates, in as few
+    updates as a slice allows (many streams released at once must not flood their subscribers)."""
+    X = motion()
+    s, ref = session(), session(calibrate=False)
+    assert ref.schedule is None and ref.model_settings == s.model_settings
+    out, want = [], []
+    for i in range(0, 434, 7):
+        f = Frames("s", i, np.arange(i, i + 7) * DT, X[i:i + 7])
+        o = s.admit(f)
+        if o.work is not None:
+            s.finish(o, s.seg.run_finite(o.work.X))
+        out.extend(o.published)
+        want.extend(ref.process(f).published)
+        if i == 301:
+            assert s.calibration_request() is not None       # asked for; it never returns in this test
+    assert s.held == 434 - 390
+    released = s.release_hold()
+    updates = [m for m in released if isinstance(m, Update)]
+    assert len(updates) == 1 and (updates[0].frame, updates[0].p.shape[0]) == (390, 44) and s.held == 0
+    got = np.concatenate([u.p for u in out + released if isinstance(u, Update)])
+    np.testing.assert_array_equal(got, np.concatenate([u.p for u in want if isinstance(u, Update)]))
