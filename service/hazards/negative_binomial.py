@@ -11,7 +11,9 @@ from __future__ import annotations
 
 
 import numpy as np
-from scipy.stats import nbinom
+from scipy.special import betainc, gammaln, xlog1py
+
+# scipy.special, not scipy.stats: importing scipy.stats costs every daemon and command start most of a second.
 
 from .base import Hazard
 
@@ -36,8 +38,13 @@ class NegativeBinomialHazard(Hazard):
     def _tabulate(self) -> np.ndarray:
         limit = int(self.min_frames + 50 * self.mean_frames) + 2
         e = np.arange(limit) + 1 - self.min_frames        # extra frames if the segment ends with r + 1 frames
+        n, p = self.shape, self.p
+        k = np.maximum(e, 0).astype(float)
         with np.errstate(divide="ignore", invalid="ignore"):
-            log_h = nbinom.logpmf(e, self.shape, self.p) - nbinom.logsf(e - 1, self.shape, self.p)
+            # log P(E = e), and log P(E >= e) = log I_{1-p}(e, n) (the regularised incomplete beta), 0 at e = 0
+            log_pmf = gammaln(k + n) - gammaln(n) - gammaln(k + 1) + n * np.log(p) + xlog1py(k, -p)
+            log_sf = np.where(k > 0, np.log(betainc(np.maximum(k, 1.0), n, 1.0 - p)), 0.0)
+            log_h = log_pmf - log_sf
         h = np.where(e >= 0, np.exp(log_h), 0.0)
         h = np.clip(h, 0.0, 1.0)
         settled = np.nonzero((e > 0) & (np.abs(h - self.p) <= 1e-12 * self.p))[0]
