@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import zmq
 
+from actseg.protocol import Update
 from actseg.protocol.shards import ShardSet
 
 TESTS = Path(__file__).resolve().parent
@@ -94,3 +95,15 @@ def quick_reconnect_context() -> zmq.Context:
     ctx = zmq.Context()
     ctx.setsockopt(zmq.RECONNECT_IVL, 10)
     return ctx
+
+
+def updates_by_frame(msgs) -> dict[int, float]:
+    """q_t(D) of the update messages by input frame; a frame published twice (re-processed after a restart) must
+    carry the same number."""
+    got = {}
+    for m in msgs:
+        if isinstance(m, Update):
+            for i, v in enumerate(m.p.tolist()):
+                f = m.frame + i * m.step
+                assert got.setdefault(f, v) == v, f"frame {f} changed after the restart"
+    return got

@@ -15,9 +15,9 @@ from actseg.client.control import ControlClient
 from actseg.client.daemon_process import DaemonProcess, free_port
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
-from actseg.protocol import Boundary, StreamClosed, StreamProfile, Update
+from actseg.protocol import Boundary, StreamClosed, StreamProfile
 from actseg.service import GaussWishartPoly, OnlineSegmenter
-from tests.helpers import CLI, motion, quick_reconnect_context
+from tests.helpers import CLI, motion, quick_reconnect_context, updates_by_frame
 
 DIMS, LAG, DT, R = 3, 6, 1 / 120, 32
 
@@ -26,17 +26,6 @@ def endpoints_args(state_dir):
     eps = {name: f"tcp://127.0.0.1:{free_port()}" for name in ("ingest", "publish", "control")}
     args = [a for name, ep in eps.items() for a in (f"--{name}", ep)] + ["--state-dir", str(state_dir)]
     return eps, args
-
-
-def by_frame(msgs):
-    """q_t(D) per frame; a frame published twice (re-processed after the restart) must carry the same number."""
-    got = {}
-    for m in msgs:
-        if isinstance(m, Update):
-            for i, v in enumerate(m.p.tolist()):
-                f = m.frame + i * m.step
-                assert got.setdefault(f, v) == v, f"frame {f} changed after the restart"
-    return got
 
 
 def local_run(path, stream):
@@ -71,14 +60,14 @@ def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp
         replay = subprocess.Popen(CLI + ["replay", str(rec), "--to", eps["ingest"], "--stream", "crash",
                                          "--speed", "4", "--batch", "4", "--lag", str(LAG), "--max-hypotheses",
                                          str(R), "--timeout", "60"], stderr=subprocess.PIPE, text=True)
-        while max(by_frame(msgs), default=-1) < 1300:                  # the calibration is due or under way ...
+        while max(updates_by_frame(msgs), default=-1) < 1300:          # the calibration is due or under way ...
             m = sub.recv(timeout=10)
             assert m is not None, "no updates from the first daemon"
             msgs.append(m)
         checkpoints = first.metric("actseg_checkpoints_total")
         first.kill()                                                   # ... SIGKILL: no final checkpoint
         assert checkpoints >= 1
-        killed_at = max(by_frame(msgs))
+        killed_at = max(updates_by_frame(msgs))
         second = DaemonProcess(cfg, args=args).start()
         assert second.ready["restored_streams"] == ["crash"]
         while not (msgs and isinstance(msgs[-1], StreamClosed)):
@@ -99,7 +88,7 @@ def test_kill_9_during_a_replay_then_restart_gives_the_uninterrupted_outputs(tmp
         ctx.term()
     assert killed_at < T - 100, "the kill came too late to test anything"
     assert not [m for m in msgs if isinstance(m, SequenceGap)]
-    got = by_frame(msgs)
+    got = updates_by_frame(msgs)
     want, want_events, want_profiles = local_run(rec, "crash")
     assert sorted(got) == list(range(0, T, 4)) == sorted(want)
     assert [got[t] for t in range(0, T, 4)] == [want[t] for t in range(0, T, 4)]   # bit for bit
@@ -170,5 +159,5 @@ def test_sigterm_drains_writes_a_final_checkpoint_and_exits_0_within_the_deadlin
         ctx.term()
     assert closed.frames == T
     Q = OnlineSegmenter(GaussWishartPoly(dims=dims, order=3, dt=DT), lag=LAG, max_hypotheses=R_big).run(X)
-    got = by_frame(msgs)
+    got = updates_by_frame(msgs)
     assert sorted(got) == list(range(T)) and [got[t] for t in range(T)] == Q[:, LAG].tolist()

@@ -25,11 +25,11 @@ from actseg.client.control import ControlClient
 from actseg.client.daemon_process import write_toml
 from actseg.client.rig import RigPublisher
 from actseg.client.subscriber import SequenceGap, Subscriber
-from actseg.protocol import StreamClosed, Update
+from actseg.protocol import StreamClosed
 from actseg.protocol.shards import ShardSet
 from actseg.service import GaussWishartPoly, OnlineSegmenter
 from actseg.service.daemon.admission import BUDGET_FRACTION, memory_limit
-from tests.helpers import CLI, free_shard_set, motion, quick_reconnect_context
+from tests.helpers import CLI, free_shard_set, motion, quick_reconnect_context, updates_by_frame
 
 DIMS, LAG, R, DT = 3, 6, 32, 1 / 120
 QUICK = {"heartbeat": {"interval": 0.1}, "shutdown": {"drain_timeout": 3.0}}
@@ -201,16 +201,6 @@ def _collect_until_closed(sub: Subscriber, msgs: list, timeout: float = 30) -> N
         msgs.append(m)
 
 
-def by_frame(msgs) -> dict[int, float]:
-    got = {}
-    for m in msgs:
-        if isinstance(m, Update):
-            for i, v in enumerate(m.p.tolist()):
-                f = m.frame + i * m.step
-                assert got.setdefault(f, v) == v, f"frame {f} changed after the restart"
-    return got
-
-
 @pytest.mark.timeout(150)
 def test_kill_9_of_one_shard_restarts_it_and_its_stream_ends_as_if_uninterrupted(tmp_path):
     T, kill_at = 1200, 600
@@ -239,7 +229,7 @@ def test_kill_9_of_one_shard_restarts_it_and_its_stream_ends_as_if_uninterrupted
                 rig[s].send_batch(s, X[s][i:i + 10], np.arange(i, i + 10) * DT)
 
         def receive(s, until_frame):
-            while max(by_frame(msgs[s]), default=-1) < until_frame:
+            while max(updates_by_frame(msgs[s]), default=-1) < until_frame:
                 m = sub[s].recv(timeout=10)
                 assert m is not None, f"no updates of {s}"
                 msgs[s].append(m)
@@ -278,7 +268,7 @@ def test_kill_9_of_one_shard_restarts_it_and_its_stream_ends_as_if_uninterrupted
     for s in X:
         assert closed[s].frames == T
         Q = OnlineSegmenter(GaussWishartPoly(dims=DIMS, order=3, dt=DT), lag=LAG, max_hypotheses=R).run(X[s])
-        got = by_frame(msgs[s])
+        got = updates_by_frame(msgs[s])
         assert sorted(got) == list(range(T)) and [got[t] for t in range(T)] == Q[:, LAG].tolist()   # bit for bit
         assert not [m for m in msgs[s] if isinstance(m, SequenceGap)]
     # the bystander's shard never restarted
