@@ -86,7 +86,8 @@ def metric_sum(texts: list[str], name: str) -> float:
 class Sinks:
     """The processes the generator sends to: N daemons, or N null sinks. `pids`, `shards`, `metrics()`."""
 
-    def __init__(self, count: int, streams: int, null_sink: bool, state_dir: Path | None):
+    def __init__(self, count: int, streams: int, null_sink: bool, state_dir: Path | None,
+                 daemon_config: dict | None = None):
         self.count, self.null_sink = count, null_sink
         self.shards = free_shard_set(count)
         self.daemons: list[DaemonProcess] = []
@@ -94,6 +95,8 @@ class Sinks:
         config = {"log": {"level": "warning"}}
         if streams > 256:
             config["limits"] = {"max_streams": streams}
+        for table, values in (daemon_config or {}).items():   # --daemon-config: merged table by table
+            config.setdefault(table, {}).update(values)
         for i, shard in enumerate(self.shards):
             if null_sink:
                 p = subprocess.Popen([sys.executable, str(LOADGEN), "null-sink", "--ingest", shard.ingest,
@@ -136,11 +139,12 @@ def read_json_line(proc: subprocess.Popen, what: str) -> dict:
 
 
 def run_point(streams: int, seconds: float, shards: int = 1, null_sink: bool = False, settings: str = "",
-              state: bool = False, p99_target: float = 5.0, tick_ms: float | None = None) -> dict:
+              state: bool = False, p99_target: float = 5.0, tick_ms: float | None = None,
+              daemon_config: dict | None = None) -> dict:
     """One run: fresh sinks, subscriber and generator; returns the row's numbers."""
     with tempfile.TemporaryDirectory(prefix="actseg-streams-") as tmp:
         tmp = Path(tmp)
-        sinks = Sinks(shards, streams, null_sink, tmp / "state" if state else None)
+        sinks = Sinks(shards, streams, null_sink, tmp / "state" if state else None, daemon_config)
         try:
             sub = start_role("subscriber", "--publish", ",".join(s.publish for s in sinks.shards),
                              "--streams", str(streams), "--daemons", str(shards), "--out", str(tmp / "sub"))
@@ -277,6 +281,8 @@ def main() -> int:
                     help="send to stand-in daemons that only count, ack and publish (the load's own ceiling)")
     ap.add_argument("--state-dir", action="store_true", help="give every daemon its own state directory")
     ap.add_argument("--settings", default="", help='JSON settings every open names, e.g. \'{"order": 3}\'')
+    ap.add_argument("--daemon-config", default="",
+                    help='JSON daemon config tables merged into the daemons\' TOML, e.g. \'{"engine": {"workers": 1}}\'')
     ap.add_argument("--p99-target", type=float, default=5.0, help="ms (default 5)")
     ap.add_argument("--tick-ms", type=float, default=None, help="the generator's shortest sleep (default 0.5)")
     ap.add_argument("--out", default=None, help="also write OUT.md and OUT.json")
@@ -293,7 +299,7 @@ def main() -> int:
     for k in counts:
         for run in range(args.repeats):
             r = run_point(k, args.seconds, args.shards, args.null_sink, args.settings, args.state_dir,
-                          args.p99_target, args.tick_ms)
+                          args.p99_target, args.tick_ms, json.loads(args.daemon_config or "{}"))
             r["tick_ms"] = args.tick_ms
             r["run"] = run + 1
             rows.append(r)
