@@ -123,7 +123,7 @@ class _RigBase:
             self.shard_of.pop(stream, None)
 
     def _placed(self, stream: str, location) -> int:
-        shard = location.shard(len(self.shards))
+        shard = location.shard(len(self.shards), self.shards.grown_from)
         return self.shards.shard_for(stream) if shard is None else shard
 
     def unacked_frames(self, stream: str) -> int:

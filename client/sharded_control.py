@@ -24,18 +24,12 @@ import zmq
 import zmq.asyncio
 
 from actseg.protocol import ErrorCode, ListStreamsRequest, StatusRequest
-from actseg.protocol.shards import shard_for
+from actseg.protocol.shards import candidate_shards
 from actseg.client.control import AsyncControlClient, ControlClient
 from actseg.client.shard_target import as_shard_set
 from actseg.client.errors import DaemonError, DaemonTimeout, ShardConflict, ShardUnavailable
 
 STATUS_TOTALS = ("streams", "frames_in", "errors", "engine_bytes", "engine_budget", "left_on_disk")
-
-
-def candidate_shards(stream: str, count: int) -> list[int]:
-    """The shards of a set of `count` that can hold `stream`: its hash in a set of every size up to `count`
-    (sets grow by appending a shard and shrink by dropping the last, and a stream keeps the shard it opened on)."""
-    return sorted({shard_for(stream, k) for k in range(1, count + 1)})
 
 
 @dataclass(frozen=True)
@@ -61,15 +55,17 @@ class Location:
     holders: tuple
     missing: dict
 
-    def shard(self, count: int) -> int | None:
+    def shard(self, count: int, grown_from: int | None = None) -> int | None:
         """The shard to use: the one holding the stream, or None when it is open nowhere (then its hash in the
         current set is the place to open it). ShardConflict when several hold it; ShardUnavailable when it is
-        open nowhere that answered but a shard it could be on (candidate_shards) did not answer."""
+        open nowhere that answered but a shard it could be on (candidate_shards: its hashed shard, and while
+        the set has grown from `grown_from`, its hash at every size since) did not answer."""
         if len(self.holders) > 1:
             raise ShardConflict(self.stream, self.holders)
         if self.holders:
             return self.holders[0]
-        unknown = {i: why for i, why in self.missing.items() if i in candidate_shards(self.stream, count)}
+        could_hold = candidate_shards(self.stream, count, grown_from)
+        unknown = {i: why for i, why in self.missing.items() if i in could_hold}
         if unknown:
             raise ShardUnavailable(self.stream, unknown)
         return None
@@ -133,7 +129,7 @@ class ShardedControlClient:
     def holder(self, stream: str, what: str, timeout: float | None = None) -> int:
         """The shard that holds `stream` (for snapshot, close_stream); UNKNOWN_STREAM when every shard it could
         be on answered and none holds it."""
-        shard = self.locate(stream, timeout).shard(len(self.shards))
+        shard = self.locate(stream, timeout).shard(len(self.shards), self.shards.grown_from)
         if shard is None:
             raise _unknown(stream, what)
         return shard
@@ -191,7 +187,7 @@ class AsyncShardedControlClient:
         return _locate(stream, await self.list_streams(timeout))
 
     async def holder(self, stream: str, what: str, timeout: float | None = None) -> int:
-        shard = (await self.locate(stream, timeout)).shard(len(self.shards))
+        shard = (await self.locate(stream, timeout)).shard(len(self.shards), self.shards.grown_from)
         if shard is None:
             raise _unknown(stream, what)
         return shard

@@ -11,6 +11,14 @@ language: the rule is in SPEC.md, "Shards") picks the same shard for a stream:
 Rendezvous (highest random weight) hashing: stream s goes to the shard with the largest weight(i, s). Growing the
 set from n to n+1 shards moves only the streams whose new largest weight is shard n's (about 1/(n+1) of them), and
 dropping the last shard moves only its own streams; nothing else changes place.
+
+A set that grew while streams stayed open says so: `;grown_from=K` after the shards (K: the size it had when its
+oldest open stream was opened). A stream stays on the shard it opened on, so until those streams have closed a
+stream may be open on its hashed shard of any size from K up (`candidates`), and a rig that cannot ask one of
+those shards must not open it elsewhere (SPEC.md, "Which shard a rig sends a stream to"):
+
+    >>> ShardSet.parse("tcp://h:5555,tcp://h:5565,tcp://h:5575;grown_from=2").candidates("rig-1")
+    [0, 2]
 """
 from __future__ import annotations
 
@@ -44,6 +52,13 @@ def shard_for(stream: str, count: int) -> int:
         if w > best_w:
             best, best_w = i, w
     return best
+
+
+def candidate_shards(stream: str, count: int, grown_from: int | None = None) -> list[int]:
+    """The shards of a set of `count` that may hold `stream` open: its hash in the set, and in every size from
+    `grown_from` up when the set grew under open streams (a stream keeps the shard it opened on)."""
+    first = count if grown_from is None else grown_from
+    return sorted({shard_for(stream, k) for k in range(first, count + 1)})
 
 
 @dataclass(frozen=True)
@@ -88,12 +103,18 @@ def _expand(entry: str) -> list[str]:
 
 @dataclass(frozen=True)
 class ShardSet:
-    """An ordered list of shards; `shard_for(stream)` is the index of the one that serves it."""
+    """An ordered list of shards; `shard_for(stream)` is the index of the one that serves it. `grown_from`: the
+    size the set had when its oldest open stream opened (None: the set as it is, it did not grow under them)."""
     shards: tuple[Shard, ...]
+    grown_from: int | None = None
 
     def __post_init__(self):
         if not 1 <= len(self.shards) <= MAX_SHARDS:
             raise ShardSetError(f"a shard set has 1 to {MAX_SHARDS} shards, not {len(self.shards)}")
+        if self.grown_from is not None and (type(self.grown_from) is not int
+                                            or not 1 <= self.grown_from <= len(self.shards)):
+            raise ShardSetError(f"grown_from={self.grown_from!r}: the size the set grew from is 1 to "
+                                f"{len(self.shards)} (its size now)")
         seen = set()
         for s in self.shards:
             for ep in (s.ingest, s.publish, s.control):
@@ -104,11 +125,20 @@ class ShardSet:
     @classmethod
     def parse(cls, spec: str) -> "ShardSet":
         """From the text form: comma-separated shards, each `tcp://HOST:PORT` (publish PORT+1, control PORT+2)
-        or `INGEST|PUBLISH|CONTROL`; an entry may hold one `{A..B}` range, expanded in order."""
-        entries = [e.strip() for e in spec.split(",")]
-        if not spec.strip() or any(not e for e in entries):
+        or `INGEST|PUBLISH|CONTROL`; an entry may hold one `{A..B}` range, expanded in order; then optionally
+        `;grown_from=K`."""
+        shards_text, sep, option = spec.partition(";")
+        grown_from = None
+        if sep:
+            name, eq, value = (t.strip() for t in option.partition("="))
+            if name != "grown_from" or not eq or not value.isdigit():
+                raise ShardSetError(f"{option.strip()!r}: the only option of a shard set is grown_from=K "
+                                    "(the size it grew from)")
+            grown_from = int(value)
+        entries = [e.strip() for e in shards_text.split(",")]
+        if not shards_text.strip() or any(not e for e in entries):
             raise ShardSetError(f"{spec!r}: an empty shard entry")
-        return cls(tuple(_shard(e) for entry in entries for e in _expand(entry)))
+        return cls(tuple(_shard(e) for entry in entries for e in _expand(entry)), grown_from)
 
     @classmethod
     def on_one_host(cls, count: int, host: str = "127.0.0.1", base_port: int = 5555,
@@ -130,6 +160,11 @@ class ShardSet:
     def shard_for(self, stream: str) -> int:
         return shard_for(stream, len(self.shards))
 
+    def candidates(self, stream: str) -> list[int]:
+        """The shards that may hold `stream` open: its hashed shard in this set, and while the set has grown
+        (grown_from) its hashed shard at every size from grown_from up."""
+        return candidate_shards(stream, len(self.shards), self.grown_from)
+
     def to_text(self) -> str:
         """The text form `parse` reads back (implied ports where they hold)."""
         out = []
@@ -140,4 +175,5 @@ class ShardSet:
             except ShardSetError:
                 implied = False
             out.append(s.ingest if implied else f"{s.ingest}|{s.publish}|{s.control}")
-        return ",".join(out)
+        text = ",".join(out)
+        return text if self.grown_from is None else f"{text};grown_from={self.grown_from}"

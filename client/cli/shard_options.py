@@ -3,7 +3,7 @@ a shard set instead of one daemon.
 
 The text form is protocol/SPEC.md's ("Shards"): daemons separated by commas, each `tcp://HOST:PORT` (its ingest
 endpoint; publish and control on PORT+1 and PORT+2) or `INGEST|PUBLISH|CONTROL`, with at most one `{A..B}` range
-per entry. --shards wins; ACTSEG_SHARDS applies when a command is given neither --shards nor an endpoint of one
+per entry, then `;grown_from=K` for a set that grew from K shards while streams stayed open. --shards wins; ACTSEG_SHARDS applies when a command is given neither --shards nor an endpoint of one
 daemon (--to, --from, --control), so that one exported variable points every command at the fleet.
 """
 from __future__ import annotations
@@ -14,7 +14,8 @@ ENV = "ACTSEG_SHARDS"
 
 HELP = (f"a shard set instead of one daemon (default: ${ENV} when no endpoint is given): daemons separated by "
         "commas, each tcp://HOST:PORT (ingest; publish and control on PORT+1, PORT+2) or INGEST|PUBLISH|CONTROL; "
-        "tcp://actseg-{0..2}.actseg:5555 is three")
+        "tcp://actseg-{0..2}.actseg:5555 is three; append ;grown_from=K after growing from K shards while "
+        "streams stayed open")
 
 
 class ShardOptionError(ValueError):

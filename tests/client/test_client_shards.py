@@ -7,34 +7,66 @@ import pytest
 from actseg.client.cli.shard_options import ENV, ShardOptionError, add_shards_option, shards_from_args
 from actseg.client.errors import DaemonTimeout, ShardConflict, ShardUnavailable
 from actseg.client.shard_target import is_shard_set_text, shard_set_or_none
-from actseg.client.sharded_control import Location, candidate_shards
+from actseg.client.sharded_control import Location
 from actseg.protocol import ErrorCode
-from actseg.protocol.shards import ShardSet, shard_for
+from actseg.protocol.shards import ShardSet, ShardSetError, candidate_shards, shard_for
 
 NAMES = [f"rig-{i}" for i in range(300)]
 
 
-def test_candidates_are_the_hash_of_every_set_size_up_to_now():
-    # the SPEC's table: rig-1 is on shard 0, 0, 2, 2 of sets of 1..4 shards; rig-2 on 0, 1, 1, 1
-    assert candidate_shards("rig-1", 4) == [0, 2] and candidate_shards("rig-2", 4) == [0, 1]
+def test_a_set_that_did_not_grow_has_one_candidate_per_stream_its_hash():
     for name in NAMES:
-        c = candidate_shards(name, 4)
+        assert candidate_shards(name, 4) == [shard_for(name, 4)]
+        assert ShardSet.parse("tcp://h:5555,tcp://h:5565,tcp://h:5575,tcp://h:5585").candidates(name) == \
+            [shard_for(name, 4)]
+
+
+def test_a_grown_set_adds_the_hash_of_every_size_since_it_grew():
+    # the SPEC's table: rig-1 is on shard 0, 0, 2, 2 of sets of 1..4 shards; rig-2 on 0, 1, 1, 1
+    assert candidate_shards("rig-1", 4, grown_from=1) == [0, 2] and candidate_shards("rig-2", 4, 1) == [0, 1]
+    assert candidate_shards("rig-1", 4, grown_from=2) == [0, 2] and candidate_shards("rig-2", 4, 2) == [1]
+    assert candidate_shards("rig-1", 4, grown_from=3) == [2]
+    for name in NAMES:
+        c = candidate_shards(name, 4, grown_from=1)
         assert c[0] == 0 and shard_for(name, 4) in c and c == sorted(set(c))
         # growing a set adds at most the new hash: the old candidates stay candidates
-        assert set(candidate_shards(name, 3)) <= set(c) <= set(candidate_shards(name, 3)) | {shard_for(name, 4)}
+        assert set(candidate_shards(name, 3, 1)) <= set(c) <= set(candidate_shards(name, 3, 1)) | {shard_for(name, 4)}
+        assert candidate_shards(name, 4, 3) == sorted({shard_for(name, 3), shard_for(name, 4)})
     # the last shard of four is a candidate only for the streams that hash to it
-    assert sum(3 in candidate_shards(n, 4) for n in NAMES) == sum(shard_for(n, 4) == 3 for n in NAMES)
+    assert sum(3 in candidate_shards(n, 4, 1) for n in NAMES) == sum(shard_for(n, 4) == 3 for n in NAMES)
+
+
+def test_grown_from_is_part_of_the_text_form_and_checked():
+    text = "tcp://h:5555,tcp://h:5565,tcp://h:5575;grown_from=2"
+    grown = ShardSet.parse(text)
+    assert grown.grown_from == 2 and len(grown) == 3 and grown.to_text() == text
+    assert ShardSet.parse(grown.to_text()) == grown
+    assert ShardSet.parse("tcp://h:5555,tcp://h:5565; grown_from = 1").grown_from == 1
+    assert ShardSet.parse("tcp://h:5555,tcp://h:5565").grown_from is None
+    assert ShardSet.parse("tcp://h:5555,tcp://h:5565").to_text() == "tcp://h:5555,tcp://h:5565"
+    for bad, says in (("tcp://h:5555,tcp://h:5565;grown_from=3", "1 to 2"),
+                      ("tcp://h:5555,tcp://h:5565;grown_from=0", "1 to 2"),
+                      ("tcp://h:5555,tcp://h:5565;grown_from=x", "grown_from=K"),
+                      ("tcp://h:5555,tcp://h:5565;spread=2", "the only option")):
+        with pytest.raises(ShardSetError, match=says):
+            ShardSet.parse(bad)
 
 
 def test_a_look_up_keeps_the_holder_refuses_two_and_names_a_missing_candidate():
-    name = "rig-1"                  # candidates in a set of 4: shards 0 and 2
-    assert Location(name, (3,), {0: "down"}).shard(4) == 3    # held: there, whoever else is down
-    assert Location(name, (), {}).shard(4) is None            # nowhere: its hash decides
-    assert Location(name, (), {1: "down", 3: "down"}).shard(4) is None     # they cannot hold it
-    with pytest.raises(ShardUnavailable) as info:
-        Location(name, (), {2: "no answer from tcp://h:5577", 3: "down"}).shard(4)
-    assert info.value.missing == {2: "no answer from tcp://h:5577"} and isinstance(info.value, DaemonTimeout)
-    assert "shard 2" in str(info.value) and "tcp://h:5577" in str(info.value) and "shard 3" not in str(info.value)
+    name = "rig-1"                  # its hash in a set of 4: shard 2; grown from 1 (or 2): shards 0 and 2
+    for grown_from in (None, 1):
+        assert Location(name, (3,), {0: "down"}).shard(4, grown_from) == 3    # held: there, whoever is down
+        assert Location(name, (), {}).shard(4, grown_from) is None            # nowhere: its hash decides
+        assert Location(name, (), {1: "down", 3: "down"}).shard(4, grown_from) is None   # they cannot hold it
+        with pytest.raises(ShardUnavailable) as info:
+            Location(name, (), {2: "no answer from tcp://h:5577", 3: "down"}).shard(4, grown_from)
+        assert info.value.missing == {2: "no answer from tcp://h:5577"} and isinstance(info.value, DaemonTimeout)
+        assert "shard 2" in str(info.value) and "tcp://h:5577" in str(info.value) and "shard 3" not in str(info.value)
+    # shard 0 down: it may hold rig-1 only if the set grew from a size where rig-1 hashed to it
+    assert Location(name, (), {0: "down"}).shard(4) is None
+    assert Location(name, (), {0: "down"}).shard(4, grown_from=3) is None
+    with pytest.raises(ShardUnavailable):
+        Location(name, (), {0: "down"}).shard(4, grown_from=2)
     with pytest.raises(ShardConflict) as info:
         Location(name, (0, 2), {}).shard(4)
     assert info.value.holders == (0, 2) and info.value.code == ErrorCode.STREAM_EXISTS

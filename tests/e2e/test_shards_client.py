@@ -20,10 +20,10 @@ from actseg.client.control import ControlClient
 from actseg.client.daemon_process import DaemonProcess
 from actseg.client.errors import DaemonError, ShardConflict, ShardUnavailable
 from actseg.client.rig import AsyncRigPublisher, RigPublisher
-from actseg.client.sharded_control import ShardedControlClient, candidate_shards
+from actseg.client.sharded_control import ShardedControlClient
 from actseg.client.subscriber import AsyncSubscriber, Subscriber
 from actseg.protocol import ErrorCode, StreamClosed, Update
-from actseg.protocol.shards import ShardSet, shard_for
+from actseg.protocol.shards import ShardSet, candidate_shards, shard_for
 from tests.helpers import CLI, DATA, REPO, finish, free_shard_set, motion, read_jsonl, without_incarnation
 
 SHARDS = 3
@@ -193,6 +193,24 @@ def test_a_shard_that_does_not_answer_is_named_and_nothing_is_opened(layout, dae
         assert sorted(listed.missing) == [3] and four[3].control in listed.missing[3]
         status = control.status()
         assert status.totals["shards"] == 4 and status.totals["answered"] == 3 and sorted(status.missing) == [3]
+
+
+def test_shard_0_down_stops_only_its_own_streams_unless_the_set_grew_under_open_streams(layout, daemons):
+    _, four = layout
+    # the same daemons with the unserved shard first: shard 0 of this set does not answer
+    first_down = ShardSet((four[3], *four.shards[:3]))
+    name = next(n for n in (f"zero-down-{i}" for i in range(200)) if shard_for(n, 4) != 0)
+    grown = ShardSet(first_down.shards, grown_from=1)
+    assert candidate_shards(name, 4) == [shard_for(name, 4)] and 0 in grown.candidates(name)
+    with RigPublisher(grown, timeout=1.0) as rig:      # it may be open on shard 0 from when the set had one shard
+        with pytest.raises(ShardUnavailable) as info:
+            rig.open(name, DIMS, DT, **MODEL)
+        assert sorted(info.value.missing) == [0] and name not in rig.shard_of
+    with RigPublisher(first_down, timeout=1.0) as rig:  # a set that did not grow: shard 0 cannot hold it
+        rig.open(name, DIMS, DT, **MODEL)
+        assert rig.shard_of[name] == shard_for(name, 4) != 0
+        rig.send_batch(name, motion(40, DIMS, seed=4))
+        assert rig.close_stream(name).frames == 40
 
 
 def test_a_stream_open_on_two_shards_is_refused_naming_both(shards):
