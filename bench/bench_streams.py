@@ -12,8 +12,8 @@ daemon's defaults but max_streams raised to the stream count when it is above 25
 subscriber and one generator process (bench/loadgen.py). Every stream is 30 joint angles of real motion capture
 at 120 Hz, one frame per message, opened with dims, dt and channel names only (the daemon's default settings:
 analysis at 30 Hz, self-calibration) unless --settings names more. With --shards N the daemons take the layout of
-`actseg serve --shards N` (ShardSet.on_one_host: ports base + 10·i, each its own metrics port; with --state-dir
-each its own state directory), the generator sends each stream to its shard by ShardSet.shard_for and the
+`actseg serve --shards N` (ShardSet.on_one_host: ports base + 10·i, each its own metrics port, each
+[engine] workers = CPUs // N; with --state-dir each its own state directory), the generator sends each stream to its shard by ShardSet.shard_for and the
 subscriber listens to every shard.
 
 Columns. msg/s: frames sent over the sending window (offered: streams × 120). Latency: per analysis step, the
@@ -52,6 +52,7 @@ from process_cpu import descendants, rss_bytes, tree_cpu_seconds  # noqa: E402  
 from tables import table  # noqa: E402  bench/tables.py
 
 from actseg.client.daemon_process import DaemonProcess  # noqa: E402
+from actseg.service.daemon.engine_pool import available_cpus  # noqa: E402
 from tests.helpers import free_shard_set  # noqa: E402  the shard layout on ports free now, as the tests pick them
 
 LOADGEN = HERE / "loadgen.py"
@@ -95,6 +96,8 @@ class Sinks:
         config = {"log": {"level": "warning"}}
         if streams > 256:
             config["limits"] = {"max_streams": streams}
+        if count > 1:    # each shard's share of the CPUs, as `actseg serve --shards N` gives it (shard_layout.py)
+            config["engine"] = {"workers": max(1, available_cpus() // count)}
         for table, values in (daemon_config or {}).items():   # --daemon-config: merged table by table
             config.setdefault(table, {}).update(values)
         for i, shard in enumerate(self.shards):
