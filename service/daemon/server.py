@@ -70,6 +70,34 @@ def raise_descriptor_limit() -> None:
             pass
 
 
+def warm_up_kernels(lanes) -> None:
+    """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open: every
+    array type a stream's frames reach them with, the engine threads' lane call (with `lanes`, the pipeline's
+    LaneRegistry) and the event policies."""
+    seg = build_segmenter(ResolvedSettings(dims=2, dt=0.01, order=3, noise_sd=0.05, coef_var=160.0, hazard=0.01,
+                                           lag=2, max_hypotheses=4, granularity="movements", decimation=1,
+                                           calibrate=False))
+    Q = seg.run(np.zeros((3, 2)))
+    # frames decoded from the wire are read-only views of the message, and numba compiles a kernel once per
+    # array type, writability included: warm both, or the first stream compiles again after READY
+    wire = np.zeros((3, 2))
+    wire.setflags(write=False)
+    seg.run_finite(wire)
+    # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for its item
+    # type in every process: about a second, which the first batch would otherwise stall on)
+    for X in (np.zeros((3, 2)), wire):
+        batch = LaneBatch(lanes)
+        batch.add(seg, X)
+        batch.prepare()
+        batch.run()
+        batch.finish()
+    lanes.release(seg)
+    for kind in ("detector", "threshold"):
+        policy = make_policy(2, 0.5, 0.01, kind)
+        policy.feed(0, Q)
+        policy.flush(Q.shape[0] - 1, Q[-1])    # the first stream to close would compile it otherwise
+
+
 class Daemon:
     def __init__(self, config: DaemonConfig, environ=None):
         self.cfg = config
@@ -139,24 +167,7 @@ class Daemon:
         self.control = self._socket(zmq.ROUTER, self.cfg.control, "control", MAXMSGSIZE=CONTROL_MAX_BYTES)
 
     def _warm_up(self) -> None:
-        """Compile (or load from numba's cache) the engine kernels before READY, not on the first rig's open."""
-        seg = build_segmenter(ResolvedSettings(dims=2, dt=0.01, order=3, noise_sd=0.05, coef_var=160.0, hazard=0.01,
-                                               lag=2, max_hypotheses=4, granularity="movements", decimation=1,
-                                               calibrate=False))
-        Q = seg.run(np.zeros((3, 2)))
-        # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for
-        # its item type in every process: about a second, which the first batch would otherwise stall on)
-        lanes = self.pipeline.lanes
-        batch = LaneBatch(lanes)
-        batch.add(seg, np.zeros((3, 2)))
-        batch.prepare()
-        batch.run()
-        batch.finish()
-        lanes.release(seg)
-        for kind in ("detector", "threshold"):
-            policy = make_policy(2, 0.5, 0.01, kind)
-            policy.feed(0, Q)
-            policy.flush(Q.shape[0] - 1, Q[-1])    # the first stream to close would compile it otherwise
+        warm_up_kernels(self.pipeline.lanes)
 
     def _restore(self) -> None:
         """The checkpointed streams, the most recently written first, as many as max_streams and the engine
