@@ -55,6 +55,14 @@ def after_second_open(msgs) -> list:
     return msgs[opens[1]:]
 
 
+def interruptible():
+    """Run in `actseg watch` before exec: SIGINT back to its default, so that Python turns it into
+    KeyboardInterrupt. A suite started as a background job of a script (`make test &`) runs with SIGINT ignored,
+    children inherit that, and Python installs no KeyboardInterrupt handler for an ignored SIGINT: watch would
+    then go on until its idle timeout instead of stopping as Ctrl-C stops it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_a_reopened_stream_with_other_dims_reaches_the_subscriber_and_watch(tmp_path):
     out = tmp_path / "watch.jsonl"
     with DaemonProcess({"heartbeat": {"interval": 0.1}}, metrics=False) as d, \
@@ -62,7 +70,7 @@ def test_a_reopened_stream_with_other_dims_reaches_the_subscriber_and_watch(tmp_
         assert sub.wait_ready(20)
         watch = subprocess.Popen([*CLI, "watch", "--from", d.publish, "--stream", "rig", "--jsonl", str(out),
                                   "--idle-timeout", "60"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                 text=True)
+                                 text=True, preexec_fn=interruptible)
         assert "subscribed" in watch.stderr.readline()
         with RigPublisher(d.ingest) as rig:
             first = rig.open("rig", 3, DT, **FIXED)
