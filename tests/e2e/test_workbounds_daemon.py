@@ -187,7 +187,9 @@ def test_the_sliced_stream_publishes_what_replay_local_computes_and_no_message_b
 
 def test_a_subscriber_that_never_reads_costs_bounded_memory():
     """All_lags updates of lag 1024 pour out; one subscriber reads nothing. The daemon's RSS grows by at most
-    [limits] publish_buffer_bytes (plus slack for allocator and kernel buffers), however long it goes on."""
+    [limits] publish_buffer_bytes (plus slack for allocator and kernel buffers), however long it goes on: the
+    stream publishes 200 MB of updates, over twelve times the buffer, and the RSS is sampled until the last of
+    them is out (the stream's close is answered once its carried slices have run)."""
     budget = 16 * 2**20
     with DaemonProcess({"limits": {"stream_idle_timeout": 0.0, "publish_buffer_bytes": budget}}) as d:
         ctx = zmq.Context()
@@ -199,17 +201,21 @@ def test_a_subscriber_that_never_reads_costs_bounded_memory():
         stuck.connect(d.publish)
         time.sleep(0.5)
         rig = open_huge(ctx, d, "huge", dims=1)
-        messages = huge_messages("huge", 1, 12, seed=5)
+        messages = huge_messages("huge", 1, 6, seed=5)       # 6 x 4096 rows of 1025 lags: 33.6 MB of updates each
         base = rss_kib(d.pid)
         peak = base
         t0 = time.monotonic()
         sent = 0
-        while time.monotonic() < t0 + 25:
+        closed = False
+        while not closed:
+            assert time.monotonic() < t0 + 180, f"the close was not answered; {sent} messages sent"
             if sent < len(messages) and time.monotonic() > t0 + 1.5 * sent:    # about as fast as they run
                 rig.send(encode(messages[sent], validate=False))
                 sent += 1
+                if sent == len(messages):
+                    rig.send(encode(Close("huge")))       # behind the stream's carried slices
             while rig.poll(0):
-                rig.recv()
+                closed = closed or decode(rig.recv(), REPLY).TYPE == "closed"
             peak = max(peak, rss_kib(d.pid))
             time.sleep(0.2)
         growth = (peak - base) * 1024
