@@ -1,6 +1,12 @@
 """The hostile-peer soak's short mode (bench/bench_hostile_soak.py): honest streams stay byte-identical to
 `replay --local` and the daemon's memory within its budget while it is attacked. The latency comparison with the
-quiet run is the 5-minute run's (bench/results/hostile_soak_*): a short run on a shared machine is too noisy."""
+quiet run is the 5-minute run's (bench/results/hostile_soak_*): a short run on a shared machine is too noisy.
+
+8 s of attack are enough for what is checked here. The attacker runs for 13 s (the phase's seconds + 5), from
+2 s before the honest rigs start, so while they stream a 2 MiB all_lags message arrives every 5 s, an oversize
+one at least once (every 10 s), the other attacks many times a second, and the first huge message's updates have filled
+the stuck subscriber's buffer. 4 quiet seconds (480 frames per honest stream) give the baseline RSS that the
+budget is measured from."""
 from __future__ import annotations
 
 import json
@@ -14,7 +20,7 @@ BENCH = Path(__file__).resolve().parents[2] / "bench" / "bench_hostile_soak.py"
 
 def test_short_hostile_soak(tmp_path):
     out = tmp_path / "soak"
-    proc = subprocess.run([sys.executable, str(BENCH), "--seconds", "15", "--quiet-seconds", "8", "--streams", "3",
+    proc = subprocess.run([sys.executable, str(BENCH), "--seconds", "8", "--quiet-seconds", "4", "--streams", "3",
                            "--out", str(out)], capture_output=True, text=True, timeout=600,
                           env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert out.with_suffix(".md").exists(), proc.stdout[-2000:] + proc.stderr[-3000:]
