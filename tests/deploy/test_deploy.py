@@ -29,6 +29,7 @@ import tomllib
 from pathlib import Path
 
 import kubernetes_validate
+import numba
 import pytest
 import yaml
 
@@ -751,6 +752,23 @@ def _wait_for_notify(sock: socket.socket, message: str, deadline: float, proc) -
     raise AssertionError(f"no {message} from the daemon (got {seen}, exit code {proc.poll()})")
 
 
+def _seeded_numba_cache(root: Path) -> Path:
+    """A NUMBA_CACHE_DIR of the daemon's own (so that it writes nothing into the suite's cache) that holds a copy
+    of the kernels the suite has compiled so far (numba.config.CACHE_DIR, actseg's directory for this version of
+    the kernels): the daemon loads them as a systemd restart does, instead of compiling every kernel again, which
+    the first daemon of a fresh checkout's suite has done already. What the copy lacks it compiles and caches
+    under `root`. Index and code files only, each as it is now: another process may be writing the cache."""
+    current = Path(numba.config.CACHE_DIR)
+    for path in current.glob("*/*.nb[ic]"):
+        target = root / current.name / path.relative_to(current)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            shutil.copy2(path, target)
+        except FileNotFoundError:       # replaced or pruned meanwhile: the daemon compiles that one
+            pass
+    return root
+
+
 def check_daemon_contract(command: list[str], tmp_path: Path, drain_timeout: float) -> None:
     """Start `command ... serve` the way systemd does and check READY=1, /metrics, WATCHDOG=1, SIGTERM -> exit 0.
 
@@ -762,7 +780,7 @@ def check_daemon_contract(command: list[str], tmp_path: Path, drain_timeout: flo
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(notify_path))
     env = dict(os.environ, NOTIFY_SOCKET=str(notify_path), WATCHDOG_USEC="2000000",
-               NUMBA_CACHE_DIR=str(tmp_path / "numba"), OMP_NUM_THREADS="1")
+               NUMBA_CACHE_DIR=str(_seeded_numba_cache(tmp_path / "numba")), OMP_NUM_THREADS="1")
     env.pop("WATCHDOG_PID", None)
     argv = [*command, "serve", "--config", str(EXAMPLE_CONFIG),
             "--state-dir", str(tmp_path / "state"), "--ingest", f"tcp://127.0.0.1:{ingest}",
