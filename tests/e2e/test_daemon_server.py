@@ -253,14 +253,14 @@ def test_systemd_contract_ready_watchdog_stopping_and_clean_exit(tmp_path):
     assert logs[-1]["msg"] == "stopped" and any(r.get("reason") == "shutdown" for r in logs)
 
 
-def test_bind_failure_is_a_json_error_and_exit_1():
-    with DaemonProcess(metrics=False) as first:
-        port = first.ingest.rsplit(":", 1)[1]
-        second = DaemonProcess(metrics=False, args=["--ingest", f"tcp://127.0.0.1:{port}"])
-        with pytest.raises(RuntimeError):
-            second.start()
-        assert second.proc.wait(10) == 1
-        assert all(json.loads(line) for line in second.lines if line.strip())
+def test_bind_failure_is_a_json_error_and_exit_1(daemon):
+    port = daemon.ingest.rsplit(":", 1)[1]              # the module's daemon holds the port
+    second = DaemonProcess(metrics=False, args=["--ingest", f"tcp://127.0.0.1:{port}"])
+    with pytest.raises(RuntimeError):
+        second.start()
+    assert second.proc.wait(10) == 1
+    assert all(json.loads(line) for line in second.lines if line.strip())
+    assert daemon.proc.poll() is None
 
 
 def test_all_lags_on_request(daemon):
