@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -24,28 +25,40 @@ def _ctx(keys, name):
     return curve_context(keys / f"{name}.key_secret", keys / "server.key")
 
 
+def _admits_ingest(d, ctx, name) -> bool:
+    with RigPublisher(d.ingest, context=ctx, timeout=2.0) as rig:
+        try:
+            rig.open(f"s-{name}", 2, 0.01, max_hypotheses=4, order=1, calibrate=False)
+            return True
+        except DaemonTimeout:
+            return False
+
+
+def _admits_control(d, ctx, name) -> bool:
+    with ControlClient(d.control, context=ctx, timeout=2.0) as ctl:
+        try:
+            ctl.status()
+            return True
+        except DaemonTimeout:
+            return False
+
+
+def _admits_publish(d, ctx, name) -> bool:
+    with Subscriber(d.publish, None, context=ctx) as sub:
+        return sub.wait_ready(2.0)
+
+
 def _admitted(d, keys, name) -> dict:
-    """Which sockets admit a new connection with this key."""
+    """Which sockets admit a new connection with this key. The three are tried at once, each on a socket of its
+    own: a refused one is known only when its 2 s run out."""
     ctx = _ctx(keys, name)
-    out = {}
+    probes = {"ingest": _admits_ingest, "control": _admits_control, "publish": _admits_publish}
     try:
-        with RigPublisher(d.ingest, context=ctx, timeout=2.0) as rig:
-            try:
-                rig.open(f"s-{name}", 2, 0.01, max_hypotheses=4, order=1, calibrate=False)
-                out["ingest"] = True
-            except DaemonTimeout:
-                out["ingest"] = False
-        with ControlClient(d.control, context=ctx, timeout=2.0) as ctl:
-            try:
-                ctl.status()
-                out["control"] = True
-            except DaemonTimeout:
-                out["control"] = False
-        with Subscriber(d.publish, None, context=ctx) as sub:
-            out["publish"] = sub.wait_ready(2.0)
+        with ThreadPoolExecutor(len(probes)) as pool:
+            futures = {socket: pool.submit(probe, d, ctx, name) for socket, probe in probes.items()}
+            return {socket: future.result() for socket, future in futures.items()}
     finally:
         ctx.term()
-    return out
 
 
 def _sighup_and_wait(d, msg, before):
