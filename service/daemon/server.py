@@ -83,8 +83,7 @@ def warm_up_kernels(lanes) -> None:
     wire = np.zeros((3, 2))
     wire.setflags(write=False)
     seg.run_finite(wire)
-    # the engine threads' lane call and the typed List it reads (numba compiles the List's methods for its item
-    # type in every process: about a second, which the first batch would otherwise stall on)
+    # the engine threads' lane call, and the cached functions that build and change its typed List of handles
     for X in (np.zeros((3, 2)), wire):
         batch = LaneBatch(lanes)
         batch.add(seg, X)

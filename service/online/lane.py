@@ -20,23 +20,25 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from numba import typed
 
+from ..kernels.lane_handles import append_handle, new_handles, set_handle
 from ..kernels.lane_jobs import DONE, N, NOT_STARTED, Q0, Q1, RUNNING
 from .segmenter import OnlineSegmenter
 
 
 class _Kind:
-    """The registered handles of one lane kernel: a typed List with reusable slots."""
+    """The registered handles of one lane kernel: a typed List with reusable slots, changed only through the
+    cached functions of kernels/lane_handles.py (typed.List's own methods would compile at every start)."""
 
     def __init__(self, kernel, first: tuple):
         self.kernel = kernel
         self.item_type = numba.typeof(first)
-        self.handles = typed.List.empty_list(self.item_type)
-        self.free: list[int] = []
         # a freed slot must not keep a closed stream's arrays alive: it holds empty arrays of the same types
         self.placeholder = tuple(np.empty((0,) * a.ndim, dtype=a.dtype) if isinstance(a, np.ndarray) else a
                                  for a in first)
+        self.handles = new_handles(self.placeholder)
+        self.size = 1                    # slots in `handles` (slot 0 starts free)
+        self.free: list[int] = [0]
 
 
 class LaneRegistry:
@@ -68,9 +70,10 @@ class LaneRegistry:
         elif kind.free:
             slot = kind.free.pop()
         else:
-            slot = len(kind.handles)
-            kind.handles.append(kind.placeholder)
-        kind.handles[slot] = handle
+            slot = kind.size
+            append_handle(kind.handles, kind.placeholder)
+            kind.size += 1
+        set_handle(kind.handles, slot, handle)
         self._slots[id(seg)] = (seg, kind, slot, seg.lane_key)
         return kind, slot
 
@@ -78,7 +81,7 @@ class LaneRegistry:
         entry = self._slots.pop(id(seg), None)
         if entry is not None:
             _seg, kind, slot, _key = entry
-            kind.handles[slot] = kind.placeholder
+            set_handle(kind.handles, slot, kind.placeholder)
             kind.free.append(slot)
 
     def __len__(self) -> int:

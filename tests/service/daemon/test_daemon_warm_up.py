@@ -1,6 +1,11 @@
 """The daemon's warm-up compiles every kernel signature a stream's frames reach before READY: after it, frames as
 the codec decodes them (read-only views of the message), through a stream's admit and the engine threads' lane
-call or through run_finite (replay --local), add no compiled signature, so no first stream waits on numba."""
+call or through run_finite (replay --local), add no compiled signature, so no first stream waits on numba; and
+the warm-up itself loads from numba's cache instead of compiling at every start."""
+import os
+import subprocess
+import sys
+
 import numpy as np
 
 from actseg.protocol import INGEST, decode
@@ -44,3 +49,24 @@ def test_decoded_frames_reach_no_kernel_signature_the_warm_up_left_out():
         session.process(decode(encode_frames("w", i, np.array([i / 120]), X[i:i + 1]), INGEST))
     assert session.next_counter == 12 and session.finished == 12
     assert signatures() == warmed
+
+
+WARM_UP_IN_A_FRESH_PROCESS = """
+import numba
+from numba.typed import typedlist
+from actseg.service.daemon.server import warm_up_kernels
+from actseg.service.online.lane import LaneRegistry
+warm_up_kernels(LaneRegistry())
+compiled = [name for name in dir(typedlist) if isinstance(getattr(typedlist, name), numba.core.registry.CPUDispatcher)
+            and getattr(typedlist, name).signatures]
+print(compiled)
+"""
+
+
+def test_the_warm_up_compiles_none_of_typed_lists_own_methods():
+    # they are compiled for each item type in every process and never cached: the lane handles' List is built and
+    # changed by the cached functions of kernels/lane_handles.py instead, so a start loads and does not compile
+    out = subprocess.run([sys.executable, "-c", WARM_UP_IN_A_FRESH_PROCESS], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
