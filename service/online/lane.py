@@ -32,10 +32,10 @@ class _Kind:
 
     def __init__(self, kernel, first: tuple):
         self.kernel = kernel
-        self.item_type = numba.typeof(first)
         # a freed slot must not keep a closed stream's arrays alive: it holds empty arrays of the same types
         self.placeholder = tuple(np.empty((0,) * a.ndim, dtype=a.dtype) if isinstance(a, np.ndarray) else a
                                  for a in first)
+        self.item_type = numba.typeof(self.placeholder)     # the List's item type (from its first item)
         self.handles = new_handles(self.placeholder)
         self.size = 1                    # slots in `handles` (slot 0 starts free)
         self.free: list[int] = [0]
@@ -62,7 +62,7 @@ class LaneRegistry:
         kind = self._kinds.get(kernel)
         if kind is None:
             kind = self._kinds[kernel] = _Kind(kernel, handle)
-        elif numba.typeof(handle) != kind.item_type:   # e.g. another array layout: it runs with run_finite()
+        if numba.typeof(handle) != kind.item_type:     # e.g. another array layout: it runs with run_finite()
             self.release(seg)
             return None
         if entry is not None:
